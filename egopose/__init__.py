@@ -1,0 +1,8 @@
+"""egopose: ego-pose estimation and forecasting as real-time PD control (Yuan & Kitani, ICCV 2019).
+
+Data flows one way (see README's module map)::
+
+    mocap/ -> humanoid/ -> data/ -> (video/, features/, sim/, rl/, infer/, eval/) -> viz/
+"""
+
+__version__ = "0.1.0"

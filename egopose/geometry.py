@@ -1,0 +1,143 @@
+"""Rotation helpers. Quaternions are w-first (MuJoCo's order) everywhere; arrays broadcast over leading axes.
+
+Shapes: quaternions ``(..., 4)``, vectors ``(..., 3)``, rotation matrices ``(..., 3, 3)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` (apply ``b`` first, then ``a``)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` by unit quaternions ``q``."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    return Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix().reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    m = np.asarray(m, dtype=float)
+    q = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(m.shape[:-2] + (4,))
+    return quat_positive(q)
+
+
+def quat_positive(q: np.ndarray) -> np.ndarray:
+    """The same rotations with ``w >= 0`` (a canonical sign)."""
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def quat_angle(q: np.ndarray) -> np.ndarray:
+    """Rotation angle in ``[0, π]`` of unit quaternions (the paper's ``‖q‖``)."""
+    w = np.clip(np.abs(q[..., 0]), 0.0, 1.0)
+    v = np.linalg.norm(q[..., 1:], axis=-1)
+    return 2.0 * np.arctan2(v, w)
+
+
+def quat_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The minimal rotation taking direction ``u`` onto direction ``v``."""
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    w = 1.0 + np.sum(u * v, axis=-1, keepdims=True)
+    xyz = np.cross(u, v)
+    q = np.concatenate([w, xyz], axis=-1)
+    # Opposite vectors: rotate by π about any axis orthogonal to u.
+    opposite = w[..., 0] < 1e-9
+    if np.any(opposite):
+        ortho = np.cross(u, np.array([1.0, 0.0, 0.0]))
+        small = np.linalg.norm(ortho, axis=-1, keepdims=True) < 1e-6
+        ortho = np.where(small, np.cross(u, np.array([0.0, 1.0, 0.0])), ortho)
+        q = np.where(opposite[..., None], np.concatenate([np.zeros_like(w), ortho], axis=-1), q)
+    return quat_normalize(q)
+
+
+def quat_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Flip signs along ``axis`` (time) so consecutive quaternions lie in the same hemisphere."""
+    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
+    for t in range(1, len(q)):
+        flip = np.sum(q[t] * q[t - 1], axis=-1) < 0
+        q[t][flip] *= -1
+    return np.moveaxis(q, 0, axis)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation, shortest path. ``t`` broadcasts against ``q0[..., 0]``."""
+    t = np.asarray(t, dtype=float)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    near = sin < 1e-8
+    safe = np.where(near, 1.0, sin)
+    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    w1 = np.where(near, t, np.sin(t * theta) / safe)
+    return quat_normalize(w0 * q0 + w1 * q1)
+
+
+def euler_to_quat(angles: np.ndarray, order: str) -> np.ndarray:
+    """Intrinsic Euler angles (radians) about body axes in ``order`` (e.g. ``"ZYX"``) to quaternions.
+
+    ``R = R_order[0](a0) · R_order[1](a1) · R_order[2](a2)``: the convention of BVH channels and of
+    nested MuJoCo hinges.
+    """
+    angles = np.asarray(angles, dtype=float)
+    flat = Rotation.from_euler(order.upper(), angles.reshape(-1, len(order)))
+    return flat.as_quat(scalar_first=True).reshape(angles.shape[:-1] + (4,))
+
+
+def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """Inverse of :func:`euler_to_quat` for three distinct intrinsic axes."""
+    q = np.asarray(q, dtype=float)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gimbal-lock warnings: the angles returned are still valid
+        e = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_euler(order.upper())
+    return e.reshape(q.shape[:-1] + (3,))
+
+
+def twist_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Angle of the twist of ``q`` about unit ``axis`` (swing-twist decomposition), in ``(-π, π]``."""
+    proj = np.sum(q[..., 1:] * axis, axis=-1)
+    ang = 2.0 * np.arctan2(proj, q[..., 0])
+    return (ang + np.pi) % (2 * np.pi) - np.pi
+
+
+def heading_angle(q: np.ndarray) -> np.ndarray:
+    """Yaw of the body's forward axis (+x) projected on the ground plane (z-up world)."""
+    fwd = quat_rotate(q, np.array([1.0, 0.0, 0.0]))
+    return np.arctan2(fwd[..., 1], fwd[..., 0])

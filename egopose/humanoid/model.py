@@ -1,0 +1,257 @@
+"""The humanoid as the rest of egopose sees it: a MuJoCo model with named accessors.
+
+Nothing outside this module indexes ``qpos`` by hand: ask for ``root_pos_slice``, ``hinge_qpos_addr``,
+``end_effector_sites`` and friends instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from egopose.errors import InputError
+
+DEFAULT_MODEL = "humanoid_cmu.xml"
+#: End effectors in the order the rewards (Eq. 4) use them.
+END_EFFECTOR_ROLES = ("foot_l", "foot_r", "hand_l", "hand_r", "head")
+
+
+def default_model_path() -> Path:
+    return Path(str(resources.files("egopose.humanoid") / "assets" / DEFAULT_MODEL))
+
+
+@dataclass(frozen=True)
+class Hinge:
+    name: str
+    body: str
+    qpos_addr: int
+    dof_addr: int
+    axis: np.ndarray
+    kp: float
+    kd: float
+    torque_limit: float
+
+
+class Humanoid:
+    """A humanoid built by :mod:`egopose.humanoid.builder` (or any MJCF with the same metadata).
+
+    Shapes: ``nq = 7 + H`` (free root: position, w-first quaternion; then H hinge angles),
+    ``nv = 6 + H``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, path: str = "<string>"):
+        self.model = model
+        self.path = path
+        if model.njnt == 0 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise InputError(path, "humanoid must start with a free root joint")
+        self._texts = {}
+        for i in range(model.ntext):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_TEXT, i)
+            a, n = model.text_adr[i], model.text_size[i]
+            self._texts[name] = bytes(model.text_data[a:a + n]).split(b"\0")[0].decode()
+        self._roles = {k[5:]: v for k, v in self._texts.items() if k.startswith("role:")}
+        if not self._roles:
+            raise InputError(path, "not an egopose humanoid: no body roles in <custom> (build one with "
+                             "'egopose humanoid build')")
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "Humanoid":
+        path = default_model_path() if path is None else Path(path)
+        if not path.exists():
+            raise InputError(path, "humanoid model not found")
+        try:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as e:
+            raise InputError(path, f"MuJoCo cannot load it: {e}") from None
+        return cls(model, str(path))
+
+    # ---- sizes and slices -------------------------------------------------------------------
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def num_hinges(self) -> int:
+        return self.model.nq - 7
+
+    root_pos_slice = slice(0, 3)
+    root_quat_slice = slice(3, 7)
+    root_linvel_slice = slice(0, 3)
+    root_angvel_slice = slice(3, 6)
+
+    @property
+    def hinge_qpos_slice(self) -> slice:
+        return slice(7, self.model.nq)
+
+    @property
+    def hinge_dof_slice(self) -> slice:
+        return slice(6, self.model.nv)
+
+    # ---- bodies ----------------------------------------------------------------------------------
+    @cached_property
+    def body_names(self) -> list[str]:
+        return [self.model.body(i).name for i in range(1, self.model.nbody)]
+
+    def body_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise KeyError(f"no body {name!r}; bodies: {', '.join(self.body_names)}")
+        return i
+
+    def role(self, body: str) -> str:
+        return self._roles[body]
+
+    @cached_property
+    def body_by_role(self) -> dict[str, str]:
+        return {r: b for b, r in self._roles.items()}
+
+    @property
+    def root_body(self) -> str:
+        return self.body_by_role["pelvis"]
+
+    def parent(self, body: str) -> str | None:
+        p = self.model.body_parentid[self.body_id(body)]
+        return None if p == 0 else self.model.body(p).name
+
+    def rest_end(self, body: str) -> np.ndarray:
+        """Far end of the body's bone in its own frame (rest pose). Shape: (3,)"""
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_NUMERIC, f"end:{body}")
+        a, n = self.model.numeric_adr[i], self.model.numeric_size[i]
+        return np.array(self.model.numeric_data[a:a + n])
+
+    @cached_property
+    def end_effectors(self) -> dict[str, int]:
+        """Role -> body id for feet, hands and head (Eq. 4's end effectors)."""
+        return {r: self.body_id(self.body_by_role[r]) for r in END_EFFECTOR_ROLES}
+
+    @cached_property
+    def head_camera(self) -> int:
+        return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "egocentric")
+
+    @cached_property
+    def head_camera_mount(self) -> int:
+        return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "head_camera_mount")
+
+    @cached_property
+    def foot_geoms(self) -> list[int]:
+        return [int(self.model.body_geomadr[self.body_id(self.body_by_role[r])]) for r in ("foot_l", "foot_r")]
+
+    @cached_property
+    def body_geoms(self) -> np.ndarray:
+        """Geom ids of the humanoid's own geoms (not the floor)."""
+        return np.flatnonzero(self.model.geom_bodyid > 0)
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.model.body_subtreemass[1])
+
+    @property
+    def height(self) -> float:
+        return float(self._texts["egopose:height"])
+
+    # ---- hinges -----------------------------------------------------------------------------------
+    @cached_property
+    def hinges(self) -> list[Hinge]:
+        m = self.model
+        act = {m.actuator(i).name: i for i in range(m.nu)}
+        out = []
+        for j in range(1, m.njnt):
+            name = m.joint(j).name
+            a = act.get(name)
+            kp = float(m.actuator_gainprm[a, 0]) if a is not None else 0.0
+            kd = float(-m.actuator_biasprm[a, 2]) if a is not None else 0.0
+            tl = float(m.actuator_forcerange[a, 1]) if a is not None else 0.0
+            out.append(Hinge(name, m.body(m.jnt_bodyid[j]).name, int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]),
+                             m.jnt_axis[j].copy(), kp, kd, tl))
+        return out
+
+    def hinges_of(self, body: str) -> list[Hinge]:
+        return [h for h in self.hinges if h.body == body]
+
+    @cached_property
+    def kp(self) -> np.ndarray:
+        """Shape: (H,)"""
+        return np.array([h.kp for h in self.hinges])
+
+    @cached_property
+    def kd(self) -> np.ndarray:
+        return np.array([h.kd for h in self.hinges])
+
+    @cached_property
+    def torque_limit(self) -> np.ndarray:
+        return np.array([h.torque_limit for h in self.hinges])
+
+    # ---- kinematics ------------------------------------------------------------------------------
+    def make_data(self) -> mujoco.MjData:
+        return mujoco.MjData(self.model)
+
+    def body_positions(self, qpos: np.ndarray, bodies: list[str] | None = None) -> np.ndarray:
+        """World positions of ``bodies`` (default: all) for each pose. qpos: (T, nq) -> (T, B, 3)"""
+        ids = [self.body_id(b) for b in (bodies or self.body_names)]
+        d = self.make_data()
+        out = np.empty((len(qpos), len(ids), 3))
+        for t, q in enumerate(np.atleast_2d(qpos)):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(self.model, d)
+            out[t] = d.xpos[ids]
+        return out
+
+    def lowest_points(self, qpos: np.ndarray, geoms: np.ndarray | None = None) -> np.ndarray:
+        """Lowest world z over ``geoms`` (default: all body geoms) per pose, geometry exact for
+        spheres, capsules and boxes. Shape: (T,) or (T, G) with ``per_geom``."""
+        return self.geom_bottoms(qpos, geoms).min(axis=1)
+
+    def geom_bottoms(self, qpos: np.ndarray, geoms: np.ndarray | None = None) -> np.ndarray:
+        """Lowest world z of each geom per pose. Shape: (T, G)"""
+        m = self.model
+        geoms = self.body_geoms if geoms is None else np.asarray(geoms)
+        d = self.make_data()
+        out = np.empty((len(qpos), len(geoms)))
+        for t, q in enumerate(np.atleast_2d(qpos)):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            for k, g in enumerate(geoms):
+                out[t, k] = _geom_bottom(m.geom_type[g], m.geom_size[g], d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3))
+        return out
+
+    def info(self) -> str:
+        """A table of bodies, DoFs, gains and masses."""
+        m = self.model
+        rows = [f"humanoid {self.path}",
+                f"bodies {m.nbody - 1}  DoF {m.nv} (root 6 + {self.num_hinges} hinges)  nq {m.nq}  "
+                f"mass {self.total_mass:.1f} kg  height {self.height:.2f} m  timestep {m.opt.timestep:.6f} s",
+                "",
+                f"{'body':<16}{'role':<14}{'parent':<14}{'mass kg':>8}  {'DoF':>3}  {'kp':>6}  {'kd':>6}  {'tau max':>7}"]
+        for b in self.body_names:
+            hs = self.hinges_of(b)
+            kp = f"{hs[0].kp:g}" if hs else "-"
+            kd = f"{hs[0].kd:g}" if hs else "-"
+            tl = f"{hs[0].torque_limit:g}" if hs else "-"
+            dof = 6 if b == self.root_body else len(hs)
+            rows.append(f"{b:<16}{self.role(b):<14}{(self.parent(b) or '-'):<14}{m.body_mass[self.body_id(b)]:>8.2f}"
+                        f"  {dof:>3}  {kp:>6}  {kd:>6}  {tl:>7}")
+        rows.append("")
+        rows.append("end effectors: " + ", ".join(f"{r}={self.body_by_role[r]}" for r in END_EFFECTOR_ROLES)
+                    + "; head camera: 'egocentric' on " + self.body_by_role["head"])
+        return "\n".join(rows)
+
+
+def _geom_bottom(gtype: int, size: np.ndarray, pos: np.ndarray, mat: np.ndarray) -> float:
+    if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return pos[2] - size[0]
+    if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return pos[2] - abs(mat[2, 2]) * size[1] - size[0]
+    if gtype == mujoco.mjtGeom.mjGEOM_BOX:
+        return pos[2] - float(np.abs(mat[2, :]) @ size[:3])
+    if gtype == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return pos[2] - abs(mat[2, 2]) * size[1] - size[0] * np.sqrt(max(0.0, 1 - mat[2, 2] ** 2))
+    return pos[2] - float(np.max(size))

@@ -1,0 +1,1 @@
+"""Motion capture: readers (BVH, CMU ASF/AMC, envpool-assets EPMOCAP1), joint roles, retargeting."""

@@ -1,0 +1,236 @@
+"""Retarget a canonical source motion onto a humanoid: reference trajectory ``qpos[T, nq]`` at 30 Hz.
+
+Method (docs/mocap.md): every humanoid body copies the world-frame rotation its source joint makes
+away from the rest pose, corrected by the fixed rotation that lines up the two rest-pose bones
+(``G_t = D_s · B``, so the target bone points where the source bone points). Local rotations
+``L = G_parent⁻¹ · G`` are then split into the body's hinge angles (an intrinsic Euler decomposition for
+three hinges, the swing-twist angle for one). The root translates like the source pelvis, scaled
+by the ratio of leg lengths, and the take is lifted so that its lowest geom point touches the floor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from egopose.geometry import (euler_to_quat, quat_between, quat_conj, quat_continuous, quat_from_axis_angle,
+                              quat_from_matrix, quat_mul, quat_rotate, quat_to_euler, twist_angle)
+from egopose.humanoid.model import Humanoid
+from egopose.mocap.motion import Motion
+from egopose.mocap.naming import SIDES, Roles
+
+FPS = 30.0
+
+
+@dataclass
+class Reference:
+    """A reference trajectory on the humanoid.
+
+    Attributes:
+        qpos: Shape (T, nq). qvel: Shape (T, nv), ``qvel[t]`` moves ``qpos[t]`` to ``qpos[t+1]`` in 1/fps s
+            (the last frame repeats the one before).
+        source_pos: the source joints matched to each humanoid body, root-relative, scaled to the
+            humanoid. Shape (T, B, 3) — kept for checking the retargeting.
+    """
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    fps: float
+    source: str
+    subject: str = ""
+    source_pos: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return self.qpos.shape[0]
+
+
+def _chain_index(role: str, n_src: int) -> int:
+    k, n = role.split(":")[1].split("/")
+    k, n = int(k), int(n)
+    if n <= 1 or n_src <= 1:
+        return 0
+    return int(round(k * (n_src - 1) / (n - 1)))
+
+
+def source_joint_for(role: str, roles: Roles) -> int:
+    """The source joint that drives the humanoid body with ``role``."""
+    if role.startswith("spine:"):
+        return roles.spine[_chain_index(role, len(roles.spine))]
+    if role.startswith("neck:"):
+        if not roles.neck:
+            return roles.spine[-1]
+        return roles.neck[_chain_index(role, len(roles.neck))]
+    return roles[role]
+
+
+def _far_end(motion: Motion, j: int) -> np.ndarray:
+    kids = [j]
+    frontier = [j]
+    while frontier:
+        nxt = [c for c in range(motion.num_joints) if motion.parents[c] in frontier]
+        kids += nxt
+        frontier = nxt
+    pts = np.concatenate([motion.rest_pos[kids], motion.end_pos[kids]])
+    return pts[np.argmax(np.linalg.norm(pts - motion.rest_pos[j], axis=1))]
+
+
+def _pelvis_frame(left: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Rotation matrix with columns (forward, left, up) from a left vector and an approximate up."""
+    up = up / np.linalg.norm(up)
+    left = left - (left @ up) * up
+    left /= np.linalg.norm(left)
+    return np.stack([np.cross(left, up), left, up], axis=1)
+
+
+def humanoid_rest_positions(h: Humanoid) -> dict[str, np.ndarray]:
+    d = h.make_data()
+    d.qpos[:] = h.model.qpos0
+    mujoco.mj_kinematics(h.model, d)
+    return {b: d.xpos[h.body_id(b)].copy() for b in h.body_names}
+
+
+def _chain_child(h: Humanoid, body: str) -> str | None:
+    """The child that continues the body's chain (thigh -> shin, spine -> next spine or neck, ...)."""
+    kids = [b for b in h.body_names if h.parent(b) == body]
+    if not kids:
+        return None
+    order = ("shin", "foot", "spine", "neck", "head", "upperarm", "forearm", "hand")
+    for prefix in order:
+        for k in kids:
+            if h.role(k).startswith(prefix):
+                return k
+    return kids[0]
+
+
+def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS) -> Reference:
+    """Retarget a canonical motion (z up, metres) onto ``humanoid`` at ``fps``."""
+    h = humanoid
+    m = motion.resampled(fps)
+    T = m.num_frames
+    rest_t = humanoid_rest_positions(h)
+    bodies = h.body_names
+    src_of = {b: source_joint_for(h.role(b), roles) for b in bodies}
+    D = quat_continuous(m.delta_rotations())  # (T, J, 4)
+
+    # fixed rest alignment B per body
+    align = {}
+    for b in bodies:
+        role = h.role(b)
+        s = src_of[b]
+        if role == "pelvis":
+            ft = _pelvis_frame(rest_t[h.body_by_role["thigh_l"]] - rest_t[h.body_by_role["thigh_r"]],
+                               rest_t[h.body_by_role["head"]] - rest_t[b])
+            fs = _pelvis_frame(m.rest_pos[roles["thigh_l"]] - m.rest_pos[roles["thigh_r"]],
+                               m.rest_pos[roles["head"]] - m.rest_pos[s])
+            align[b] = quat_from_matrix(fs @ ft.T)
+            continue
+        c = _chain_child(h, b)
+        if c is None:
+            dt = h.rest_end(b)
+            ds = _far_end(m, s) - m.rest_pos[s]
+        else:
+            dt = rest_t[c] - rest_t[b]
+            ds = m.rest_pos[src_of[c]] - m.rest_pos[s]
+        if np.linalg.norm(ds) < 1e-6 or np.linalg.norm(dt) < 1e-6:
+            align[b] = np.array([1.0, 0, 0, 0])
+        else:
+            align[b] = quat_between(dt, ds)
+
+    G = {b: quat_mul(D[:, src_of[b]], np.broadcast_to(align[b], (T, 4))) for b in bodies}
+    # Limbs with a one-hinge joint (thigh -> knee, upper arm -> elbow): orient the upper bone by two
+    # vectors, its direction and the plane of the limb, so that the hinge alone can bend the limb as the
+    # source does. G alone would leave the source's bend about any other axis unreachable.
+    for b in bodies:
+        c = _chain_child(h, b)
+        if c is None or len(h.hinges_of(c)) != 1:
+            continue
+        g = _chain_child(h, c)
+        if g is None:
+            continue
+        G[b] = _two_vector_orientation(
+            d_rest=rest_t[c] - rest_t[b], a_rest=h.hinges_of(c)[0].axis,
+            upper=m.positions[:, src_of[c]] - m.positions[:, src_of[b]],
+            lower=m.positions[:, src_of[g]] - m.positions[:, src_of[c]],
+            fallback=G[b])
+
+    qpos = np.zeros((T, h.nq))
+    qpos[:, h.root_quat_slice] = quat_continuous(G[h.root_body])
+    achieved = {h.root_body: qpos[:, h.root_quat_slice]}
+    for b in bodies:  # parents come first: each local rotation is taken against what the parent reached
+        hs = h.hinges_of(b)
+        if not hs:
+            continue
+        L = quat_mul(quat_conj(achieved[h.parent(b)]), G[b])
+        if len(hs) == 1:
+            ang = np.unwrap(twist_angle(L, hs[0].axis), axis=0)[:, None]
+            L_got = quat_from_axis_angle(np.broadcast_to(hs[0].axis, (T, 3)), ang[:, 0])
+        else:
+            order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
+            ang = np.unwrap(quat_to_euler(L, order), axis=0)
+            L_got = euler_to_quat(ang, order)
+        achieved[b] = quat_mul(achieved[h.parent(b)], L_got)
+        for k, x in enumerate(hs):
+            qpos[:, x.qpos_addr] = ang[:, k]
+
+    # root translation: the source pelvis, scaled by the ratio of leg lengths
+    def leg(pos, th, sh, ft):
+        return np.linalg.norm(pos[sh] - pos[th]) + np.linalg.norm(pos[ft] - pos[sh])
+
+    lt = np.mean([leg(rest_t, h.body_by_role[f"thigh_{s}"], h.body_by_role[f"shin_{s}"], h.body_by_role[f"foot_{s}"])
+                  for s in SIDES])
+    ls = np.mean([leg(m.rest_pos, roles[f"thigh_{s}"], roles[f"shin_{s}"], roles[f"foot_{s}"]) for s in SIDES])
+    scale = lt / ls
+    qpos[:, h.root_pos_slice] = scale * m.positions[:, roles["pelvis"]]
+    qpos[:, 2] -= h.lowest_points(qpos).min()  # lowest geom point of the take on the floor
+
+    qvel = finite_difference_qvel(h, qpos, fps)
+    src_ids = [src_of[b] for b in bodies]
+    src_rel = scale * (m.positions[:, src_ids] - m.positions[:, [roles["pelvis"]]])
+    return Reference(qpos=qpos, qvel=qvel, fps=fps, source=m.source, subject=m.subject, source_pos=src_rel,
+                     meta={"scale": float(scale), **m.meta})
+
+
+def _two_vector_orientation(d_rest, a_rest, upper, lower, fallback, straight_deg: float = 15.0):
+    """Per frame, the rotation taking the rest bone ``d_rest`` onto ``upper`` and the rest hinge axis
+    ``a_rest`` onto the normal of the (upper, lower) plane. Where the limb is nearly straight the plane is
+    ill-defined, and the normal blends into the one ``fallback`` implies. Shapes: (T, 3) / (T, 4)."""
+    T = len(upper)
+    u = upper / np.linalg.norm(upper, axis=-1, keepdims=True)
+    n_fb = quat_rotate(fallback, np.broadcast_to(a_rest, (T, 3)))
+    n_geo = np.cross(upper, lower)
+    sin = np.linalg.norm(n_geo, axis=-1) / (np.linalg.norm(upper, axis=-1) * np.linalg.norm(lower, axis=-1) + 1e-12)
+    n_geo = n_geo / (np.linalg.norm(n_geo, axis=-1, keepdims=True) + 1e-12)
+    n_geo *= np.where(np.sum(n_geo * n_fb, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    lam = np.clip(sin / np.sin(np.deg2rad(straight_deg)), 0.0, 1.0)[:, None]
+    n = lam * n_geo + (1 - lam) * n_fb
+    n = n - np.sum(n * u, axis=-1, keepdims=True) * u
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    d = d_rest / np.linalg.norm(d_rest)
+    a = a_rest - (a_rest @ d) * d
+    a /= np.linalg.norm(a)
+    rest = np.stack([d, a, np.cross(d, a)], axis=1)          # columns
+    cur = np.stack([u, n, np.cross(u, n)], axis=2)           # (T, 3, 3) columns
+    return quat_continuous(quat_from_matrix(cur @ rest.T))
+
+
+def finite_difference_qvel(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:
+    """Forward differences in MuJoCo's tangent space (root angular velocity in the body frame)."""
+    T = len(qpos)
+    qvel = np.zeros((T, h.nv))
+    for t in range(T - 1):
+        mujoco.mj_differentiatePos(h.model, qvel[t], 1.0 / fps, qpos[t], qpos[t + 1])
+    if T > 1:
+        qvel[-1] = qvel[-2]
+    return qvel
+
+
+def joint_position_error(h: Humanoid, ref: Reference) -> np.ndarray:
+    """Per-frame, per-body distance (m) between the humanoid's body origins and the matched source
+    joints, both relative to the root. Shape: (T, B)"""
+    pos = h.body_positions(ref.qpos)
+    rel = pos - pos[:, [h.body_names.index(h.root_body)]]
+    return np.linalg.norm(rel - ref.source_pos, axis=-1)
