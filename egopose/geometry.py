@@ -68,9 +68,12 @@ def quat_angle(q: np.ndarray) -> np.ndarray:
 
 
 def quat_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The minimal rotation taking direction ``u`` onto direction ``v``."""
-    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    """The minimal rotation taking direction ``u`` onto direction ``v`` (identity where either is zero)."""
+    nu = np.linalg.norm(u, axis=-1, keepdims=True)
+    nv = np.linalg.norm(v, axis=-1, keepdims=True)
+    degenerate = ((nu < 1e-12) | (nv < 1e-12))
+    u = np.where(degenerate, [1.0, 0.0, 0.0], u / np.where(nu < 1e-12, 1.0, nu))
+    v = np.where(degenerate, [1.0, 0.0, 0.0], v / np.where(nv < 1e-12, 1.0, nv))
     w = 1.0 + np.sum(u * v, axis=-1, keepdims=True)
     xyz = np.cross(u, v)
     q = np.concatenate([w, xyz], axis=-1)

@@ -141,6 +141,15 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS)
             align[b] = quat_between(dt, ds)
 
     G = {b: quat_mul(D[:, src_of[b]], np.broadcast_to(align[b], (T, 4))) for b in bodies}
+    # Aim every bone with a child at the source joint that child follows: exact when both rigs split a
+    # chain the same way, and still right when they do not (three spine bones driving two).
+    for b in bodies:
+        c = _chain_child(h, b)
+        if c is None or h.role(b) == "pelvis" or np.linalg.norm(m.rest_pos[src_of[c]] - m.rest_pos[src_of[b]]) < 1e-6:
+            continue  # the source has no bone here (same joint, or a zero-length one)
+        now = quat_rotate(G[b], np.broadcast_to(rest_t[c] - rest_t[b], (T, 3)))
+        want = m.positions[:, src_of[c]] - m.positions[:, src_of[b]]
+        G[b] = quat_mul(quat_between(now, want), G[b])
     # Limbs with a one-hinge joint (thigh -> knee, upper arm -> elbow): orient the upper bone by two
     # vectors, its direction and the plane of the limb, so that the hinge alone can bend the limb as the
     # source does. G alone would leave the source's bend about any other axis unreachable.
@@ -185,7 +194,7 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS)
     ls = np.mean([leg(m.rest_pos, roles[f"thigh_{s}"], roles[f"shin_{s}"], roles[f"foot_{s}"]) for s in SIDES])
     scale = lt / ls
     qpos[:, h.root_pos_slice] = scale * m.positions[:, roles["pelvis"]]
-    qpos[:, 2] -= h.lowest_points(qpos).min()  # lowest geom point of the take on the floor
+    qpos[:, 2] -= floor_offsets(h, qpos, fps)
 
     qvel = finite_difference_qvel(h, qpos, fps)
     src_ids = [src_of[b] for b in bodies]
@@ -215,6 +224,46 @@ def _two_vector_orientation(d_rest, a_rest, upper, lower, fallback, straight_deg
     rest = np.stack([d, a, np.cross(d, a)], axis=1)          # columns
     cur = np.stack([u, n, np.cross(u, n)], axis=2)           # (T, 3, 3) columns
     return quat_continuous(quat_from_matrix(cur @ rest.T))
+
+
+#: A foot moving slower than this (horizontally, m/s) is taken to be standing on something.
+STANCE_SPEED = 0.35
+#: Window (s) of the running median that turns stance-foot heights into a slowly varying floor.
+FLOOR_WINDOW_S = 1.0
+#: Deepest a geom may reach below the floor after grounding (m); rigid box feet dip at toe-off.
+MAX_PENETRATION = 0.015
+
+
+def floor_offsets(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:
+    """Per-frame height to subtract from the root so that standing feet rest on z = 0. Shape: (T,)
+
+    The simulator's ground is one flat plane, but mocap floors drift, subjects step onto props, and a
+    retargeted leg is never exactly the subject's. So the floor is estimated from the feet: wherever a
+    foot stands still its sole should touch z = 0; a running median over ``FLOOR_WINDOW_S`` keeps the
+    correction slow (a jump keeps its flight), flight phases are bridged linearly, and no geom is
+    let below ``-MAX_PENETRATION``.
+    """
+    T = len(qpos)
+    foot_ids = [h.end_effectors["foot_l"], h.end_effectors["foot_r"]]
+    soles = h.geom_bottoms(qpos, h.foot_geoms)                         # (T, 2)
+    lowest = h.lowest_points(qpos)                                      # (T,)
+    feet = h.body_positions(qpos, [h.model.body(i).name for i in foot_ids])  # (T, 2, 3)
+    vel = np.zeros((T, 2))
+    if T > 1:
+        vel[1:-1] = np.linalg.norm(feet[2:, :, :2] - feet[:-2, :, :2], axis=-1) * fps / 2
+        vel[0], vel[-1] = vel[1], vel[-2]
+    stance = vel < STANCE_SPEED
+    sample = np.where(stance, soles, np.inf).min(axis=1)
+    has = np.isfinite(sample)
+    if not has.any():
+        return np.full(T, lowest.min())
+    half = max(1, int(round(FLOOR_WINDOW_S * fps / 2)))
+    idx = np.flatnonzero(has)
+    med = np.array([np.median(sample[idx[(idx >= t - half) & (idx <= t + half)]]) if
+                    ((idx >= t - half) & (idx <= t + half)).any() else np.nan for t in range(T)])
+    ok = np.isfinite(med)
+    offset = np.interp(np.arange(T), np.flatnonzero(ok), med[ok])
+    return np.minimum(offset, lowest + MAX_PENETRATION)
 
 
 def finite_difference_qvel(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:

@@ -1,4 +1,5 @@
-<mujoco model="egopose_humanoid">
+<mujoco model="egopose_humanoid_cmu">
+  <!-- source skeleton: envpool-assets 0.4.1 locomotion/walkers/assets/humanoid_CMU_V2020.xml (CMU 31-bone ASF rig) -->
   <!-- Built by egopose.humanoid.builder: the rules are in docs/humanoid.md. -->
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.0022222222" integrator="implicitfast"/>
@@ -14,116 +15,122 @@
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" castshadow="false"/>
     <geom name="floor" type="plane" size="50 50 0.1" material="grid" contype="0" conaffinity="1"/>
-    <body name="Hips" pos="0 0 0.940716">
-      <freejoint name="Hips"/>
-      <geom name="Hips" type="capsule" fromto="0.0473733 0.0769372 -0.101297 0.0473733 -0.0736894 -0.101297" size="0.08091"/>
-      <body name="LeftUpLeg" pos="0.0473733 0.0769372 -0.101297">
-        <joint name="LeftUpLeg_x" type="hinge" axis="1 0 0" limited="false"/>
-        <joint name="LeftUpLeg_z" type="hinge" axis="0 0 1" limited="false"/>
-        <joint name="LeftUpLeg_y" type="hinge" axis="0 1 0" limited="false"/>
-        <geom name="LeftUpLeg" type="capsule" fromto="0 0.0109236 -0.0300125 0 0.127259 -0.34964" size="0.06388"/>
-        <body name="LeftLeg" pos="0 0.138182 -0.379653">
-          <joint name="LeftLeg" type="hinge" axis="-0 0.939693 0.34202" limited="true" range="-0.1745 2.8798"/>
-          <geom name="LeftLeg" type="capsule" fromto="0 0.00757373 -0.0208086 0 0.137048 -0.376537" size="0.04429"/>
-          <body name="LeftFoot" pos="0 0.144622 -0.397346">
-            <joint name="LeftFoot_y" type="hinge" axis="0 1 0" limited="false"/>
-            <joint name="LeftFoot_x" type="hinge" axis="1 0 0" limited="false"/>
-            <joint name="LeftFoot_z" type="hinge" axis="0 0 1" limited="false"/>
-            <geom name="LeftFoot" type="box" pos="0.07783 0.00444895 -0.0143526" size="0.120415 0.0383263 0.0313865"/>
-            <site name="foot_l_end" pos="0.198245 0.0088979 -0.0244467" size="0.01" rgba="0 1 0 0.5"/>
+    <body name="root" pos="0 0 0.926103">
+      <freejoint name="root"/>
+      <geom name="root" type="capsule" fromto="0.0494461 0.101937 -0.0918074 0.0494461 -0.101937 -0.0918074" size="0.08722"/>
+      <body name="lfemur" pos="0.0494461 0.101937 -0.0918074">
+        <joint name="lfemur_x" type="hinge" axis="1 0 0" limited="false"/>
+        <joint name="lfemur_z" type="hinge" axis="0 0 1" limited="false"/>
+        <joint name="lfemur_y" type="hinge" axis="0 1 0" limited="false"/>
+        <geom name="lfemur" type="capsule" fromto="0 0.0117749 -0.0323513 0 0.126724 -0.348173" size="0.06886"/>
+        <body name="ltibia" pos="0 0.138499 -0.380524">
+          <joint name="ltibia" type="hinge" axis="-0 0.939693 0.34202" limited="true" range="-0.1745 2.8798"/>
+          <geom name="ltibia" type="capsule" fromto="0 0.00816394 -0.0224303 0 0.134011 -0.368193" size="0.04774"/>
+          <body name="lfoot" pos="0 0.142175 -0.390624">
+            <joint name="lfoot_y" type="hinge" axis="0 1 0" limited="false"/>
+            <joint name="lfoot_x" type="hinge" axis="1 0 0" limited="false"/>
+            <joint name="lfoot_z" type="hinge" axis="0 0 1" limited="false"/>
+            <geom name="lfoot" type="box" pos="0.0652343 0.00731505 -0.0223931" size="0.111138 0.0413131 0.0407545"/>
+            <site name="foot_l_end" pos="0.176372 0.0146301 -0.0401959" size="0.01" rgba="0 1 0 0.5"/>
           </body>
         </body>
       </body>
-      <body name="RightUpLeg" pos="0.0473733 -0.0736894 -0.101297">
-        <joint name="RightUpLeg_x" type="hinge" axis="1 0 0" limited="false"/>
-        <joint name="RightUpLeg_z" type="hinge" axis="0 0 1" limited="false"/>
-        <joint name="RightUpLeg_y" type="hinge" axis="0 1 0" limited="false"/>
-        <geom name="RightUpLeg" type="capsule" fromto="0 -0.0109236 -0.0300125 0 -0.132588 -0.364283" size="0.06388"/>
-        <body name="RightLeg" pos="0 -0.143512 -0.394295">
-          <joint name="RightLeg" type="hinge" axis="0 0.939693 -0.34202" limited="true" range="-0.1745 2.8798"/>
-          <geom name="RightLeg" type="capsule" fromto="0 -0.00757373 -0.0208086 0 -0.13739 -0.377476" size="0.04429"/>
-          <body name="RightFoot" pos="0 -0.144964 -0.398285">
-            <joint name="RightFoot_y" type="hinge" axis="0 1 0" limited="false"/>
-            <joint name="RightFoot_x" type="hinge" axis="1 0 0" limited="false"/>
-            <joint name="RightFoot_z" type="hinge" axis="0 0 1" limited="false"/>
-            <geom name="RightFoot" type="box" pos="0.079573 -0.00464905 -0.0149023" size="0.122158 0.0383263 0.0319363"/>
-            <site name="foot_r_end" pos="0.201731 -0.00929809 -0.0255462" size="0.01" rgba="0 1 0 0.5"/>
+      <body name="rfemur" pos="0.0494461 -0.101937 -0.0918074">
+        <joint name="rfemur_x" type="hinge" axis="1 0 0" limited="false"/>
+        <joint name="rfemur_z" type="hinge" axis="0 0 1" limited="false"/>
+        <joint name="rfemur_y" type="hinge" axis="0 1 0" limited="false"/>
+        <geom name="rfemur" type="capsule" fromto="0 -0.0117749 -0.0323513 0 -0.126724 -0.348173" size="0.06886"/>
+        <body name="rtibia" pos="0 -0.138499 -0.380524">
+          <joint name="rtibia" type="hinge" axis="0 0.939693 -0.34202" limited="true" range="-0.1745 2.8798"/>
+          <geom name="rtibia" type="capsule" fromto="0 -0.00816394 -0.0224303 0 -0.134011 -0.368193" size="0.04774"/>
+          <body name="rfoot" pos="0 -0.142175 -0.390624">
+            <joint name="rfoot_y" type="hinge" axis="0 1 0" limited="false"/>
+            <joint name="rfoot_x" type="hinge" axis="1 0 0" limited="false"/>
+            <joint name="rfoot_z" type="hinge" axis="0 0 1" limited="false"/>
+            <geom name="rfoot" type="box" pos="0.0652343 -0.00731505 -0.0223931" size="0.111138 0.0413131 0.0407545"/>
+            <site name="foot_r_end" pos="0.176372 -0.0146301 -0.0401959" size="0.01" rgba="0 1 0 0.5"/>
           </body>
         </body>
       </body>
-      <body name="LowerBack" pos="0 0 0">
-        <joint name="LowerBack_x" type="hinge" axis="1 0 0" limited="false"/>
-        <joint name="LowerBack_z" type="hinge" axis="0 0 1" limited="false"/>
-        <joint name="LowerBack_y" type="hinge" axis="0 1 0" limited="false"/>
-        <geom name="LowerBack" type="capsule" fromto="-0.00545761 0.0518996 0.0574489 -0.00545761 -0.0503039 0.0574489" size="0.08517"/>
-        <body name="Spine" pos="-0.0109152 0.00159568 0.114898">
-          <joint name="Spine_x" type="hinge" axis="1 0 0" limited="false"/>
-          <joint name="Spine_z" type="hinge" axis="0 0 1" limited="false"/>
-          <joint name="Spine_y" type="hinge" axis="0 1 0" limited="false"/>
-          <geom name="Spine" type="capsule" fromto="-0.0012065 0.0697365 0.0578231 -0.0012065 -0.0665349 0.0578231" size="0.08517"/>
-          <body name="Neck" pos="-0.002413 0.00320153 0.115646">
-            <joint name="Neck_x" type="hinge" axis="1 0 0" limited="false"/>
-            <joint name="Neck_z" type="hinge" axis="0 0 1" limited="false"/>
-            <joint name="Neck_y" type="hinge" axis="0 1 0" limited="false"/>
-            <geom name="Neck" type="capsule" fromto="0.00208639 -0.000657016 0.0211797 0.00762318 -0.00240058 0.0773858" size="0.04258"/>
-            <body name="Neck1" pos="0.00970957 -0.0030576 0.0985655">
-              <joint name="Neck1_x" type="hinge" axis="1 0 0" limited="false"/>
-              <joint name="Neck1_z" type="hinge" axis="0 0 1" limited="false"/>
-              <joint name="Neck1_y" type="hinge" axis="0 1 0" limited="false"/>
-              <geom name="Neck1" type="capsule" fromto="-0.00149234 0.00125278 0.0212031 -0.00550508 0.00462139 0.0782159" size="0.04258"/>
-              <body name="Head" pos="-0.00699742 0.00587417 0.099419">
-                <joint name="Head_x" type="hinge" axis="1 0 0" limited="false"/>
-                <joint name="Head_z" type="hinge" axis="0 0 1" limited="false"/>
-                <joint name="Head_y" type="hinge" axis="0 1 0" limited="false"/>
-                <geom name="Head" type="sphere" pos="-0.00176135 0.00104987 0.0499658" size="0.08517"/>
-                <site name="head_camera_mount" pos="0.0766527 0 0.0550086" size="0.01" rgba="1 0 0 0.5"/>
-                <camera name="egocentric" pos="0.0766527 0 0.0550086" xyaxes="0 -1 0 0.34202 0 0.939693" fovy="100"/>
-                <site name="head_end" pos="-0.0035227 0.00209973 0.0999315" size="0.01" rgba="0 1 0 0.5"/>
-              </body>
-            </body>
-          </body>
-          <body name="LeftShoulder" pos="-0.002413 0.00320153 0.115646">
-            <joint name="LeftShoulder_x" type="hinge" axis="1 0 0" limited="false"/>
-            <joint name="LeftShoulder_y" type="hinge" axis="0 1 0" limited="false"/>
-            <joint name="LeftShoulder_z" type="hinge" axis="0 0 1" limited="false"/>
-            <geom name="LeftShoulder" type="capsule" fromto="-0.00166402 0.0179785 0.00642106 -0.0159021 0.171811 0.0613625" size="0.03833"/>
-            <body name="LeftArm" pos="-0.0175661 0.189789 0.0677836">
-              <joint name="LeftArm_x" type="hinge" axis="1 0 0" limited="false"/>
-              <joint name="LeftArm_y" type="hinge" axis="0 1 0" limited="false"/>
-              <joint name="LeftArm_z" type="hinge" axis="0 0 1" limited="false"/>
-              <geom name="LeftArm" type="capsule" fromto="0 0.0191632 0 0 0.2621 0" size="0.03833"/>
-              <body name="LeftForeArm" pos="0 0.281263 0">
-                <joint name="LeftForeArm" type="hinge" axis="0 0 -1" limited="true" range="-0.1745 2.8798"/>
-                <geom name="LeftForeArm" type="capsule" fromto="0 0.0157564 0 0 0.180871 0" size="0.03151"/>
-                <body name="LeftHand" pos="0 0.196628 0">
-                  <joint name="LeftHand_x" type="hinge" axis="1 0 0" limited="false"/>
-                  <joint name="LeftHand_y" type="hinge" axis="0 1 0" limited="false"/>
-                  <joint name="LeftHand_z" type="hinge" axis="0 0 1" limited="false"/>
-                  <geom name="LeftHand" type="capsule" fromto="0 0.0127754 0 0 0.0601463 0" size="0.02555"/>
-                  <site name="hand_l_end" pos="0 0.0729217 0" size="0.01" rgba="0 1 0 0.5"/>
+      <body name="lowerback" pos="0 0 0">
+        <joint name="lowerback_x" type="hinge" axis="1 0 0" limited="false"/>
+        <joint name="lowerback_z" type="hinge" axis="0 0 1" limited="false"/>
+        <joint name="lowerback_y" type="hinge" axis="0 1 0" limited="false"/>
+        <geom name="lowerback" type="capsule" fromto="-0.00402649 0.0553671 0.0566065 -0.00402649 -0.0548012 0.0566065" size="0.09181"/>
+        <body name="upperback" pos="-0.00805298 0.000565862 0.113213">
+          <joint name="upperback_x" type="hinge" axis="1 0 0" limited="false"/>
+          <joint name="upperback_z" type="hinge" axis="0 0 1" limited="false"/>
+          <joint name="upperback_y" type="hinge" axis="0 1 0" limited="false"/>
+          <geom name="upperback" type="capsule" fromto="0.000468411 0.0737018 0.05678 0.000468411 -0.0731892 0.05678" size="0.09181"/>
+          <body name="thorax" pos="0.000936821 0.000512528 0.11356">
+            <joint name="thorax_x" type="hinge" axis="1 0 0" limited="false"/>
+            <joint name="thorax_z" type="hinge" axis="0 0 1" limited="false"/>
+            <joint name="thorax_y" type="hinge" axis="0 1 0" limited="false"/>
+            <geom name="thorax" type="capsule" fromto="0.00234018 0.0734455 0.0569725 0.00234018 -0.0734455 0.0569725" size="0.09181"/>
+            <body name="lowerneck" pos="0.00468037 0 0.113945">
+              <joint name="lowerneck_x" type="hinge" axis="1 0 0" limited="false"/>
+              <joint name="lowerneck_z" type="hinge" axis="0 0 1" limited="false"/>
+              <joint name="lowerneck_y" type="hinge" axis="0 1 0" limited="false"/>
+              <geom name="lowerneck" type="capsule" fromto="0.0026718 -0.000825358 0.02262 0.0080154 -0.00247607 0.0678601" size="0.0459"/>
+              <body name="upperneck" pos="0.0106872 -0.00330143 0.0904801">
+                <joint name="upperneck_x" type="hinge" axis="1 0 0" limited="false"/>
+                <joint name="upperneck_z" type="hinge" axis="0 0 1" limited="false"/>
+                <joint name="upperneck_y" type="hinge" axis="0 1 0" limited="false"/>
+                <geom name="upperneck" type="capsule" fromto="-0.000792729 0.00017675 0.0229373 -0.00370015 0.000825 0.107063" size="0.0459"/>
+                <body name="head" pos="-0.00449288 0.00100175 0.13">
+                  <joint name="head_x" type="hinge" axis="1 0 0" limited="false"/>
+                  <joint name="head_z" type="hinge" axis="0 0 1" limited="false"/>
+                  <joint name="head_y" type="hinge" axis="0 1 0" limited="false"/>
+                  <geom name="head" type="sphere" pos="0.025 0.000341465 0.048184" size="0.09181"/>
+                  <site name="head_camera_mount" pos="0.0826262 0 0.059713" size="0.01" rgba="1 0 0 0.5"/>
+                  <camera name="egocentric" pos="0.0826262 0 0.059713" xyaxes="0 -1 0 0.34202 0 0.939693" fovy="100"/>
+                  <site name="head_end" pos="0.05 0.00068293 0.096368" size="0.01" rgba="0 1 0 0.5"/>
                 </body>
               </body>
             </body>
-          </body>
-          <body name="RightShoulder" pos="-0.002413 0.00320153 0.115646">
-            <joint name="RightShoulder_x" type="hinge" axis="1 0 0" limited="false"/>
-            <joint name="RightShoulder_y" type="hinge" axis="0 1 0" limited="false"/>
-            <joint name="RightShoulder_z" type="hinge" axis="0 0 1" limited="false"/>
-            <geom name="RightShoulder" type="capsule" fromto="-0.00224882 -0.0174315 0.00763622 -0.0205914 -0.159612 0.0699213" size="0.03833"/>
-            <body name="RightArm" pos="-0.0228402 -0.177044 0.0775575">
-              <joint name="RightArm_x" type="hinge" axis="1 0 0" limited="false"/>
-              <joint name="RightArm_y" type="hinge" axis="0 1 0" limited="false"/>
-              <joint name="RightArm_z" type="hinge" axis="0 0 1" limited="false"/>
-              <geom name="RightArm" type="capsule" fromto="0 -0.0191632 0 0 -0.276713 0" size="0.03833"/>
-              <body name="RightForeArm" pos="0 -0.295876 0">
-                <joint name="RightForeArm" type="hinge" axis="-0 0 1" limited="true" range="-0.1745 2.8798"/>
-                <geom name="RightForeArm" type="capsule" fromto="0 -0.0157564 0 0 -0.178648 0" size="0.03151"/>
-                <body name="RightHand" pos="0 -0.194404 0">
-                  <joint name="RightHand_x" type="hinge" axis="1 0 0" limited="false"/>
-                  <joint name="RightHand_y" type="hinge" axis="0 1 0" limited="false"/>
-                  <joint name="RightHand_z" type="hinge" axis="0 0 1" limited="false"/>
-                  <geom name="RightHand" type="capsule" fromto="0 -0.0127754 0 0 -0.0506924 0" size="0.02555"/>
-                  <site name="hand_r_end" pos="0 -0.0634678 0" size="0.01" rgba="0 1 0 0.5"/>
+            <body name="lclavicle" pos="0.00468037 0 0.113945">
+              <joint name="lclavicle_x" type="hinge" axis="1 0 0" limited="false"/>
+              <joint name="lclavicle_y" type="hinge" axis="0 1 0" limited="false"/>
+              <joint name="lclavicle_z" type="hinge" axis="0 0 1" limited="false"/>
+              <geom name="lclavicle" type="capsule" fromto="0.00109817 0.0184497 0.00922483 0.00961593 0.16155 0.0807752" size="0.04131"/>
+              <body name="lhumerus" pos="0.0107141 0.18 0.09">
+                <joint name="lhumerus_x" type="hinge" axis="1 0 0" limited="false"/>
+                <joint name="lhumerus_y" type="hinge" axis="0 1 0" limited="false"/>
+                <joint name="lhumerus_z" type="hinge" axis="0 0 1" limited="false"/>
+                <geom name="lhumerus" type="capsule" fromto="0 0.0206565 0 0 0.256186 0" size="0.04131"/>
+                <body name="lradius" pos="0 0.276843 0">
+                  <joint name="lradius" type="hinge" axis="0 0 -1" limited="true" range="-0.1745 2.8798"/>
+                  <geom name="lradius" type="capsule" fromto="0 0.0169843 0 0 0.164552 0" size="0.03397"/>
+                  <body name="lwrist" pos="0 0.181536 0">
+                    <joint name="lwrist_x" type="hinge" axis="1 0 0" limited="false"/>
+                    <joint name="lwrist_y" type="hinge" axis="0 1 0" limited="false"/>
+                    <joint name="lwrist_z" type="hinge" axis="0 0 1" limited="false"/>
+                    <geom name="lwrist" type="capsule" fromto="0.00299042 0.0134424 2.99042e-09 0.0450096 0.202325 4.50096e-08" size="0.02754"/>
+                    <site name="hand_l_end" pos="0.048 0.215768 4.8e-08" size="0.01" rgba="0 1 0 0.5"/>
+                  </body>
+                </body>
+              </body>
+            </body>
+            <body name="rclavicle" pos="0.00468037 0 0.113945">
+              <joint name="rclavicle_x" type="hinge" axis="1 0 0" limited="false"/>
+              <joint name="rclavicle_y" type="hinge" axis="0 1 0" limited="false"/>
+              <joint name="rclavicle_z" type="hinge" axis="0 0 1" limited="false"/>
+              <geom name="rclavicle" type="capsule" fromto="0.00109817 -0.0184497 0.00922483 0.00961593 -0.16155 0.0807752" size="0.04131"/>
+              <body name="rhumerus" pos="0.0107141 -0.18 0.09">
+                <joint name="rhumerus_x" type="hinge" axis="1 0 0" limited="false"/>
+                <joint name="rhumerus_y" type="hinge" axis="0 1 0" limited="false"/>
+                <joint name="rhumerus_z" type="hinge" axis="0 0 1" limited="false"/>
+                <geom name="rhumerus" type="capsule" fromto="0 -0.0206565 0 0 -0.256186 0" size="0.04131"/>
+                <body name="rradius" pos="0 -0.276843 0">
+                  <joint name="rradius" type="hinge" axis="-0 0 1" limited="true" range="-0.1745 2.8798"/>
+                  <geom name="rradius" type="capsule" fromto="0 -0.0169843 0 0 -0.164552 0" size="0.03397"/>
+                  <body name="rwrist" pos="0 -0.181536 0">
+                    <joint name="rwrist_x" type="hinge" axis="1 0 0" limited="false"/>
+                    <joint name="rwrist_y" type="hinge" axis="0 1 0" limited="false"/>
+                    <joint name="rwrist_z" type="hinge" axis="0 0 1" limited="false"/>
+                    <geom name="rwrist" type="capsule" fromto="0.00299042 -0.0134424 2.99042e-09 0.0450096 -0.202325 4.50096e-08" size="0.02754"/>
+                    <site name="hand_r_end" pos="0.048 -0.215768 4.8e-08" size="0.01" rgba="0 1 0 0.5"/>
+                  </body>
                 </body>
               </body>
             </body>
@@ -133,97 +140,102 @@
     </body>
   </worldbody>
   <actuator>
-    <position name="LeftUpLeg_x" joint="LeftUpLeg_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LeftUpLeg_z" joint="LeftUpLeg_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LeftUpLeg_y" joint="LeftUpLeg_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LeftLeg" joint="LeftLeg" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LeftFoot_y" joint="LeftFoot_y" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="LeftFoot_x" joint="LeftFoot_x" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="LeftFoot_z" joint="LeftFoot_z" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="RightUpLeg_x" joint="RightUpLeg_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="RightUpLeg_z" joint="RightUpLeg_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="RightUpLeg_y" joint="RightUpLeg_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="RightLeg" joint="RightLeg" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="RightFoot_y" joint="RightFoot_y" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="RightFoot_x" joint="RightFoot_x" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="RightFoot_z" joint="RightFoot_z" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
-    <position name="LowerBack_x" joint="LowerBack_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LowerBack_z" joint="LowerBack_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="LowerBack_y" joint="LowerBack_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="Spine_x" joint="Spine_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="Spine_z" joint="Spine_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="Spine_y" joint="Spine_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
-    <position name="Neck_x" joint="Neck_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Neck_z" joint="Neck_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Neck_y" joint="Neck_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Neck1_x" joint="Neck1_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Neck1_z" joint="Neck1_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Neck1_y" joint="Neck1_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="Head_x" joint="Head_x" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
-    <position name="Head_z" joint="Head_z" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
-    <position name="Head_y" joint="Head_y" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
-    <position name="LeftShoulder_x" joint="LeftShoulder_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftShoulder_y" joint="LeftShoulder_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftShoulder_z" joint="LeftShoulder_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftArm_x" joint="LeftArm_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftArm_y" joint="LeftArm_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftArm_z" joint="LeftArm_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="LeftForeArm" joint="LeftForeArm" kp="100" kv="10" forcelimited="true" forcerange="-100 100" ctrllimited="false"/>
-    <position name="LeftHand_x" joint="LeftHand_x" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
-    <position name="LeftHand_y" joint="LeftHand_y" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
-    <position name="LeftHand_z" joint="LeftHand_z" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
-    <position name="RightShoulder_x" joint="RightShoulder_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightShoulder_y" joint="RightShoulder_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightShoulder_z" joint="RightShoulder_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightArm_x" joint="RightArm_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightArm_y" joint="RightArm_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightArm_z" joint="RightArm_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
-    <position name="RightForeArm" joint="RightForeArm" kp="100" kv="10" forcelimited="true" forcerange="-100 100" ctrllimited="false"/>
-    <position name="RightHand_x" joint="RightHand_x" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
-    <position name="RightHand_y" joint="RightHand_y" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
-    <position name="RightHand_z" joint="RightHand_z" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="lfemur_x" joint="lfemur_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lfemur_z" joint="lfemur_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lfemur_y" joint="lfemur_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="ltibia" joint="ltibia" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lfoot_y" joint="lfoot_y" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="lfoot_x" joint="lfoot_x" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="lfoot_z" joint="lfoot_z" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="rfemur_x" joint="rfemur_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="rfemur_z" joint="rfemur_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="rfemur_y" joint="rfemur_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="rtibia" joint="rtibia" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="rfoot_y" joint="rfoot_y" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="rfoot_x" joint="rfoot_x" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="rfoot_z" joint="rfoot_z" kp="400" kv="40" forcelimited="true" forcerange="-400 400" ctrllimited="false"/>
+    <position name="lowerback_x" joint="lowerback_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lowerback_z" joint="lowerback_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lowerback_y" joint="lowerback_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="upperback_x" joint="upperback_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="upperback_z" joint="upperback_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="upperback_y" joint="upperback_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="thorax_x" joint="thorax_x" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="thorax_z" joint="thorax_z" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="thorax_y" joint="thorax_y" kp="500" kv="50" forcelimited="true" forcerange="-500 500" ctrllimited="false"/>
+    <position name="lowerneck_x" joint="lowerneck_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lowerneck_z" joint="lowerneck_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lowerneck_y" joint="lowerneck_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="upperneck_x" joint="upperneck_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="upperneck_z" joint="upperneck_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="upperneck_y" joint="upperneck_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="head_x" joint="head_x" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
+    <position name="head_z" joint="head_z" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
+    <position name="head_y" joint="head_y" kp="60" kv="6" forcelimited="true" forcerange="-60 60" ctrllimited="false"/>
+    <position name="lclavicle_x" joint="lclavicle_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lclavicle_y" joint="lclavicle_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lclavicle_z" joint="lclavicle_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lhumerus_x" joint="lhumerus_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lhumerus_y" joint="lhumerus_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lhumerus_z" joint="lhumerus_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="lradius" joint="lradius" kp="100" kv="10" forcelimited="true" forcerange="-100 100" ctrllimited="false"/>
+    <position name="lwrist_x" joint="lwrist_x" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="lwrist_y" joint="lwrist_y" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="lwrist_z" joint="lwrist_z" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="rclavicle_x" joint="rclavicle_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rclavicle_y" joint="rclavicle_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rclavicle_z" joint="rclavicle_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rhumerus_x" joint="rhumerus_x" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rhumerus_y" joint="rhumerus_y" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rhumerus_z" joint="rhumerus_z" kp="150" kv="15" forcelimited="true" forcerange="-150 150" ctrllimited="false"/>
+    <position name="rradius" joint="rradius" kp="100" kv="10" forcelimited="true" forcerange="-100 100" ctrllimited="false"/>
+    <position name="rwrist_x" joint="rwrist_x" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="rwrist_y" joint="rwrist_y" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
+    <position name="rwrist_z" joint="rwrist_z" kp="50" kv="5" forcelimited="true" forcerange="-50 50" ctrllimited="false"/>
   </actuator>
   <custom>
-    <text name="egopose:height" data="1.4479"/>
-    <text name="role:Hips" data="pelvis"/>
-    <numeric name="end:Hips" data="0 0 0"/>
-    <text name="role:LeftUpLeg" data="thigh_l"/>
-    <numeric name="end:LeftUpLeg" data="0 0.138182 -0.379653"/>
-    <text name="role:LeftLeg" data="shin_l"/>
-    <numeric name="end:LeftLeg" data="0 0.144622 -0.397346"/>
-    <text name="role:LeftFoot" data="foot_l"/>
-    <numeric name="end:LeftFoot" data="0.198245 0.0088979 -0.0244467"/>
-    <text name="role:RightUpLeg" data="thigh_r"/>
-    <numeric name="end:RightUpLeg" data="0 -0.143512 -0.394295"/>
-    <text name="role:RightLeg" data="shin_r"/>
-    <numeric name="end:RightLeg" data="0 -0.144964 -0.398285"/>
-    <text name="role:RightFoot" data="foot_r"/>
-    <numeric name="end:RightFoot" data="0.201731 -0.00929809 -0.0255462"/>
-    <text name="role:LowerBack" data="spine:0/3"/>
-    <numeric name="end:LowerBack" data="-0.0109152 0.00159568 0.114898"/>
-    <text name="role:Spine" data="spine:1/3"/>
-    <numeric name="end:Spine" data="-0.002413 0.00320153 0.115646"/>
-    <text name="role:Neck" data="neck:0/2"/>
-    <numeric name="end:Neck" data="0.00970957 -0.0030576 0.0985655"/>
-    <text name="role:Neck1" data="neck:1/2"/>
-    <numeric name="end:Neck1" data="-0.00699742 0.00587417 0.099419"/>
-    <text name="role:Head" data="head"/>
-    <numeric name="end:Head" data="-0.0035227 0.00209973 0.0999315"/>
-    <text name="role:LeftShoulder" data="clavicle_l"/>
-    <numeric name="end:LeftShoulder" data="-0.0175661 0.189789 0.0677836"/>
-    <text name="role:LeftArm" data="upperarm_l"/>
-    <numeric name="end:LeftArm" data="0 0.281263 0"/>
-    <text name="role:LeftForeArm" data="forearm_l"/>
-    <numeric name="end:LeftForeArm" data="0 0.196628 0"/>
-    <text name="role:LeftHand" data="hand_l"/>
-    <numeric name="end:LeftHand" data="0 0.0729217 0"/>
-    <text name="role:RightShoulder" data="clavicle_r"/>
-    <numeric name="end:RightShoulder" data="-0.0228402 -0.177044 0.0775575"/>
-    <text name="role:RightArm" data="upperarm_r"/>
-    <numeric name="end:RightArm" data="0 -0.295876 0"/>
-    <text name="role:RightForeArm" data="forearm_r"/>
-    <numeric name="end:RightForeArm" data="0 -0.194404 0"/>
-    <text name="role:RightHand" data="hand_r"/>
-    <numeric name="end:RightHand" data="0 -0.0634678 0"/>
+    <text name="egopose:height" data="1.5607"/>
+    <text name="role:root" data="pelvis"/>
+    <numeric name="end:root" data="0 0 0"/>
+    <text name="role:lfemur" data="thigh_l"/>
+    <numeric name="end:lfemur" data="0 0.138499 -0.380524"/>
+    <text name="role:ltibia" data="shin_l"/>
+    <numeric name="end:ltibia" data="0 0.142175 -0.390624"/>
+    <text name="role:lfoot" data="foot_l"/>
+    <numeric name="end:lfoot" data="0.176372 0.0146301 -0.0401959"/>
+    <text name="role:rfemur" data="thigh_r"/>
+    <numeric name="end:rfemur" data="0 -0.138499 -0.380524"/>
+    <text name="role:rtibia" data="shin_r"/>
+    <numeric name="end:rtibia" data="0 -0.142175 -0.390624"/>
+    <text name="role:rfoot" data="foot_r"/>
+    <numeric name="end:rfoot" data="0.176372 -0.0146301 -0.0401959"/>
+    <text name="role:lowerback" data="spine:0/3"/>
+    <numeric name="end:lowerback" data="-0.00805298 0.000565862 0.113213"/>
+    <text name="role:upperback" data="spine:1/3"/>
+    <numeric name="end:upperback" data="0.000936821 0.000512528 0.11356"/>
+    <text name="role:thorax" data="spine:2/3"/>
+    <numeric name="end:thorax" data="0.00468037 0 0.113945"/>
+    <text name="role:lowerneck" data="neck:0/2"/>
+    <numeric name="end:lowerneck" data="0.0106872 -0.00330143 0.0904801"/>
+    <text name="role:upperneck" data="neck:1/2"/>
+    <numeric name="end:upperneck" data="-0.00449288 0.00100175 0.13"/>
+    <text name="role:head" data="head"/>
+    <numeric name="end:head" data="0.05 0.00068293 0.096368"/>
+    <text name="role:lclavicle" data="clavicle_l"/>
+    <numeric name="end:lclavicle" data="0.0107141 0.18 0.09"/>
+    <text name="role:lhumerus" data="upperarm_l"/>
+    <numeric name="end:lhumerus" data="0 0.276843 0"/>
+    <text name="role:lradius" data="forearm_l"/>
+    <numeric name="end:lradius" data="0 0.181536 0"/>
+    <text name="role:lwrist" data="hand_l"/>
+    <numeric name="end:lwrist" data="0.048 0.215768 4.8e-08"/>
+    <text name="role:rclavicle" data="clavicle_r"/>
+    <numeric name="end:rclavicle" data="0.0107141 -0.18 0.09"/>
+    <text name="role:rhumerus" data="upperarm_r"/>
+    <numeric name="end:rhumerus" data="0 -0.276843 0"/>
+    <text name="role:rradius" data="forearm_r"/>
+    <numeric name="end:rradius" data="0 -0.181536 0"/>
+    <text name="role:rwrist" data="hand_r"/>
+    <numeric name="end:rwrist" data="0.048 -0.215768 4.8e-08"/>
   </custom>
 </mujoco>
