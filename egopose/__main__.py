@@ -1,0 +1,5 @@
+import sys
+
+from egopose.cli import main
+
+sys.exit(main())

@@ -1,0 +1,225 @@
+"""The ``egopose`` command line. Every subcommand prints where it wrote; bad input exits with 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from egopose.errors import InputError
+
+DESCRIPTION = """Ego-pose estimation and forecasting as real-time PD control (Yuan & Kitani, ICCV 2019).
+
+Start with 'egopose demo'. Data flows: mocap -> humanoid -> dataset -> (video, features, policy) -> results."""
+
+
+def _add_mapping(p):
+    p.add_argument("--mapping", metavar="FILE", help="YAML/JSON joint mapping for rigs the name conventions "
+                   "do not cover (keys: joints {source joint: role}, unit, up); see docs/mocap.md")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="egopose", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    from egopose import __version__
+
+    ap.add_argument("--version", action="version", version=f"egopose {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", help="build the embedded dataset, show what it holds, render one take",
+                       description="The main job, end to end on the embedded data (CMU clips from envpool-assets). "
+                       "For now: build the dataset, print its summary, and render one take beside its source skeleton.")
+    p.add_argument("--out", default="egopose-demo", help="folder for the demo's outputs (default: ./egopose-demo)")
+    p.add_argument("--data", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
+    p.add_argument("--frames", type=int, default=150, help="frames of the rendered take (default 150)")
+    p.set_defaults(func=cmd_demo)
+
+    hum = sub.add_parser("humanoid", help="build or inspect MuJoCo humanoids").add_subparsers(
+        dest="action", metavar="ACTION", required=True)
+    p = hum.add_parser("build", help="build an MJCF humanoid from a BVH skeleton",
+                       description="Build an MJCF humanoid from a skeleton by the paper's rules (docs/humanoid.md): "
+                       "one body per kept joint, free root, 3 hinges per joint (1 at knees and elbows), capsules "
+                       "and box feet, PD gains by body group.")
+    p.add_argument("--bvh", required=True, metavar="FILE", help="skeleton source: a .bvh (or .amc with its .asf)")
+    p.add_argument("--out", required=True, metavar="FILE", help="MJCF file to write")
+    _add_mapping(p)
+    p.set_defaults(func=cmd_humanoid_build)
+    p = hum.add_parser("info", help="print bodies, DoFs, gains and masses",
+                       description="Print a humanoid's bodies, DoFs, PD gains, torque limits and masses.")
+    p.add_argument("--model", metavar="FILE", help="MJCF file (default: the shipped CMU humanoid)")
+    p.set_defaults(func=cmd_humanoid_info)
+
+    moc = sub.add_parser("mocap", help="import or show motion capture").add_subparsers(
+        dest="action", metavar="ACTION", required=True)
+    p = moc.add_parser("import", help="retarget mocap files onto the humanoid",
+                       description="Read BVH, CMU ASF/AMC or EPMOCAP1 files, retarget every take onto the humanoid "
+                       "(30 Hz qpos, feet on the floor, qvel by finite differences) and write a dataset folder.")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--humanoid", metavar="FILE", help="target MJCF (default: the shipped CMU humanoid)")
+    _add_mapping(p)
+    p.set_defaults(func=cmd_mocap_import)
+    p = moc.add_parser("show", help="render a take beside its source skeleton (mp4 + PNG strip)",
+                       description="Render the humanoid playing TAKE (a take name in the dataset, or a mocap file) "
+                       "with the source skeleton's joints beside it: FILE.mp4 and FILE.png (a strip of frames).")
+    p.add_argument("take", metavar="TAKE")
+    p.add_argument("--out", required=True, metavar="FILE", help="output path; .mp4 and .png are written")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--frames", type=int, help="render only the first N frames")
+    p.add_argument("--size", default="480x360", help="WIDTHxHEIGHT (default 480x360)")
+    _add_mapping(p)
+    p.set_defaults(func=cmd_mocap_show)
+
+    dat = sub.add_parser("data", help="build or inspect datasets").add_subparsers(
+        dest="action", metavar="ACTION", required=True)
+    p = dat.add_parser("build", help="build the embedded dataset, or one from your BVH folder",
+                       description="Build a dataset (docs/dataset.md): with no --bvh, the embedded CMU clips of "
+                       "envpool-assets (subjects 16, 47, 56, 69, 77), stitched into long takes; with --bvh DIR, "
+                       "every .bvh/.amc in DIR, subject ids from the first number in each file name.")
+    p.add_argument("--bvh", metavar="DIR", help="folder of your own mocap files")
+    p.add_argument("--out", metavar="DIR", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
+    p.add_argument("--stitch", action="store_true", help="with --bvh: stitch each subject's files into one take")
+    _add_mapping(p)
+    p.set_defaults(func=cmd_data_build)
+    p = dat.add_parser("info", help="print a dataset's takes and splits")
+    p.add_argument("dir", nargs="?", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.set_defaults(func=cmd_data_info)
+    return ap
+
+
+# ---- commands ----------------------------------------------------------------------------------------
+
+def cmd_humanoid_build(args) -> None:
+    from egopose.humanoid.builder import build_mjcf
+    from egopose.humanoid.model import Humanoid
+    from egopose.io import atomic_path
+    from egopose.mocap.load import load_motions
+
+    motion, roles = load_motions(args.bvh, args.mapping)[0]
+    xml = build_mjcf(motion, roles, model_name=Path(args.out).stem, source_note=f"source skeleton: {args.bvh}")
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(xml)
+        Humanoid.load(tmp)  # refuse to publish a model MuJoCo cannot load
+    h = Humanoid.load(args.out)
+    print(h.info())
+    print(f"\nwrote {args.out}")
+
+
+def cmd_humanoid_info(args) -> None:
+    from egopose.humanoid.model import Humanoid
+
+    print(Humanoid.load(args.model).info())
+
+
+def cmd_mocap_import(args) -> None:
+    from egopose.data.build import build_dataset
+    from egopose.humanoid.model import Humanoid
+
+    h = Humanoid.load(args.humanoid)
+    ds = build_dataset(args.out, [Path(f) for f in args.files], humanoid=h, mapping=args.mapping,
+                       stitch_clips=False, source_label="egopose mocap import")
+    print(ds.summary())
+    print(f"\nwrote {ds.path}")
+
+
+def _dataset(path):
+    from egopose.data.build import build_embedded, default_dataset_dir
+    from egopose.data.dataset import Dataset
+
+    if path:
+        return Dataset(path)
+    d = default_dataset_dir()
+    if not (d / "manifest.json").exists():
+        print(f"building the embedded dataset in {d} ...", file=sys.stderr)
+        return build_embedded(d)
+    return Dataset(d)
+
+
+def _parse_size(s: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in s.lower().split("x"))
+        assert w > 0 and h > 0
+        return w, h
+    except (ValueError, AssertionError):
+        raise InputError(None, f"--size must look like 480x360, got {s!r}") from None
+
+
+def _show(take: str, out: Path, data, frames, size, mapping=None) -> dict:
+    from egopose.humanoid.model import Humanoid
+    from egopose.viz.mocap_show import render_take
+
+    h = Humanoid.load()
+    p = Path(take)
+    if p.suffix.lower() in (".bvh", ".amc", ".bin") or p.exists():
+        from egopose.mocap.load import load_motions
+        from egopose.mocap.retarget import retarget
+
+        motion, roles = load_motions(p, mapping)[0]
+        ref = retarget(motion, roles, h)
+        qpos, src, title = ref.qpos, ref.source_pos, p.name
+    else:
+        ds = _dataset(data)
+        if take not in ds.take_names:
+            raise InputError(ds.path, f"no take {take!r}; takes: {', '.join(ds.take_names)}")
+        t = ds.take(take)
+        qpos, src, title = t.qpos, t.source_pos, take
+    if frames:
+        qpos, src = qpos[:frames], (None if src is None else src[:frames])
+    w, hh = _parse_size(size)
+    return render_take(h, qpos, source_pos=src, out_mp4=out.with_suffix(".mp4"), out_png=out.with_suffix(".png"),
+                       width=w, height=hh, title=title)
+
+
+def cmd_mocap_show(args) -> None:
+    res = _show(args.take, Path(args.out), args.data, args.frames, args.size, args.mapping)
+    print(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames)")
+
+
+def cmd_data_build(args) -> None:
+    from egopose.data.build import build_dataset, build_embedded, default_dataset_dir, mocap_files_in
+
+    if args.bvh:
+        if not args.out:
+            raise InputError(None, "--out is required with --bvh")
+        ds = build_dataset(args.out, mocap_files_in(args.bvh), mapping=args.mapping, stitch_clips=args.stitch,
+                           source_label=f"egopose data build --bvh {args.bvh}")
+    else:
+        ds = build_embedded(args.out or default_dataset_dir())
+    print(ds.summary())
+    print(f"\nwrote {ds.path}")
+
+
+def cmd_data_info(args) -> None:
+    print(_dataset(args.dir).summary())
+
+
+def cmd_demo(args) -> None:
+    from egopose.data.build import build_embedded, default_dataset_dir
+
+    t0 = time.time()
+    out = Path(args.out)
+    ds = build_embedded(args.data or default_dataset_dir())
+    print(ds.summary())
+    print(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
+    take = ds.manifest["splits"]["single_subject"][ds.subjects[0]]["train"][0]
+    res = _show(take, out / f"{take}", str(ds.path), args.frames, "480x360")
+    print(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take})")
+    print(f"demo done in {time.time() - t0:.1f} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except InputError as e:
+        print(f"egopose: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("egopose: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""The dataset format: a folder with ``manifest.json`` and one ``.npz`` of arrays per take.
+
+::
+
+    DATASET/
+      manifest.json        format, version, fps, humanoid (path + sha256), takes, splits
+      takes/<take>.npz     qpos (T, nq) float64, qvel (T, nv) float64,
+                           source_pos (T, B, 3) float32: the source joints matched to the B humanoid
+                           bodies, relative to the root, in world axes (for checking and viewing)
+
+Take entries in the manifest: ``name``, ``subject``, ``file``, ``num_frames``, ``segments`` (which
+source clip fills which frames, transitions included). Splits (the paper's protocols, Sec. 5):
+``single_subject[subject] = {"train": [...], "test": [...]}`` (80/20 by frames, per subject) and
+``cross_subject[subject] = {"train": [...], "test": [...]}`` (test on that subject, train on the rest).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from egopose.errors import InputError
+
+FORMAT = "egopose-dataset"
+VERSION = 1
+
+
+@dataclass
+class Take:
+    name: str
+    subject: str
+    qpos: np.ndarray
+    qvel: np.ndarray
+    segments: list[dict]
+    source_pos: np.ndarray | None = None  # (T, B, 3) matched source joints, root-relative (for checks/views)
+
+    @property
+    def num_frames(self) -> int:
+        return self.qpos.shape[0]
+
+
+class Dataset:
+    """A built dataset on disk. ``Dataset(path).take(name)`` loads a take's arrays."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        mf = self.path / "manifest.json"
+        if not mf.exists():
+            raise InputError(self.path, "not an egopose dataset (no manifest.json); build one with "
+                             "'egopose data build'")
+        try:
+            self.manifest = json.loads(mf.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(mf, f"corrupt manifest: {e.msg}", line=e.lineno) from None
+        if self.manifest.get("format") != FORMAT:
+            raise InputError(mf, f"not an {FORMAT} manifest")
+        if self.manifest.get("version") != VERSION:
+            raise InputError(mf, f"dataset version {self.manifest.get('version')} (this egopose reads {VERSION})")
+
+    @property
+    def fps(self) -> float:
+        return float(self.manifest["fps"])
+
+    @property
+    def take_names(self) -> list[str]:
+        return [t["name"] for t in self.manifest["takes"]]
+
+    @property
+    def subjects(self) -> list[str]:
+        return sorted({t["subject"] for t in self.manifest["takes"]}, key=_subject_key)
+
+    def entry(self, name: str) -> dict:
+        for t in self.manifest["takes"]:
+            if t["name"] == name:
+                return t
+        raise KeyError(f"no take {name!r} in {self.path}; takes: {', '.join(self.take_names)}")
+
+    def take(self, name: str) -> Take:
+        e = self.entry(name)
+        f = self.path / e["file"]
+        if not f.exists():
+            raise InputError(f, "take file listed in the manifest is missing")
+        with np.load(f) as z:
+            return Take(name, e["subject"], z["qpos"], z["qvel"], e.get("segments", []),
+                        z["source_pos"] if "source_pos" in z.files else None)
+
+    def split(self, protocol: str, subject: str) -> dict[str, list[str]]:
+        key = protocol.replace("-", "_")
+        try:
+            return self.manifest["splits"][key][subject]
+        except KeyError:
+            raise KeyError(f"no {protocol} split for subject {subject!r}") from None
+
+    def summary(self) -> str:
+        rows = [f"dataset {self.path}  ({self.manifest.get('source', '')})",
+                f"{len(self.take_names)} takes, {sum(t['num_frames'] for t in self.manifest['takes'])} frames at "
+                f"{self.fps:g} fps, humanoid {self.manifest['humanoid']['name']}", "",
+                f"{'subject':>8} {'takes':>6} {'frames':>7} {'seconds':>8} {'train/test frames (single-subject)':>36}"]
+        for s in self.subjects:
+            takes = [t for t in self.manifest["takes"] if t["subject"] == s]
+            n = sum(t["num_frames"] for t in takes)
+            sp = self.manifest["splits"]["single_subject"][s]
+            tr = sum(self.entry(x)["num_frames"] for x in sp["train"])
+            te = sum(self.entry(x)["num_frames"] for x in sp["test"])
+            rows.append(f"{s:>8} {len(takes):>6} {n:>7} {n / self.fps:>8.1f} {f'{tr}/{te}':>36}")
+        rows.append("")
+        rows.append("cross-subject: " + "; ".join(
+            f"test {s}: {len(self.manifest['splits']['cross_subject'][s]['train'])} train takes"
+            for s in self.subjects))
+        return "\n".join(rows)
+
+
+def _subject_key(s: str):
+    return (0, int(s)) if s.isdigit() else (1, s)
+
+
+def make_splits(takes: list[dict]) -> dict:
+    subjects = sorted({t["subject"] for t in takes}, key=_subject_key)
+    single, cross = {}, {}
+    for s in subjects:
+        own = [t["name"] for t in takes if t["subject"] == s]
+        single[s] = {"train": [n for n in own if _part(n, takes) == "train"],
+                     "test": [n for n in own if _part(n, takes) == "test"]}
+        cross[s] = {"train": [t["name"] for t in takes if t["subject"] != s], "test": own}
+    return {"single_subject": single, "cross_subject": cross}
+
+
+def _part(name: str, takes: list[dict]) -> str:
+    return next(t["part"] for t in takes if t["name"] == name)
