@@ -82,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stitch", action="store_true", help="with --bvh: stitch each subject's files into one take")
     _add_mapping(p)
     p.set_defaults(func=cmd_data_build)
-    p = dat.add_parser("info", help="print a dataset's takes and splits")
+    p = dat.add_parser("info", help="print a dataset's takes and splits",
+                       description="Print a dataset's subjects, takes, frames and the single-subject (80/20) and "
+                       "cross-subject splits. Builds the embedded dataset first if it is asked for and missing.")
     p.add_argument("dir", nargs="?", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.set_defaults(func=cmd_data_info)
     return ap

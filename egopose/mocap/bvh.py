@@ -293,14 +293,14 @@ def write_bvh(path, names, parents, offsets, end_sites, root_pos, local_quat, fp
             emit(c, depth + 1)
         if not children[j]:
             e = end_sites.get(j, np.zeros(3))
-            out += [f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {e[0]:.6f} {e[1]:.6f} {e[2]:.6f}",
-                    f"{ind}\t}}"]
+            out.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {e[0]:.6f} {e[1]:.6f} {e[2]:.6f}",
+                        f"{ind}\t}}"])
         out.append(f"{ind}}}")
 
     emit(0, 0)
     T = root_pos.shape[0]
     eul = np.rad2deg(quat_to_euler(local_quat, order))  # (T, J, 3)
-    out += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.8f}"]
+    out += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.9f}"]
     for t in range(T):
         row = [*root_pos[t]] + [v for j in range(len(names)) for v in eul[t, j]]
         out.append(" ".join(f"{v:.6f}" for v in row))
