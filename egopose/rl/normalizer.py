@@ -1,0 +1,40 @@
+"""Online z-filter for states (running mean and variance, mergeable across workers)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class RunningNorm:
+    """Running mean/variance of vectors (Chan et al. parallel update). ``normalize`` clips to ±clip."""
+
+    def __init__(self, dim: int, clip: float = 5.0):
+        self.mean = np.zeros(dim)
+        self.var = np.ones(dim)
+        self.count = 1e-4
+        self.clip = clip
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=float).reshape(-1, self.mean.size)
+        self.merge(x.mean(axis=0), x.var(axis=0), len(x))
+
+    def merge(self, mean: np.ndarray, var: np.ndarray, count: float) -> None:
+        if count <= 0:
+            return
+        total = self.count + count
+        delta = mean - self.mean
+        self.mean = self.mean + delta * count / total
+        m2 = self.var * self.count + var * count + delta ** 2 * self.count * count / total
+        self.var = m2 / total
+        self.count = total
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -self.clip, self.clip)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": np.array([self.count])}
+
+    def load(self, s: dict[str, np.ndarray]) -> None:
+        self.mean = np.array(s["mean"], dtype=float)
+        self.var = np.array(s["var"], dtype=float)
+        self.count = float(np.asarray(s["count"]).ravel()[0])

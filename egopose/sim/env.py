@@ -1,0 +1,188 @@
+"""Imitation of reference motion under PD control: a batched environment and a Gymnasium wrapper.
+
+Action: PD target angles for every hinge. The humanoid's MuJoCo ``position`` actuators apply Eq. 1,
+``τ = kp (a − q) − kd q̇`` clipped to the torque limits; under the ``implicitfast`` integrator the
+damping term is integrated implicitly (the stability that stable PD, Tan et al. 2011, buys by
+predicting the next velocity). Policy at 30 Hz, physics at 450 Hz (15 substeps).
+
+:class:`ImitationBatch` steps N humanoids in one process (MuJoCo in C, one call of 15 substeps each),
+computes all rewards vectorised in NumPy and resets finished episodes automatically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from egopose.humanoid.model import Humanoid
+from egopose.sim import rewards as R
+from egopose.sim.features import (StateLayout, de_heading, end_effector_vectors, local_body_quats,
+                                  state_vector)
+from egopose.sim.reference import KinematicsCache, ReferenceFeatures, backward_root_velocities
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    horizon: int = 200                    # policy steps per episode (paper: 200-frame fragments)
+    substeps: int = 15                    # 450 Hz physics / 30 Hz policy
+    weights: R.RewardWeights = field(default_factory=R.RewardWeights)
+    decay: bool = False                   # Eq. 7 (forecasting)
+    fall_margin: float = 0.1              # fall: head below the take's lowest head height minus this (m)
+    obs_reference: bool = True            # append the next reference frame's z (tracking policy, no video)
+    residual_action: bool = False         # a = reference pose + action (off: a = action)
+    init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
+
+
+class ImitationBatch:
+    """N environments imitating references. Shapes: actions (N, H), observations (N, obs_dim)."""
+
+    def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
+                 seed: int = 0):
+        self.h = humanoid
+        self.m = humanoid.model
+        self.cfg = cfg
+        self.refs = refs
+        self.n = num_envs
+        self.rng = np.random.default_rng(seed)
+        self.kc = KinematicsCache(humanoid)
+        self.layout = StateLayout(humanoid.num_hinges)
+        self.data = [mujoco.MjData(self.m) for _ in range(num_envs)]
+        self.dt = self.m.opt.timestep * cfg.substeps
+        lengths = np.array([r.num_frames for r in refs], dtype=float)
+        self._take_p = lengths / lengths.sum()
+        self.take = np.zeros(num_envs, dtype=int)
+        self.start = np.zeros(num_envs, dtype=int)
+        self.t = np.zeros(num_envs, dtype=int)
+        self.limit = np.zeros(num_envs, dtype=int)
+        self.qpos = np.zeros((num_envs, self.m.nq))
+        self.qvel = np.zeros((num_envs, self.m.nv))
+        self.prev_qpos = np.zeros_like(self.qpos)
+        self.xpos = np.zeros((num_envs, self.m.nbody, 3))
+        self.xquat = np.zeros((num_envs, self.m.nbody, 4))
+
+    # ---- sizes --------------------------------------------------------------------------------------
+    @property
+    def action_dim(self) -> int:
+        return self.h.num_hinges
+
+    @property
+    def obs_dim(self) -> int:
+        return self.layout.size * (2 if self.cfg.obs_reference else 1)
+
+    # ---- episode control ------------------------------------------------------------------------------
+    def _sample_start(self, i: int) -> None:
+        k = int(self.rng.choice(len(self.refs), p=self._take_p))
+        T = self.refs[k].num_frames
+        horizon = min(self.cfg.horizon, T - 2)
+        self.take[i] = k
+        self.start[i] = int(self.rng.integers(0, T - horizon - 1)) if T - horizon - 1 > 0 else 0
+        self.limit[i] = horizon
+        self.t[i] = 0
+
+    def _set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        d = self.data[i]
+        mujoco.mj_resetData(self.m, d)
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        mujoco.mj_forward(self.m, d)
+        self._read(i)
+        self.prev_qpos[i] = self.qpos[i]
+
+    def _read(self, i: int) -> None:
+        d = self.data[i]
+        self.qpos[i] = d.qpos
+        self.qvel[i] = d.qvel
+        self.xpos[i] = d.xpos
+        self.xquat[i] = d.xquat
+
+    def reset_env(self, i: int, take: int | None = None, start: int | None = None) -> None:
+        self._sample_start(i)
+        if take is not None:
+            self.take[i] = take
+            self.start[i] = start or 0
+            self.limit[i] = min(self.cfg.horizon, self.refs[take].num_frames - 2 - self.start[i])
+        ref = self.refs[self.take[i]]
+        q = ref.qpos[self.start[i]].copy()
+        if self.cfg.init_noise > 0:
+            q[7:] += self.rng.normal(0.0, self.cfg.init_noise, q.size - 7)
+        self._set_state(i, q, ref.qvel[self.start[i]])
+
+    def reset(self) -> np.ndarray:
+        for i in range(self.n):
+            self.reset_env(i)
+        return self.observe()
+
+    # ---- observation, reward ---------------------------------------------------------------------------
+    def frame(self) -> np.ndarray:
+        """Reference frame index each env is compared against now. Shape: (N,)"""
+        return self.start + self.t
+
+    def observe(self) -> np.ndarray:
+        z = state_vector(self.qpos, self.qvel)
+        if not self.cfg.obs_reference:
+            return z
+        nxt = np.array([self.refs[k].state[min(f + 1, self.refs[k].num_frames - 1)]
+                        for k, f in zip(self.take, self.frame())])
+        return np.concatenate([z, nxt], axis=1)
+
+    def reward_terms(self) -> dict[str, np.ndarray]:
+        """Every term of Eq. 2 for each env at its current frame. Each: (N,)"""
+        f = self.frame()
+        refs = [self.refs[k] for k in self.take]
+        g = lambda attr: np.stack([getattr(r, attr)[i] for r, i in zip(refs, f)])  # noqa: E731
+        lq = local_body_quats(self.xquat, self.kc.parent)
+        ee = end_effector_vectors(self.xpos, self.kc.root_id, self.kc.ee_ids, self.qpos[:, 3:7])
+        lin, ang = backward_root_velocities(self.qpos, self.prev_qpos, self.dt)
+        return {
+            "pose": R.pose_reward(lq, g("local_quats")),
+            "end_effector": R.end_effector_reward(ee, g("ee")),
+            "root_pose": R.root_pose_reward(self.qpos[:, 2], g("root_height"), de_heading(self.qpos[:, 3:7]),
+                                            g("root_quat")),
+            "root_velocity": R.root_velocity_reward(lin, g("root_lin"), ang, g("root_ang")),
+        }
+
+    def fallen(self) -> np.ndarray:
+        head_z = self.xpos[:, self.kc.head_id, 2]
+        lim = np.array([self.refs[k].head_z_min for k in self.take]) - self.cfg.fall_margin
+        return head_z < lim
+
+    # ---- stepping -----------------------------------------------------------------------------------
+    def pd_targets(self, actions: np.ndarray) -> np.ndarray:
+        if not self.cfg.residual_action:
+            return actions
+        f = np.minimum(self.frame() + 1, [self.refs[k].num_frames - 1 for k in self.take])
+        ref = np.stack([self.refs[k].qpos[i, 7:] for k, i in zip(self.take, f)])
+        return ref + actions
+
+    def simulate(self, targets: np.ndarray) -> None:
+        """Advance every env by one policy step with PD targets (N, H)."""
+        self.prev_qpos[:] = self.qpos
+        for i, d in enumerate(self.data):
+            d.ctrl[:] = targets[i]
+            mujoco.mj_step(self.m, d, nstep=self.cfg.substeps)
+            mujoco.mj_kinematics(self.m, d)
+            self._read(i)
+        self.t += 1
+
+    def step(self, actions: np.ndarray):
+        """Returns ``(obs, reward, terminated, truncated, info)``; finished envs are reset, and
+        ``info["final_obs"]`` holds their last observation (for bootstrapping truncated episodes)."""
+        self.simulate(self.pd_targets(np.asarray(actions, dtype=float)))
+        terms = self.reward_terms()
+        reward = R.total_reward(terms, self.cfg.weights)
+        if self.cfg.decay:
+            reward = reward * R.decay_factor(self.t - 1, self.cfg.horizon)
+        unstable = ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
+        terminated = self.fallen() | unstable
+        reward = np.where(unstable, 0.0, reward)
+        truncated = (self.t >= self.limit) & ~terminated
+        obs = self.observe()
+        done = terminated | truncated
+        info = {"terms": terms, "final_obs": obs.copy(), "done_len": np.where(done, self.t, 0)}
+        for i in np.flatnonzero(done):
+            self.reset_env(int(i))
+        if done.any():
+            obs = self.observe()
+        return obs, reward, terminated, truncated, info

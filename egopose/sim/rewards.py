@@ -1,0 +1,59 @@
+"""The paper's reward (Eq. 2-7), one pure function per term. Inputs are batched over leading axes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egopose.geometry import quat_angle, quat_conj, quat_mul
+
+
+def quat_diff_angle(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """‖q ⊖ q̂‖: the rotation angle of the relative quaternion from q̂ to q. Shape: (...)"""
+    return quat_angle(quat_mul(q, quat_conj(q_ref)))
+
+
+def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray) -> np.ndarray:
+    """Eq. 3: r_q = exp(-2 Σ_j ‖q_j ⊖ q̂_j‖²) over non-root joints. quats (..., J, 4) -> (...)"""
+    return np.exp(-2.0 * np.sum(quat_diff_angle(local_quats, ref_local_quats) ** 2, axis=-1))
+
+
+def end_effector_reward(ee: np.ndarray, ref_ee: np.ndarray) -> np.ndarray:
+    """Eq. 4: r_e = exp(-20 Σ_e ‖e_t - ê_t‖²), root-to-end-effector vectors in the heading frame. (..., E, 3)"""
+    return np.exp(-20.0 * np.sum((ee - ref_ee) ** 2, axis=(-1, -2)))
+
+
+def root_pose_reward(height: np.ndarray, ref_height: np.ndarray, root_quat: np.ndarray,
+                     ref_root_quat: np.ndarray) -> np.ndarray:
+    """Eq. 5: r_p = exp(-300 ((h - ĥ)² + ‖q_r ⊖ q̂_r‖²)), root orientations de-headed."""
+    return np.exp(-300.0 * ((height - ref_height) ** 2 + quat_diff_angle(root_quat, ref_root_quat) ** 2))
+
+
+def root_velocity_reward(lin: np.ndarray, ref_lin: np.ndarray, ang: np.ndarray, ref_ang: np.ndarray) -> np.ndarray:
+    """Eq. 6: r_v = exp(-‖l - l̂‖² - 0.1 ‖ω - ω̂‖²), root velocities in the heading frame. (..., 3)"""
+    return np.exp(-np.sum((lin - ref_lin) ** 2, axis=-1) - 0.1 * np.sum((ang - ref_ang) ** 2, axis=-1))
+
+
+def decay_factor(t: np.ndarray, horizon: int) -> np.ndarray:
+    """Eq. 7: β = (T - t) / T, for forecasting (t counts steps from the episode's start)."""
+    return (horizon - np.asarray(t, dtype=float)) / horizon
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Eq. 2's (w_q, w_e, w_p, w_v); estimation defaults (paper Sec. 4.4). Forecasting: (0.3, 0.5, 0.1, 0.1)."""
+
+    pose: float = 0.5
+    end_effector: float = 0.3
+    root_pose: float = 0.1
+    root_velocity: float = 0.1
+
+
+TERMS = ("pose", "end_effector", "root_pose", "root_velocity")
+
+
+def total_reward(terms: dict[str, np.ndarray], w: RewardWeights) -> np.ndarray:
+    """Eq. 2: r_t = w_q r_q + w_e r_e + w_p r_p + w_v r_v."""
+    return (w.pose * terms["pose"] + w.end_effector * terms["end_effector"] + w.root_pose * terms["root_pose"]
+            + w.root_velocity * terms["root_velocity"])
