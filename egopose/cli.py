@@ -71,6 +71,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mapping(p)
     p.set_defaults(func=cmd_mocap_show)
 
+    tr = sub.add_parser("train", help="train policies").add_subparsers(dest="action", metavar="ACTION", required=True)
+    p = tr.add_parser("tracker", help="PPO tracking policy on reference motion (state + next reference frame)",
+                      description="Train the motion-imitation tracking policy with PPO on the dataset's training takes "
+                      "(single-subject 80 %% parts), locally with worker processes or on a Ray cluster. Resumes "
+                      "from OUT/checkpoint when it exists.")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--envs", type=int, default=16, help="environments per worker")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
+    p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+    p.set_defaults(func=cmd_train_tracker)
+
     dat = sub.add_parser("data", help="build or inspect datasets").add_subparsers(
         dest="action", metavar="ACTION", required=True)
     p = dat.add_parser("build", help="build the embedded dataset, or one from your BVH folder",
@@ -190,6 +206,22 @@ def cmd_data_build(args) -> None:
         ds = build_embedded(args.out or default_dataset_dir())
     print(ds.summary())
     print(f"\nwrote {ds.path}")
+
+
+def cmd_train_tracker(args) -> None:
+    from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
+    from egopose.rl.trainer import TrainConfig, Trainer
+
+    ds = _dataset(args.data)
+    cfg = TrainConfig(dataset=str(ds.path), takes=tuple(single_subject_takes(ds, "train")), out=args.out,
+                      iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
+                      envs_per_worker=args.envs, seed=args.seed,
+                      time_limit_s=None if args.minutes is None else 60 * args.minutes,
+                      ray_address=args.ray_address, env=TRACKING_ENV)
+    rows = Trainer(cfg).train()
+    last = rows[-1] if rows else {}
+    print(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); "
+          f"wrote {args.out}/checkpoint and {args.out}/train_log.csv")
 
 
 def cmd_data_info(args) -> None:

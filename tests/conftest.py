@@ -57,3 +57,10 @@ def bvh_refs(bvh_dir, humanoid):
         m, r = load_motions(bvh_dir / name)[0]
         out[name] = (m, r, retarget(m, r, humanoid))
     return out
+
+
+@pytest.fixture(scope="session")
+def embedded_dataset(tmp_path_factory):
+    from egopose.data.build import build_embedded
+
+    return build_embedded(tmp_path_factory.mktemp("embedded") / "cmu", progress=False)

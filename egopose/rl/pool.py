@@ -1,0 +1,141 @@
+"""Where rollout workers run: in this process, in local processes, or on a Ray cluster.
+
+All pools share one interface: ``collect(params, steps_per_worker, gamma, lam) -> list[batch]``,
+``rng_states()``, ``set_rng_states(states)``, ``close()``. Worker ``i`` is seeded ``seed + 1000 i`` wherever
+it runs, so a run is the same on every pool.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+
+from egopose.rl.rollout import RolloutWorker, WorkerSpec
+
+
+def _seed(seed: int, i: int) -> int:
+    return seed + 1000 * i
+
+
+class InlinePool:
+    def __init__(self, spec: WorkerSpec, num_workers: int, seed: int):
+        self.workers = [RolloutWorker(spec, _seed(seed, i)) for i in range(num_workers)]
+
+    def collect(self, params, steps, gamma, lam):
+        return [w.collect(params, steps, gamma, lam) for w in self.workers]
+
+    def rng_states(self):
+        return [w.get_rng_state() for w in self.workers]
+
+    def set_rng_states(self, states):
+        for w, s in zip(self.workers, states):
+            w.set_rng_state(s)
+
+    def close(self):
+        pass
+
+
+def _serve(conn, spec, seed):
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        w = RolloutWorker(spec, seed)
+        conn.send(("ok", None))
+    except Exception as e:  # noqa: BLE001 - report construction errors to the parent
+        conn.send(("error", repr(e)))
+        return
+    while True:
+        cmd, args = conn.recv()
+        if cmd == "close":
+            return
+        try:
+            out = getattr(w, cmd)(*args)
+            conn.send(("ok", out))
+        except Exception as e:  # noqa: BLE001
+            conn.send(("error", repr(e)))
+
+
+class ProcessPool:
+    """One local process per worker (``spawn``: no state shared with the learner's threads)."""
+
+    def __init__(self, spec: WorkerSpec, num_workers: int, seed: int):
+        ctx = mp.get_context("spawn")
+        self.conns, self.procs = [], []
+        for i in range(num_workers):
+            a, b = ctx.Pipe()
+            p = ctx.Process(target=_serve, args=(b, spec, _seed(seed, i)), daemon=True)
+            p.start()
+            self.conns.append(a)
+            self.procs.append(p)
+        for c in self.conns:
+            self._check(c.recv())
+
+    @staticmethod
+    def _check(msg):
+        status, out = msg
+        if status != "ok":
+            raise RuntimeError(f"rollout worker failed: {out}")
+        return out
+
+    def _all(self, cmd, args_list):
+        for c, args in zip(self.conns, args_list):
+            c.send((cmd, args))
+        return [self._check(c.recv()) for c in self.conns]
+
+    def collect(self, params, steps, gamma, lam):
+        return self._all("collect", [(params, steps, gamma, lam)] * len(self.conns))
+
+    def rng_states(self):
+        return self._all("get_rng_state", [()] * len(self.conns))
+
+    def set_rng_states(self, states):
+        self._all("set_rng_state", [(s,) for s in states])
+
+    def close(self):
+        for c in self.conns:
+            try:
+                c.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+
+class RayPool:
+    """Rollout workers as Ray actors (``address``: a cluster's address, or ``"local"`` to start one here)."""
+
+    def __init__(self, spec: WorkerSpec, num_workers: int, seed: int, address: str):
+        import ray
+
+        if not ray.is_initialized():
+            if address == "local":
+                ray.init(num_cpus=max(num_workers, 1), include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+        self.ray = ray
+        actor = ray.remote(num_cpus=1)(RolloutWorker)
+        self.workers = [actor.remote(spec, _seed(seed, i)) for i in range(num_workers)]
+
+    def collect(self, params, steps, gamma, lam):
+        ref = self.ray.put(params)
+        return self.ray.get([w.collect.remote(ref, steps, gamma, lam) for w in self.workers])
+
+    def rng_states(self):
+        return self.ray.get([w.get_rng_state.remote() for w in self.workers])
+
+    def set_rng_states(self, states):
+        self.ray.get([w.set_rng_state.remote(s) for w, s in zip(self.workers, states)])
+
+    def close(self):
+        for w in self.workers:
+            self.ray.kill(w)
+
+
+def make_pool(spec: WorkerSpec, num_workers: int, seed: int, ray_address: str | None = None, inline: bool = False):
+    if ray_address:
+        return RayPool(spec, num_workers, seed, ray_address)
+    if inline or num_workers == 1:
+        return InlinePool(spec, num_workers, seed)
+    return ProcessPool(spec, num_workers, seed)

@@ -1,0 +1,123 @@
+"""Rollout workers: each owns a batch of environments and runs the policy in NumPy (no torch needed),
+so that a worker costs little more than its physics. The same class runs in-process, in a local
+process, or as a Ray actor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from egopose.rl.ppo import gae
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """Everything a worker needs to build its environments (picklable, sent to processes/Ray)."""
+
+    dataset: str
+    takes: tuple[str, ...]
+    env_cfg: object                 # egopose.sim.env.EnvConfig
+    num_envs: int = 16
+    humanoid: str | None = None     # MJCF path (default humanoid if None)
+
+
+def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """ReLU MLP in NumPy: weights as (W (out, in), b (out,)) per layer, ReLU between layers."""
+    for k, (w, b) in enumerate(layers):
+        x = x @ w.T + b
+        if k < len(layers) - 1:
+            np.maximum(x, 0.0, out=x)
+    return x
+
+
+@dataclass
+class Params:
+    """Policy/value weights and normaliser statistics for one collection round."""
+
+    policy: list[tuple[np.ndarray, np.ndarray]]
+    value: list[tuple[np.ndarray, np.ndarray]]
+    log_std: np.ndarray
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    clip: float = 5.0
+    deterministic: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+class RolloutWorker:
+    def __init__(self, spec: WorkerSpec, seed: int):
+        from egopose.data.dataset import Dataset
+        from egopose.humanoid.model import Humanoid
+        from egopose.sim.env import ImitationBatch
+        from egopose.sim.reference import load_references
+
+        h = Humanoid.load(spec.humanoid)
+        refs = load_references(Dataset(spec.dataset), list(spec.takes), h)
+        self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed)
+        self.rng = np.random.default_rng(seed + 7919)
+
+    def get_rng_state(self) -> dict:
+        return {"env": self.env.rng.bit_generator.state, "act": self.rng.bit_generator.state}
+
+    def set_rng_state(self, s: dict) -> None:
+        self.env.rng.bit_generator.state = s["env"]
+        self.rng.bit_generator.state = s["act"]
+
+    def _norm(self, p: Params, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - p.obs_mean) / p.obs_std, -p.clip, p.clip)
+
+    def collect(self, p: Params, num_steps: int, gamma: float, lam: float) -> dict:
+        """Run fresh episodes for ``num_steps`` samples (rounded up to whole env steps); GAE per env."""
+        env = self.env
+        n = env.n
+        T = -(-num_steps // n)
+        obs = env.reset()
+        std = np.exp(p.log_std)
+        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val")}
+        terms = {}
+        ep_len, ep_ret, falls = [], [], 0
+        ret_acc = np.zeros(n)
+        for t in range(T):
+            x = self._norm(p, obs)
+            mean = mlp_forward(p.policy, x)
+            noise = np.zeros_like(mean) if p.deterministic else self.rng.standard_normal(mean.shape)
+            act = mean + std * noise
+            logp = (-0.5 * noise ** 2 - p.log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+            val = mlp_forward(p.value, x)[:, 0]
+            nobs, rew, term, trunc, info = env.step(act)
+            end = term | trunc
+            true_end = end.copy()
+            if t == T - 1:
+                trunc = trunc | ~end  # the iteration cuts every running episode: bootstrap them
+                end = np.ones(n, dtype=bool)
+            final = np.where(end[:, None], info["final_obs"], nobs)
+            final = np.nan_to_num(final)
+            next_val = mlp_forward(p.value, self._norm(p, final))[:, 0]
+            for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
+                         ("term", term), ("end", end), ("next_val", next_val)):
+                buf[k].append(v)
+            for k, v in info["terms"].items():
+                terms.setdefault(k, []).append(v)
+            ret_acc += rew
+            for i in np.flatnonzero(true_end):  # completed episodes only (not the ones the iteration cuts)
+                ep_len.append(int(info["done_len"][i]))
+                ep_ret.append(float(ret_acc[i]))
+                ret_acc[i] = 0.0
+            falls += int(term.sum())
+            obs = nobs
+        arr = {k: np.stack(v) for k, v in buf.items()}  # (T, n, ...)
+        adv = np.zeros((T, n))
+        ret = np.zeros((T, n))
+        for i in range(n):
+            adv[:, i], ret[:, i] = gae(arr["rew"][:, i], arr["val"][:, i], arr["next_val"][:, i], arr["term"][:, i],
+                                       arr["end"][:, i], gamma, lam)
+        flat = lambda a: a.reshape(T * n, *a.shape[2:])  # noqa: E731
+        return {
+            "obs_raw": flat(arr["obs_raw"]), "obs": flat(arr["obs"]).astype(np.float32),
+            "act": flat(arr["act"]).astype(np.float32), "logp": flat(arr["logp"]), "adv": flat(adv),
+            "ret": flat(ret), "rew": flat(arr["rew"]),
+            "terms": {k: float(np.mean(v)) for k, v in terms.items()},
+            "ep_len": ep_len, "ep_ret": ep_ret, "falls": falls, "samples": T * n,
+        }

@@ -1,0 +1,203 @@
+"""The PPO training loop: collect with a worker pool, update, log to TensorBoard, checkpoint, resume.
+
+Checkpoints (``OUT/checkpoint/``, replaced atomically): ``policy.safetensors``, ``value.safetensors``,
+``optim.safetensors`` (Adam moments), ``normalizer.safetensors``, ``state.json`` (iteration, samples,
+RNG states of the learner and every worker), ``config.json``. ``OUT/train_log.csv`` and TensorBoard
+events in ``OUT/tb`` hold the curves.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.numpy import load_file as np_load
+from safetensors.numpy import save_file as np_save
+from safetensors.torch import load_file, save_file
+
+from egopose.io import atomic_dir, write_json
+from egopose.rl.networks import GaussianPolicy, ValueNet
+from egopose.rl.normalizer import RunningNorm
+from egopose.rl.pool import make_pool
+from egopose.rl.ppo import PPOConfig, ppo_update
+from egopose.rl.rollout import Params, WorkerSpec
+from egopose.sim.env import EnvConfig
+from egopose.sim.rewards import TERMS
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dataset: str
+    takes: tuple[str, ...]
+    out: str
+    iterations: int = 100
+    steps_per_iter: int = 50_000          # paper: 50k timesteps per iteration
+    num_workers: int = 2
+    envs_per_worker: int = 16
+    seed: int = 0
+    checkpoint_every: int = 1
+    time_limit_s: float | None = None     # stop (after a checkpoint) when exceeded
+    ray_address: str | None = None
+    inline: bool = False
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+
+def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
+            for m in seq if isinstance(m, torch.nn.Linear)]
+
+
+def config_to_json(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, progress: bool = True, callback=None):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.progress = progress
+        self.callback = callback
+        torch.manual_seed(cfg.seed)
+        torch.use_deterministic_algorithms(True)
+        spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker)
+        self.pool = make_pool(spec, cfg.num_workers, cfg.seed, cfg.ray_address, cfg.inline)
+        from egopose.humanoid.model import Humanoid
+        from egopose.sim.features import StateLayout
+
+        h = Humanoid.load()
+        obs_dim = StateLayout(h.num_hinges).size * (2 if cfg.env.obs_reference else 1)
+        self.policy = GaussianPolicy(obs_dim, h.num_hinges)
+        self.value = ValueNet(obs_dim)
+        self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
+        self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
+        self.norm = RunningNorm(obs_dim)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.iteration = 0
+        self.samples = 0
+        if (self.out / "checkpoint" / "state.json").exists():
+            self.load()
+
+    # ---- checkpoints ------------------------------------------------------------------------------------
+    def _optim_tensors(self, opt: torch.optim.Optimizer, prefix: str) -> dict[str, torch.Tensor]:
+        out = {}
+        for i, st in opt.state_dict()["state"].items():
+            for k, v in st.items():
+                out[f"{prefix}.{i}.{k}"] = v.detach().clone().reshape(-1) if torch.is_tensor(v) else torch.tensor([v])
+        return out
+
+    def _load_optim(self, opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor]) -> None:
+        sd = opt.state_dict()
+        params = [p for g in opt.param_groups for p in g["params"]]
+        state = {}
+        for i, p in enumerate(params):
+            key = f"{prefix}.{i}."
+            if key + "exp_avg" not in tensors:
+                continue
+            state[i] = {"step": tensors[key + "step"].reshape(()).clone(),
+                        "exp_avg": tensors[key + "exp_avg"].reshape(p.shape).clone(),
+                        "exp_avg_sq": tensors[key + "exp_avg_sq"].reshape(p.shape).clone()}
+        sd["state"] = state
+        opt.load_state_dict(sd)
+
+    def save(self) -> None:
+        with atomic_dir(self.out / "checkpoint") as tmp:
+            save_file({k: v.contiguous() for k, v in self.policy.state_dict().items()}, str(tmp / "policy.safetensors"))
+            save_file({k: v.contiguous() for k, v in self.value.state_dict().items()}, str(tmp / "value.safetensors"))
+            save_file({**self._optim_tensors(self.opt_pi, "pi"), **self._optim_tensors(self.opt_v, "v")},
+                      str(tmp / "optim.safetensors"))
+            np_save({k: np.asarray(v, dtype=np.float64) for k, v in self.norm.state().items()},
+                    str(tmp / "normalizer.safetensors"))
+            write_json(tmp / "state.json", {"iteration": self.iteration, "samples": self.samples,
+                                            "learner_rng": self.rng.bit_generator.state,
+                                            "worker_rng": self.pool.rng_states(),
+                                            "torch_rng": torch.get_rng_state().tolist()})
+            write_json(tmp / "config.json", config_to_json(self.cfg))
+
+    def load(self) -> None:
+        ck = self.out / "checkpoint"
+        self.policy.load_state_dict(load_file(str(ck / "policy.safetensors")))
+        self.value.load_state_dict(load_file(str(ck / "value.safetensors")))
+        opt = load_file(str(ck / "optim.safetensors"))
+        self._load_optim(self.opt_pi, "pi", opt)
+        self._load_optim(self.opt_v, "v", opt)
+        self.norm.load(np_load(str(ck / "normalizer.safetensors")))
+        st = json.loads((ck / "state.json").read_text())
+        self.iteration, self.samples = st["iteration"], st["samples"]
+        self.rng.bit_generator.state = st["learner_rng"]
+        self.pool.set_rng_states(st["worker_rng"])
+        torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
+
+    # ---- training ----------------------------------------------------------------------------------------
+    def params(self, deterministic: bool = False) -> Params:
+        return Params(policy=_layers(self.policy.net), value=_layers(self.value.net),
+                      log_std=self.policy.log_std.numpy().astype(np.float64), obs_mean=self.norm.mean.copy(),
+                      obs_std=np.sqrt(self.norm.var + 1e-8), clip=self.norm.clip, deterministic=deterministic)
+
+    def iterate(self) -> dict:
+        cfg = self.cfg
+        t0 = time.time()
+        per_worker = -(-cfg.steps_per_iter // cfg.num_workers)
+        batches = self.pool.collect(self.params(), per_worker, cfg.ppo.gamma, cfg.ppo.lam)
+        t1 = time.time()
+        batch = {k: np.concatenate([b[k] for b in batches]) for k in ("obs", "act", "logp", "adv", "ret", "rew")}
+        stats = ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, cfg.ppo, self.rng)
+        t2 = time.time()
+        for b in batches:  # z-filter: the states seen this iteration, used from the next one on
+            self.norm.update(b["obs_raw"])
+        n = sum(b["samples"] for b in batches)
+        self.samples += n
+        self.iteration += 1
+        ep_len = [x for b in batches for x in b["ep_len"]]
+        falls = sum(b["falls"] for b in batches)
+        row = {"iteration": self.iteration, "samples": self.samples, "reward": float(batch["rew"].mean()),
+               **{f"r_{k}": float(np.mean([b["terms"][k] for b in batches])) for k in TERMS},
+               "episode_len": float(np.mean(ep_len)) if ep_len else float("nan"),
+               "falls_per_min": falls / (n / 30.0 / 60.0), "collect_s": t1 - t0, "update_s": t2 - t1,
+               "samples_per_s": n / (t2 - t0), **stats}
+        return row
+
+    def train(self) -> list[dict]:
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm import tqdm
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        log_path = self.out / "train_log.csv"
+        writer = SummaryWriter(str(self.out / "tb"), purge_step=self.iteration + 1)
+        rows = []
+        start = time.time()
+        bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="ppo", unit="it", disable=not self.progress)
+        try:
+            while self.iteration < self.cfg.iterations:
+                row = self.iterate()
+                rows.append(row)
+                for k, v in row.items():
+                    if k != "iteration":
+                        writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
+                new = not log_path.exists()
+                with log_path.open("a", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=list(row))
+                    if new:
+                        w.writeheader()
+                    w.writerow(row)
+                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
+                    self.save()
+                bar.update(1)
+                bar.set_postfix(reward=f"{row['reward']:.3f}", len=f"{row['episode_len']:.0f}",
+                                sps=f"{row['samples_per_s']:.0f}")
+                if self.callback:
+                    self.callback(row)
+                if self.cfg.time_limit_s and time.time() - start > self.cfg.time_limit_s:
+                    self.save()
+                    break
+        finally:
+            bar.close()
+            writer.close()
+            self.pool.close()
+        return rows

@@ -1,0 +1,135 @@
+"""The simulation: rewards by hand (Eq. 2-7), PD torques (Eq. 1), heading-frame invariance, determinism."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+from egopose.geometry import quat_from_axis_angle, quat_mul, quat_rotate
+from egopose.sim import rewards as R
+from egopose.sim.env import EnvConfig, ImitationBatch
+from egopose.sim.features import StateLayout, end_effector_vectors, state_vector
+from egopose.sim.reference import load_references
+
+I = np.array([1.0, 0, 0, 0])
+
+
+def aa(axis, angle):
+    return quat_from_axis_angle(np.array(axis, float), np.array(angle))
+
+
+def test_reward_terms_by_hand():
+    q = np.stack([aa([1, 0, 0], 0.3), aa([0, 1, 0], 0.4), I])
+    assert R.pose_reward(q, np.stack([I, I, I])) == pytest.approx(np.exp(-2 * (0.09 + 0.16)))
+    ee = np.array([[0.1, 0, 0], [0, 0.2, 0]])
+    assert R.end_effector_reward(ee, np.zeros((2, 3))) == pytest.approx(np.exp(-20 * (0.01 + 0.04)))
+    assert R.root_pose_reward(np.array(1.0), np.array(0.9), aa([0, 1, 0], 0.05), I) == pytest.approx(
+        np.exp(-300 * (0.01 + 0.0025)))
+    assert R.root_velocity_reward(np.array([1.0, 0, 0]), np.zeros(3), np.array([0, 0, 2.0]), np.zeros(3)) == \
+        pytest.approx(np.exp(-1 - 0.1 * 4))
+    terms = {"pose": 1.0, "end_effector": 0.5, "root_pose": 0.2, "root_velocity": 0.1}
+    assert R.total_reward(terms, R.RewardWeights()) == pytest.approx(0.5 + 0.15 + 0.02 + 0.01)
+    assert R.total_reward(terms, R.RewardWeights(0.3, 0.5, 0.1, 0.1)) == pytest.approx(0.3 + 0.25 + 0.02 + 0.01)
+    np.testing.assert_allclose(R.decay_factor(np.array([0, 45, 90]), 90), [1.0, 0.5, 0.0])
+    # the relative quaternion's angle is symmetric and ignores the sign of q
+    a, b = aa([0, 0, 1], 0.7), aa([1, 1, 0], -0.2)
+    assert R.quat_diff_angle(a, b) == pytest.approx(R.quat_diff_angle(b, -a))
+
+
+def test_pd_torque_is_equation_1(humanoid):
+    m = humanoid.model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    d.qpos[:] = m.qpos0
+    d.qpos[7:] += rng.normal(0, 0.5, m.nq - 7)
+    d.qvel[:] = rng.normal(0, 2.0, m.nv)
+    a = rng.normal(0, 1.0, m.nu)
+    d.ctrl[:] = a
+    mujoco.mj_forward(m, d)
+    tau = humanoid.kp * (a - d.qpos[7:]) - humanoid.kd * d.qvel[6:]
+    np.testing.assert_allclose(d.actuator_force, np.clip(tau, -humanoid.torque_limit, humanoid.torque_limit),
+                               atol=1e-9)
+    assert (np.abs(tau) > humanoid.torque_limit).any()  # the example exercises the limits too
+    # actuators drive the hinges one to one, in hinge order
+    assert [m.actuator(i).name for i in range(m.nu)] == [h.name for h in humanoid.hinges]
+
+
+def test_state_is_heading_and_position_invariant(humanoid, embedded_dataset):
+    t = embedded_dataset.take(embedded_dataset.take_names[0])
+    qpos, qvel = t.qpos[100].copy(), t.qvel[100].copy()
+    z = state_vector(qpos, qvel)
+    yaw = aa([0, 0, 1], 1.234)
+    q2, v2 = qpos.copy(), qvel.copy()
+    q2[:3] = quat_rotate(yaw, qpos[:3]) + np.array([3.0, -2.0, 0.0])
+    q2[3:7] = quat_mul(yaw, qpos[3:7])
+    v2[:3] = quat_rotate(yaw, qvel[:3])  # world linear velocity turns; body angular velocity does not
+    np.testing.assert_allclose(state_vector(q2, v2), z, atol=1e-10)
+    lay = StateLayout(humanoid.num_hinges)
+    assert lay.size == z.size == 115
+    np.testing.assert_allclose(z[lay.hinge_pos], qpos[7:])
+    # end-effector vectors too
+    d = mujoco.MjData(humanoid.model)
+    out = []
+    for q in (qpos, q2):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(humanoid.model, d)
+        out.append(end_effector_vectors(d.xpos, humanoid.body_id("root"), list(humanoid.end_effectors.values()),
+                                        q[3:7]))
+    np.testing.assert_allclose(out[0], out[1], atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def refs(humanoid, embedded_dataset):
+    return load_references(embedded_dataset, embedded_dataset.take_names[:4], humanoid)
+
+
+def test_env_is_deterministic(humanoid, refs):
+    def run(seed):
+        env = ImitationBatch(humanoid, refs, 3, EnvConfig(residual_action=True), seed=seed)
+        obs = [env.reset()]
+        rng = np.random.default_rng(5)
+        rews = []
+        for _ in range(20):
+            o, r, *_ = env.step(rng.normal(0, 0.1, (3, env.action_dim)))
+            obs.append(o)
+            rews.append(r)
+        return np.array(obs), np.array(rews)
+
+    a, b, c = run(1), run(1), run(2)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_reference_start_scores_full_reward(humanoid, refs):
+    """At the reference state itself every term is 1 (up to the velocity terms' finite differences)."""
+    env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
+    env.reset_env(0, take=0, start=50)
+    terms = env.reward_terms()
+    for k in ("pose", "end_effector", "root_pose"):
+        assert terms[k][0] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_fall_terminates(humanoid, refs):
+    env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
+    env.reset_env(0, take=0, start=10)
+    q = env.qpos[0].copy()
+    q[2] = 0.15  # lying on the floor
+    q[3:7] = aa([0, 1, 0], np.pi / 2)
+    env._set_state(0, q, np.zeros(humanoid.nv))
+    assert env.fallen()[0]
+    _, _, term, trunc, _ = env.step(np.zeros((1, env.action_dim)))
+    assert term[0] and not trunc[0]
+
+
+def test_gymnasium_api(embedded_dataset):
+    import egopose.sim.gym_env  # noqa: F401  (registers the id)
+
+    env = gym.make("egopose/Imitation-v0", dataset=str(embedded_dataset.path),
+                   takes=embedded_dataset.take_names[:2])
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == env.observation_space.shape
+    obs, r, term, trunc, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert 0.0 <= r <= 1.0 and set(info["terms"]) == set(R.TERMS)
+    env.close()
