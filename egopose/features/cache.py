@@ -1,0 +1,164 @@
+"""Precomputed visual features ψ per take, cached by content (paper Sec. 4.4: "we precompute ψ_t").
+
+Video layout (written by :mod:`egopose.video`)::
+
+    DATASET/video/<family>/<take>/ego.npy          (T, H, W, 3) uint8, 30 fps, + meta.json
+                                  flow_<k>.npy     normalised flow (T, H, W, 2) float16 (+ .json sidecar)
+                                  psi_<k>.npy      ψ (T, 128) float32 (+ .json sidecar)
+
+``psi_<k>``: ``k`` hashes the flow config, the encoder config and the sha256 of the encoder's weights
+file, so a new config or new weights always get a new file; the sidecar records the sha256 of the
+``ego.npy`` it was computed from, and a mismatch (re-rendered frames) recomputes it in place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from egopose.errors import InputError
+from egopose.features.cnn import (EncoderConfig, TrainConfig, TrainedEncoder, evaluate, flow_to_tensor,
+                                  load_encoder, motion_targets, save_encoder, train_encoder)
+from egopose.features.flow import (FRAMES_FILE, FlowConfig, cached_array, compute_flow, file_sha256, flow_for_take,
+                                   load_frames)
+
+PSI_CACHE_VERSION = 1
+FAMILIES = ("lab", "wild")
+
+
+def default_encoder_dir(dataset: str | Path) -> Path:
+    """Where ``egopose features`` looks for the encoder when none is named."""
+    return Path(dataset) / "features" / "encoder"
+
+
+def psi_key(flow_cfg: FlowConfig, encoder: TrainedEncoder) -> str:
+    """Hash of (flow config, encoder config, encoder weights sha256). Shape: 12 hex digits."""
+    if encoder.weights_sha256 is None:
+        raise ValueError("encoder has no weights file: save it with save_encoder first")
+    blob = json.dumps({"v": PSI_CACHE_VERSION, "flow": flow_cfg.to_dict(), "encoder": encoder.config.to_dict(),
+                       "weights": encoder.weights_sha256}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def encode(encoder: torch.nn.Module, flow: np.ndarray, batch_size: int = 64) -> np.ndarray:
+    """ψ of normalised flow (T, H, W, 2) -> (T, feature_dim) float32; eval mode, no grad, in batches."""
+    encoder.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(flow), batch_size):
+            out.append(encoder(flow_to_tensor(flow[i:i + batch_size])).numpy())
+    return np.concatenate(out).astype(np.float32)
+
+
+def _as_encoder(encoder: str | Path | TrainedEncoder) -> TrainedEncoder:
+    return encoder if isinstance(encoder, TrainedEncoder) else load_encoder(encoder)
+
+
+def features_for_take(take_dir: str | Path, encoder: str | Path | TrainedEncoder,
+                      flow_cfg: FlowConfig | None = None, *, batch_size: int = 64, keep_flow: bool = True,
+                      progress: bool = False) -> np.ndarray:
+    """ψ for every frame of a take, computed once and cached as ``psi_<key>.npy`` beside ``ego.npy``.
+
+    Args:
+        take_dir: folder holding ``ego.npy``.
+        encoder: a folder written by :func:`save_encoder`, or a loaded encoder.
+        flow_cfg: defaults to the flow config the encoder was trained with.
+        keep_flow: also cache the flow (``flow_<key>.npy``, 64 KB a frame at 128 px: what encoder training
+            reads); ``False`` computes it in memory only.
+    Returns:
+        (T, 128) float32; row 0 is ψ of the all-zero flow of the first frame.
+    """
+    take_dir = Path(take_dir)
+    enc = _as_encoder(encoder)
+    flow_cfg = enc.flow if flow_cfg is None else flow_cfg
+    load_frames(take_dir)  # validates
+    sha = file_sha256(take_dir / FRAMES_FILE)
+    out = take_dir / f"psi_{psi_key(flow_cfg, enc)}.npy"
+
+    def compute():
+        if keep_flow:
+            flow = flow_for_take(take_dir, flow_cfg, mmap=True, progress=progress)
+        else:
+            flow = compute_flow(np.asarray(load_frames(take_dir)), flow_cfg, progress=progress)
+        return encode(enc.encoder, flow, batch_size)
+
+    return np.asarray(cached_array(out, sha, compute), np.float32)
+
+
+# ---- datasets ----------------------------------------------------------------------------------------
+def take_dirs(dataset: str | Path, family: str | None = None) -> list[Path]:
+    """Take folders with an ``ego.npy`` under ``DATASET/video/<family>/`` (all families when ``None``)."""
+    root = Path(dataset) / "video"
+    if family is not None and family not in FAMILIES:
+        raise InputError(None, f"family must be one of {', '.join(FAMILIES)}, not {family!r}")
+    fams = [family] if family else list(FAMILIES)
+    dirs = [d for f in fams if (root / f).is_dir() for d in sorted((root / f).iterdir()) if (d / FRAMES_FILE).exists()]
+    if not dirs:
+        raise InputError(root, "no egocentric videos (DATASET/video/<family>/<take>/ego.npy); render them first")
+    return dirs
+
+
+def features_for_dataset(dataset: str | Path, encoder_dir: str | Path | None = None, family: str | None = None,
+                         flow_cfg: FlowConfig | None = None, progress: bool = False) -> dict[str, Path]:
+    """:func:`features_for_take` for every take with video. Returns take folder name -> ψ file."""
+    enc = load_encoder(default_encoder_dir(dataset) if encoder_dir is None else encoder_dir)
+    cfg = enc.flow if flow_cfg is None else flow_cfg
+    out = {}
+    for d in tqdm(take_dirs(dataset, family), desc="features", unit="take", disable=not progress):
+        features_for_take(d, enc, cfg)
+        out[d.name] = d / f"psi_{psi_key(cfg, enc)}.npy"
+    return out
+
+
+def _split_names(dataset) -> tuple[set[str], set[str]]:
+    """Union over subjects of the single-subject train and test takes."""
+    train, test = set(), set()
+    for sp in dataset.manifest.get("splits", {}).get("single_subject", {}).values():
+        train |= set(sp.get("train", []))
+        test |= set(sp.get("test", []))
+    return train, test
+
+
+def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str | None = "lab",
+                              enc_cfg: EncoderConfig = EncoderConfig(), cfg: TrainConfig = TrainConfig(),
+                              flow_cfg: FlowConfig = FlowConfig(), humanoid=None,
+                              callback: Callable[[dict], None] | None = None, progress: bool = False) -> TrainedEncoder:
+    """Pretext-train an encoder on a dataset's rendered takes and save it to ``out``.
+
+    Trains on the single-subject *train* takes that have video (and reference motion), validates on
+    the *test* ones (never trained on), so later evaluation on test takes stays clean.
+    """
+    from egopose.data.dataset import Dataset
+    from egopose.humanoid.model import Humanoid
+
+    ds = Dataset(dataset)
+    humanoid = Humanoid.load() if humanoid is None else humanoid
+    train_names, test_names = _split_names(ds)
+    known = set(ds.take_names)
+    clips: dict[str, list] = {"train": [], "test": []}
+    for d in tqdm(take_dirs(dataset, family), desc="flow", unit="take", disable=not progress):
+        if d.name not in known:
+            continue  # e.g. a user's video without reference motion
+        part = "train" if d.name in train_names else "test" if d.name in test_names else None
+        if part is None:
+            continue
+        take = ds.take(d.name)
+        flow = flow_for_take(d, flow_cfg, mmap=True)
+        if len(flow) != take.num_frames:
+            raise InputError(d / FRAMES_FILE, f"{len(flow)} frames but the take has {take.num_frames} poses")
+        clips[part].append((flow, motion_targets(humanoid, take.qpos, ds.fps)))
+    if not clips["train"]:
+        raise InputError(Path(dataset) / "video", "no rendered train takes with reference motion to train on")
+    trained = train_encoder(clips["train"], flow_cfg, enc_cfg, cfg, clips["test"], callback, progress)
+    extra = {"dataset": str(Path(dataset).resolve()), "family": family,
+             "takes": {"train": len(clips["train"]), "test": len(clips["test"])}}
+    if clips["test"]:
+        extra["val"] = evaluate(trained, clips["test"])
+    save_encoder(out, trained, extra)
+    return trained

@@ -1,0 +1,107 @@
+"""Compare the trained tracking policy with the controller that needs no learning, on held-out takes.
+
+    .venv/bin/python scripts/eval_tracker.py --run runs/tracker [--data DIR] [--out docs]
+
+Held-out takes: every subject's single-subject test part (the last 20 % of its frames). Episodes start at
+fixed frames spread over each take and run up to 200 steps or a fall. The no-learning controller sets the
+PD targets to the next reference pose (the tracking policy's zero action). Writes a markdown table and
+the training reward curve (PNG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+from safetensors.numpy import load_file
+
+
+def load_policy(run: Path):
+    ck = run / "checkpoint"
+    w = load_file(str(ck / "policy.safetensors"))
+    layers = []
+    k = 0
+    while f"net.{k}.weight" in w:
+        layers.append((w[f"net.{k}.weight"].astype(np.float64), w[f"net.{k}.bias"].astype(np.float64)))
+        k += 2
+    norm = load_file(str(ck / "normalizer.safetensors"))
+    mean, std = norm["mean"], np.sqrt(norm["var"] + 1e-8)
+    from egopose.rl.rollout import mlp_forward
+
+    def policy(obs):
+        return mlp_forward(layers, np.clip((obs - mean) / std, -5.0, 5.0))
+
+    return policy, json.loads((ck / "state.json").read_text())
+
+
+def plot_curve(log: Path, out_png: Path, baseline_reward: float | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(log.open()))
+    x = np.array([float(r["samples"]) for r in rows]) / 1e6
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot(x, [float(r["reward"]) for r in rows], label="reward per step (training, with exploration noise)")
+    for k in ("r_pose", "r_end_effector", "r_root_pose", "r_root_velocity"):
+        ax[0].plot(x, [float(r[k]) for r in rows], lw=0.8, alpha=0.7, label=k[2:])
+    ax[0].set_xlabel("samples (millions)")
+    ax[0].set_ylabel("reward")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(x, [float(r["episode_len"]) for r in rows], color="C3")
+    ax[1].set_xlabel("samples (millions)")
+    ax[1].set_ylabel("mean episode length (steps, max 200)")
+    fig.suptitle("PPO tracking policy on the embedded dataset's training takes")
+    fig.tight_layout()
+    from egopose.io import atomic_path
+
+    with atomic_path(out_png) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", default="runs/tracker")
+    ap.add_argument("--data")
+    ap.add_argument("--out", default="docs")
+    ap.add_argument("--episodes-per-take", type=int, default=6)
+    args = ap.parse_args()
+    from egopose.cli import _dataset
+    from egopose.humanoid.model import Humanoid
+    from egopose.rl.tracking import TRACKING_ENV, evaluate, single_subject_takes
+    from egopose.sim.reference import load_references
+
+    ds = _dataset(args.data)
+    h = Humanoid.load()
+    refs = load_references(ds, single_subject_takes(ds, "test"), h)
+    run = Path(args.run)
+    policy, state = load_policy(run)
+    res = {
+        "no learning (PD targets = next reference pose)": evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)),
+                                                                   TRACKING_ENV, args.episodes_per_take),
+        f"PPO tracking policy (iteration {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)":
+            evaluate(h, refs, policy, TRACKING_ENV, args.episodes_per_take),
+    }
+    lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min |",
+             "| --- | --- | --- | --- | --- |"]
+    for name, r in res.items():
+        lines.append(f"| {name} | {r['reward']:.3f} | {r['episode_len']:.1f} | {r['E_pose_hinges']:.3f} | "
+                     f"{r['falls_per_min']:.1f} |")
+    table = "\n".join(lines)
+    print(table)
+    out = Path(args.out)
+    plot_curve(run / "train_log.csv", out / "tracker_reward_curve.png", None)
+    from egopose.io import write_text
+
+    write_text(out / "tracker_eval.md", f"Held-out takes: {', '.join(r.name for r in refs)}; "
+               f"{args.episodes_per_take} episodes per take, up to 200 steps.\n\n{table}\n")
+    print(f"wrote {out / 'tracker_eval.md'} and {out / 'tracker_reward_curve.png'}")
+
+
+if __name__ == "__main__":
+    main()
