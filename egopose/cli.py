@@ -87,6 +87,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
     p.set_defaults(func=cmd_train_tracker)
 
+    vid = sub.add_parser("video", help="render egocentric video, import real video, contact sheets").add_subparsers(
+        dest="action", metavar="ACTION", required=True)
+    p = vid.add_parser("render", help="render a dataset's takes: egocentric frames, side view, 2D keypoints",
+                       description="Play every take (or --takes) back kinematically at 30 fps in a seeded procedural "
+                       "scene and render the head-mounted camera (ego.npy + ego.mp4), a side view (side.mp4) and the "
+                       "side view's 2D keypoints (keypoints.npy, 15 OpenPose BODY_25 joints) into "
+                       "DATASET/video/<family>/<take>/. 'lab': indoor rooms; 'wild': outdoor scenes with camera "
+                       "noise, motion blur, mounting wobble and exposure shifts.")
+    p.add_argument("dataset", nargs="?", metavar="DATASET", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--family", choices=["lab", "wild", "both"], default="both", help="scene family (default both)")
+    p.add_argument("--seed", type=int, default=0, help="base seed; each take's is derived from it and its name")
+    p.add_argument("--size", default="128x128", help="egocentric WIDTHxHEIGHT (default 128x128)")
+    p.add_argument("--side-size", default="160x120", help="side view WIDTHxHEIGHT (default 160x120)")
+    p.add_argument("--takes", nargs="+", metavar="NAME", help="only these takes")
+    p.add_argument("--out", metavar="DIR", help="output root (default: DATASET/video)")
+    p.set_defaults(func=cmd_video_render)
+    p = vid.add_parser("import", help="import real videos as egocentric frames (30 fps)",
+                       description="Decode videos (any container/codec FFmpeg reads), resample them to 30 fps "
+                       "(nearest frame in time), centre-crop to the target aspect and resize; write "
+                       "DIR/<file stem>/ego.npy + meta.json. Every file is checked before anything is written. "
+                       "A video whose frame rate is missing or cannot be trusted is refused unless --fps is given.")
+    p.add_argument("videos", nargs="+", metavar="VIDEO")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--size", default="128x128", help="output WIDTHxHEIGHT (default 128x128)")
+    p.add_argument("--fps", type=float, metavar="F", help="the input's true frame rate (overrides its metadata)")
+    p.set_defaults(func=cmd_video_import)
+    p = vid.add_parser("show", help="contact sheet of a take: frames, optical flow, side view with keypoints",
+                       description="Write a PNG: for the lab and the wild rendering of TAKE, egocentric frames, their "
+                       "optical flow (hue = direction, brightness = magnitude) and the side view with its 2D "
+                       "keypoints. Renders the take first if it has not been. TAKE may also be a rendered or "
+                       "imported take folder (then only that one is shown).")
+    p.add_argument("take", metavar="TAKE")
+    p.add_argument("--out", required=True, metavar="FILE", help="PNG to write")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--frames", type=int, default=6, help="columns (default 6)")
+    p.add_argument("--seed", type=int, default=0, help="base seed when the take must be rendered first")
+    p.set_defaults(func=cmd_video_show)
+
+    add_features_parser(sub)
+
     dat = sub.add_parser("data", help="build or inspect datasets").add_subparsers(
         dest="action", metavar="ACTION", required=True)
     p = dat.add_parser("build", help="build the embedded dataset, or one from your BVH folder",
@@ -104,6 +144,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", nargs="?", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.set_defaults(func=cmd_data_info)
     return ap
+
+
+def add_features_parser(sub):
+    fea = sub.add_parser("features", help="optical flow and CNN features psi of egocentric video").add_subparsers(
+        dest="action", metavar="ACTION", required=True)
+    p = fea.add_parser("compute", help="precompute flow and psi (T, 128) for every rendered take (cached)",
+                       description="Compute optical flow and the flow encoder's features psi for every take with "
+                       "DATASET/video/<family>/<take>/ego.npy; cached beside it (flow_*.npy, psi_*.npy) and "
+                       "reused until the frames, the flow config or the encoder change.")
+    p.add_argument("dataset", metavar="DATASET", help="dataset folder with rendered or imported video")
+    p.add_argument("--family", choices=["lab", "wild"], help="only this video family (default: both)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder folder (default: DATASET/features/encoder)")
+    p.set_defaults(func=cmd_features_compute)
+    p = fea.add_parser("train-encoder", help="train the flow CNN from scratch on a motion pretext task",
+                       description="Train the ResNet-18-style flow encoder to regress the wearer's head and root "
+                       "velocities from each frame's flow (single-subject train takes; test takes validate). "
+                       "Writes DIR/encoder.safetensors and DIR/encoder.json.")
+    p.add_argument("dataset", metavar="DATASET", help="dataset folder with rendered video")
+    p.add_argument("--out", metavar="DIR", required=True, help="folder for the encoder")
+    p.add_argument("--family", choices=["lab", "wild"], default="lab", help="video family to train on (default lab)")
+    p.add_argument("--epochs", type=int, default=10, help="epochs (default 10)")
+    p.add_argument("--samples", type=int, default=4096, help="frames drawn per epoch (default 4096)")
+    p.add_argument("--width", type=int, default=16, help="base width; 64 is ResNet-18's (default 16)")
+    p.add_argument("--seed", type=int, default=0, help="seed for initialisation and sampling (default 0)")
+    p.set_defaults(func=cmd_features_train_encoder)
+
+
+def cmd_features_compute(args) -> None:
+    from egopose.features.cache import default_encoder_dir, features_for_dataset
+
+    enc = args.encoder or default_encoder_dir(args.dataset)
+    out = features_for_dataset(args.dataset, enc, args.family, progress=True)
+    print(f"wrote psi for {len(out)} takes with encoder {enc}: "
+          f"{Path(args.dataset) / 'video'}/<family>/<take>/{next(iter(out.values())).name}")
+
+
+def cmd_features_train_encoder(args) -> None:
+    from tqdm import tqdm
+
+    from egopose.features.cache import train_encoder_for_dataset
+    from egopose.features.cnn import EncoderConfig, TrainConfig
+
+    def report(rec: dict) -> None:
+        val = f", val {rec['val_mse']:.3f}" if "val_mse" in rec else ""
+        tqdm.write(f"epoch {rec['epoch']}: loss {rec['loss']:.3f}{val}")
+
+    trained = train_encoder_for_dataset(
+        args.dataset, args.out, args.family, EncoderConfig(width=args.width),
+        TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples, seed=args.seed), callback=report, progress=True)
+    print(f"wrote {Path(args.out) / 'encoder.safetensors'} and {Path(args.out) / 'encoder.json'} "
+          f"(sha256 {trained.weights_sha256[:12]})")
 
 
 # ---- commands ----------------------------------------------------------------------------------------
@@ -222,6 +313,58 @@ def cmd_train_tracker(args) -> None:
     last = rows[-1] if rows else {}
     print(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); "
           f"wrote {args.out}/checkpoint and {args.out}/train_log.csv")
+
+
+def cmd_video_render(args) -> None:
+    import json
+
+    from egopose.video.render import RenderConfig, render_dataset
+
+    ds = _dataset(args.dataset)
+    cfg = RenderConfig(ego_size=_parse_size(args.size), side_size=_parse_size(args.side_size))
+    families = ["lab", "wild"] if args.family == "both" else [args.family]
+    t0 = time.time()
+    for fam in families:
+        outs = render_dataset(ds.path, fam, seed=args.seed, takes=args.takes, config=cfg, out_root=args.out)
+        for o in outs:
+            m = json.loads((o / "meta.json").read_text())
+            ms = m["ms_per_frame"]
+            print(f"wrote {o} ({m['num_frames']} frames; ego {ms['ego']:.1f} ms/frame, side {ms['side']:.1f} ms/frame)")
+    print(f"rendered in {time.time() - t0:.1f} s")
+
+
+def cmd_video_import(args) -> None:
+    import json
+
+    from egopose.video.io import import_videos
+
+    outs = import_videos(args.videos, args.out, size=_parse_size(args.size), input_fps=args.fps)
+    for src, o in zip(args.videos, outs):
+        m = json.loads((o / "meta.json").read_text())
+        print(f"wrote {o} ({m['num_frames']} frames at 30 fps from {m['source_frames']} at {m['source_fps']:g} fps "
+              f"of {src})")
+
+
+def cmd_video_show(args) -> None:
+    from egopose.video.render import render_dataset
+    from egopose.video.show import contact_sheet
+
+    p = Path(args.take)
+    if p.is_dir() and (p / "meta.json").exists():
+        out = contact_sheet(p, None, args.out, frames=args.frames)
+    else:
+        ds = _dataset(args.data)
+        if args.take not in ds.take_names:
+            raise InputError(ds.path, f"no take {args.take!r}; takes: {', '.join(ds.take_names)}")
+        dirs = []
+        for fam in ("lab", "wild"):
+            d = ds.path / "video" / fam / args.take
+            if not (d / "meta.json").exists():
+                print(f"rendering {args.take} ({fam}) first ...", file=sys.stderr)
+                render_dataset(ds.path, fam, seed=args.seed, takes=[args.take])
+            dirs.append(d)
+        out = contact_sheet(dirs[0], dirs[1], args.out, frames=args.frames)
+    print(f"wrote {out}")
 
 
 def cmd_data_info(args) -> None:

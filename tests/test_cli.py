@@ -8,7 +8,9 @@ import sys
 import pytest
 
 COMMANDS = [[], ["demo"], ["humanoid"], ["humanoid", "build"], ["humanoid", "info"], ["mocap"], ["mocap", "import"],
-            ["mocap", "show"], ["data"], ["data", "build"], ["data", "info"]]
+            ["mocap", "show"], ["data"], ["data", "build"], ["data", "info"], ["video"], ["video", "render"],
+            ["video", "import"], ["video", "show"], ["features"], ["features", "compute"],
+            ["features", "train-encoder"], ["train"], ["train", "tracker"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "egopose")

@@ -40,6 +40,7 @@ TRUNK_HALF_WIDTH_LOW = 0.06   # half-length of the lateral trunk capsule of the 
 TRUNK_HALF_WIDTH_HIGH = 0.08  # ... and of the ones above it (the chest)
 SOLE_BELOW_TOE = 0.025   # sole this far below the toe joint centre (m, at 1.7 m)
 HEEL_BEHIND_ANKLE = 0.05
+CAMERA_TILT_DEG = 0.0  # head camera pitch below the head's rest forward axis
 KNEE_RANGE_DEG = (-10.0, 165.0)
 ELBOW_RANGE_DEG = (-10.0, 165.0)
 REF_HEIGHT = 1.7
@@ -215,8 +216,9 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
             r = RADIUS["head"] * k
             mount = np.array([0.9 * r, 0.0, 0.55 * L])
             w(f'{ind}  <site name="head_camera_mount" pos="{_f(mount)}" size="0.01" rgba="1 0 0 0.5"/>')
-            # looks along +x, image up ≈ +z, tilted 20° down (a head-worn GoPro)
-            tilt = np.deg2rad(20.0)
+            # looks along +x, image up = +z, level with the head: mocap heads are carried about 24° below
+            # the rest pose (median over the embedded takes), so in motion the view looks ~24° down
+            tilt = np.deg2rad(CAMERA_TILT_DEG)
             xa = np.array([0.0, -1.0, 0.0])
             ya = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
             w(f'{ind}  <camera name="egocentric" pos="{_f(mount)}" xyaxes="{_f(xa)} {_f(ya)}" fovy="100"/>')
@@ -256,7 +258,7 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" castshadow="false"/>
-    <geom name="floor" type="plane" size="50 50 0.1" material="grid" contype="0" conaffinity="1"/>
+    <geom name="floor" type="plane" size="50 50 1" material="grid" contype="0" conaffinity="1"/>
 {body_xml}
   </worldbody>
   <actuator>

@@ -56,8 +56,8 @@ def _speckle(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.random((n, n)).astype(np.float32)
 
 
-def wood(rng, n, base=None):
-    base = _jitter(rng, (0.55, 0.36, 0.2), 0.12) if base is None else base
+def wood(rng: np.random.Generator, n: int) -> np.ndarray:
+    base = _jitter(rng, (0.55, 0.36, 0.2), 0.12)
     planks = int(rng.integers(4, 9))
     rows = np.arange(n) * planks // n
     tone = rng.uniform(0.75, 1.2, planks)[rows][:, None]
@@ -68,8 +68,8 @@ def wood(rng, n, base=None):
     return _u8(img)
 
 
-def tiles(rng, n, base=None):
-    base = _jitter(rng, rng.choice([(0.8, 0.8, 0.78), (0.6, 0.65, 0.7), (0.75, 0.6, 0.5)]), 0.1) if base is None else base
+def tiles(rng: np.random.Generator, n: int) -> np.ndarray:
+    base = _jitter(rng, rng.choice([(0.8, 0.8, 0.78), (0.6, 0.65, 0.7), (0.75, 0.6, 0.5)]), 0.1)
     k = int(rng.choice([2, 4]))
     idx = (np.arange(n) * k // n)
     tone = rng.uniform(0.8, 1.15, (k, k))[idx][:, idx]
@@ -79,14 +79,28 @@ def tiles(rng, n, base=None):
     return _u8(img)
 
 
-def carpet(rng, n, base=None):
+def _pebbles(rng: np.random.Generator, n: int, count: int, r: tuple[float, float]) -> np.ndarray:
+    """Tileable field of round blobs with random signed tones in [-1, 1] (0 elsewhere). Shape: (n, n)"""
+    out = np.zeros((n, n), np.float32)
+    for _ in range(count):
+        c, rad, tone = rng.uniform(0, n, 2), rng.uniform(*r), rng.uniform(-1, 1)
+        for dx in (-n, 0, n):
+            for dy in (-n, 0, n):
+                cv2.circle(out, (int(c[0] + dx), int(c[1] + dy)), int(rad), float(tone), -1, cv2.LINE_AA)
+    return out
+
+
+def carpet(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, rng.choice([(0.5, 0.2, 0.2), (0.25, 0.3, 0.45), (0.4, 0.4, 0.35)]), 0.1)
     b = np.clip(a * rng.uniform(0.4, 0.7), 0, 1)
-    t = 0.6 * value_noise(rng, n, (8, 16, 32)) + 0.4 * _speckle(rng, n)
+    k = int(rng.choice([8, 16]))
+    y, x = np.mgrid[0:n, 0:n] * k // n
+    pattern = ((x + y) % 2 if rng.random() < 0.5 else (x % 2) * (y % 2)).astype(np.float32)
+    t = 0.35 * value_noise(rng, n, (8, 16, 32)) + 0.3 * _speckle(rng, n) + 0.35 * pattern
     return _u8(_mix(b, a, t))
 
 
-def bricks(rng, n, base=None):
+def bricks(rng: np.random.Generator, n: int) -> np.ndarray:
     base = _jitter(rng, rng.choice([(0.62, 0.3, 0.22), (0.7, 0.66, 0.6), (0.5, 0.45, 0.4)]), 0.08)
     rows, cols = 8, 4
     h, w = n // rows, n // cols
@@ -101,7 +115,7 @@ def bricks(rng, n, base=None):
     return _u8(img)
 
 
-def panels(rng, n, base=None):
+def panels(rng: np.random.Generator, n: int) -> np.ndarray:
     base = _jitter(rng, rng.choice([(0.75, 0.72, 0.65), (0.45, 0.5, 0.55), (0.6, 0.5, 0.4)]), 0.1)
     k = int(rng.integers(3, 7))
     cols = np.arange(n) * k // n
@@ -112,47 +126,49 @@ def panels(rng, n, base=None):
     return _u8(img)
 
 
-def plaster(rng, n, base=None):
+def plaster(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, rng.choice([(0.85, 0.82, 0.75), (0.7, 0.78, 0.8), (0.8, 0.7, 0.6)]), 0.08)
     t = 0.7 * value_noise(rng, n, (4, 8, 16, 32)) + 0.3 * _speckle(rng, n)
     return _u8(_mix(a * 0.55, a, t))
 
 
-def grass(rng, n, base=None):
-    g = _jitter(rng, (0.25, 0.45, 0.15), 0.08)
+def grass(rng: np.random.Generator, n: int) -> np.ndarray:
+    g = _jitter(rng, (0.3, 0.5, 0.18), 0.08)
     soil = _jitter(rng, (0.42, 0.33, 0.2), 0.06)
     blades = value_noise(rng, n, (32, 64, 128))
-    img = _mix(g * 0.45, g * 1.2, 0.6 * blades + 0.4 * _speckle(rng, n))
+    img = _mix(g * 0.6, g * 1.4, 0.6 * blades + 0.4 * _speckle(rng, n))
+    img *= 1 + 0.3 * _pebbles(rng, n, n // 8, (n / 128, n / 48))[..., None]  # clumps and flowers-ish dots
     patches = value_noise(rng, n, (2, 4, 8))
     m = np.clip((patches - 0.62) * 6, 0, 1)
     return _u8(np.clip(img * (1 - m[..., None]) + _mix(soil * 0.6, soil, blades) * m[..., None], 0, 1))
 
 
-def earth(rng, n, base=None):
-    a = _jitter(rng, (0.45, 0.35, 0.22), 0.08)
+def earth(rng: np.random.Generator, n: int) -> np.ndarray:
+    a = _jitter(rng, (0.45, 0.35, 0.22), 0.04)
     t = 0.6 * value_noise(rng, n, (4, 8, 16, 32, 64)) + 0.4 * _speckle(rng, n)
-    return _u8(_mix(a * 0.5, a * 1.15, t))
+    img = _mix(a * 0.5, a * 1.15, t) * (1 + 0.45 * _pebbles(rng, n, n // 6, (n / 128, n / 32)))[..., None]
+    return _u8(np.clip(img, 0, 1))
 
 
-def gravel(rng, n, base=None):
+def gravel(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, (0.55, 0.53, 0.5), 0.08)
     t = value_noise(rng, n, (64, 128), (1.0, 0.7))
     return _u8(_mix(a * 0.35, a * 1.25, np.clip(0.7 * t + 0.3 * _speckle(rng, n), 0, 1)))
 
 
-def bark(rng, n, base=None):
+def bark(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, (0.35, 0.25, 0.17), 0.06)
     t = value_noise(rng, n, (8, 16, 32, 64), aspect=(8, 1))
     return _u8(_mix(a * 0.4, a * 1.3, t))
 
 
-def foliage(rng, n, base=None):
+def foliage(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, (0.2, 0.42, 0.14), 0.08)
     t = 0.5 * value_noise(rng, n, (8, 16, 32)) + 0.5 * _speckle(rng, n)
     return _u8(_mix(a * 0.35, a * 1.3, t))
 
 
-def rock(rng, n, base=None):
+def rock(rng: np.random.Generator, n: int) -> np.ndarray:
     a = _jitter(rng, (0.5, 0.48, 0.45), 0.1)
     t = value_noise(rng, n, (4, 8, 16, 32, 64))
     return _u8(_mix(a * 0.45, a * 1.2, 0.8 * t + 0.2 * _speckle(rng, n)))

@@ -14,7 +14,7 @@
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" castshadow="false"/>
-    <geom name="floor" type="plane" size="50 50 0.1" material="grid" contype="0" conaffinity="1"/>
+    <geom name="floor" type="plane" size="50 50 1" material="grid" contype="0" conaffinity="1"/>
     <body name="root" pos="0 0 0.926103">
       <freejoint name="root"/>
       <geom name="root" type="capsule" fromto="0.0494461 0.101937 -0.0918074 0.0494461 -0.101937 -0.0918074" size="0.08722"/>
@@ -83,7 +83,7 @@
                   <joint name="head_y" type="hinge" axis="0 1 0" limited="false"/>
                   <geom name="head" type="sphere" pos="0.025 0.000341465 0.048184" size="0.09181"/>
                   <site name="head_camera_mount" pos="0.0826262 0 0.059713" size="0.01" rgba="1 0 0 0.5"/>
-                  <camera name="egocentric" pos="0.0826262 0 0.059713" xyaxes="0 -1 0 0.34202 0 0.939693" fovy="100"/>
+                  <camera name="egocentric" pos="0.0826262 0 0.059713" xyaxes="0 -1 0 0 0 1" fovy="100"/>
                   <site name="head_end" pos="0.05 0.00068293 0.096368" size="0.01" rgba="0 1 0 0.5"/>
                 </body>
               </body>
