@@ -324,6 +324,18 @@ def test_import_rejects_bad_inputs(tmp_path, kind, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("kind", ["missing", "zero", "random", "text", "png", "truncated", "empty"])
+def test_import_command_exits_2_and_writes_nothing(tmp_path, capsys, kind):
+    from egopose.cli import main
+
+    path = _bad_inputs(tmp_path)[kind]
+    out = tmp_path / "out"
+    assert main(["video", "import", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("egopose: error:") == 1 and path.name in err
+    assert not out.exists()
+
+
 def test_import_rejects_a_truncated_faststart_mp4_naming_the_frame(tmp_path):
     import subprocess
 
