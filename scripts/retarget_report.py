@@ -15,17 +15,12 @@ from egopose.humanoid.builder import build_mjcf
 from egopose.humanoid.model import Humanoid
 from egopose.mocap.epmocap import default_mocap_files
 from egopose.mocap.load import load_motions
-from egopose.mocap.retarget import joint_position_error, retarget
+from egopose.mocap.retarget import floor_contact, joint_position_error, retarget
 
 
 def contact_stats(h: Humanoid, qpos: np.ndarray) -> tuple[float, float]:
-    lowest = h.geom_bottoms(qpos).min(axis=1)
-    soles = h.geom_bottoms(qpos, h.foot_geoms)
-    feet = h.body_positions(qpos, [h.body_by_role["foot_l"], h.body_by_role["foot_r"]])
-    speed = np.zeros(soles.shape)
-    speed[1:] = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * 30.0
-    contact = (speed < 0.2) & (soles <= lowest[:, None] + 1e-9)
-    return float(soles[contact].max()), float(lowest.min())
+    contact, lowest = floor_contact(h, qpos)
+    return float(contact.max()), float(lowest.min())
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from egopose.cli import main
-from egopose.data.build import build_dataset, build_embedded
+from egopose.data.build import build_embedded
 from egopose.data.dataset import Dataset
 from egopose.data.stitch import align_to, stitch
 from egopose.geometry import heading_angle, quat_from_axis_angle

@@ -11,7 +11,7 @@ from egopose.humanoid.builder import build_mjcf
 from egopose.humanoid.model import Humanoid
 from egopose.mocap.bvh import bvh_to_motion, read_bvh, write_bvh
 from egopose.mocap.load import load_motions
-from egopose.mocap.retarget import joint_position_error, retarget
+from egopose.mocap.retarget import floor_contact, joint_position_error, retarget
 
 # Tolerances (metres), documented in docs/mocap.md with the measured values.
 SAME_RIG_MEAN, SAME_RIG_MAX = 0.005, 0.02      # source retargeted onto a humanoid built from its own skeleton
@@ -42,21 +42,10 @@ def test_bvh_fk_on_default_humanoid(bvh_refs, humanoid):
         assert e[:, legs].mean() < 0.05, name  # the legs have nearly the same proportions
 
 
-def _contact_and_penetration(h, qpos):
-    bottoms = h.geom_bottoms(qpos)
-    lowest = bottoms.min(axis=1)
-    soles = h.geom_bottoms(qpos, h.foot_geoms)
-    feet = h.body_positions(qpos, [h.body_by_role["foot_l"], h.body_by_role["foot_r"]])
-    speed = np.zeros(soles.shape)
-    speed[1:] = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * 30.0
-    contact = (speed < 0.2) & (soles <= lowest[:, None] + 1e-9)  # a still foot that is the lowest point
-    return soles[contact], lowest
-
-
 def test_feet_on_the_floor(embedded_refs, bvh_refs, humanoid):
     refs = [r for _, r in embedded_refs] + [x[2] for x in bvh_refs.values()]
     for ref in refs:
-        contact, lowest = _contact_and_penetration(humanoid, ref.qpos)
+        contact, lowest = floor_contact(humanoid, ref.qpos)
         assert contact.size > 0.2 * ref.num_frames, ref.source
         assert contact.max() < CONTACT_MAX, ref.source
         assert lowest.min() > -PENETRATION_MAX, ref.source

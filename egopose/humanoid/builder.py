@@ -72,18 +72,7 @@ def plan_bodies(motion: Motion, roles: Roles) -> list[BodySpec]:
     """Choose the humanoid's bodies from a canonical (z-up, +x forward, metres) rest pose."""
     P = motion.rest_pos
     names = motion.names
-    # Far end of each leaf-type role: the farthest rest point of the joint's subtree.
-    children = [[c for c in range(len(names)) if motion.parents[c] == j] for j in range(len(names))]
-
-    def subtree(j):
-        out = [j]
-        for c in children[j]:
-            out += subtree(c)
-        return out
-
-    def far_end(j):
-        pts = np.concatenate([P[subtree(j)], motion.end_pos[subtree(j)]])
-        return pts[np.argmax(np.linalg.norm(pts - P[j], axis=1))]
+    far_end = motion.far_end  # leaf-type roles end at the farthest rest point of their subtree
 
     bodies: list[BodySpec] = []
     by_joint: dict[int, int] = {}

@@ -63,6 +63,20 @@ class Motion:
     def children(self, j: int) -> list[int]:
         return [int(c) for c in np.flatnonzero(self.parents == j)]
 
+    def subtree(self, j: int) -> list[int]:
+        """Joint ``j`` and all its descendants."""
+        out, frontier = [j], [j]
+        while frontier:
+            frontier = [c for c in range(self.num_joints) if self.parents[c] in frontier]
+            out += frontier
+        return out
+
+    def far_end(self, j: int) -> np.ndarray:
+        """The rest-pose point of ``j``'s subtree (joints and bone ends) farthest from ``j``. Shape: (3,)"""
+        sub = self.subtree(j)
+        pts = np.concatenate([self.rest_pos[sub], self.end_pos[sub]])
+        return pts[np.argmax(np.linalg.norm(pts - self.rest_pos[j], axis=1))]
+
     def delta_rotations(self) -> np.ndarray:
         """World-frame rotation of each joint away from its rest orientation,
         ``D = G · G_rest⁻¹``, so that a rest-pose bone vector ``d`` is at ``D d``. Shape: (T, J, 4)"""

@@ -67,17 +67,6 @@ def source_joint_for(role: str, roles: Roles) -> int:
     return roles[role]
 
 
-def _far_end(motion: Motion, j: int) -> np.ndarray:
-    kids = [j]
-    frontier = [j]
-    while frontier:
-        nxt = [c for c in range(motion.num_joints) if motion.parents[c] in frontier]
-        kids += nxt
-        frontier = nxt
-    pts = np.concatenate([motion.rest_pos[kids], motion.end_pos[kids]])
-    return pts[np.argmax(np.linalg.norm(pts - motion.rest_pos[j], axis=1))]
-
-
 def _pelvis_frame(left: np.ndarray, up: np.ndarray) -> np.ndarray:
     """Rotation matrix with columns (forward, left, up) from a left vector and an approximate up."""
     up = up / np.linalg.norm(up)
@@ -131,7 +120,7 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS)
         c = _chain_child(h, b)
         if c is None:
             dt = h.rest_end(b)
-            ds = _far_end(m, s) - m.rest_pos[s]
+            ds = m.far_end(s) - m.rest_pos[s]
         else:
             dt = rest_t[c] - rest_t[b]
             ds = m.rest_pos[src_of[c]] - m.rest_pos[s]
@@ -264,6 +253,19 @@ def floor_offsets(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:
     ok = np.isfinite(med)
     offset = np.interp(np.arange(T), np.flatnonzero(ok), med[ok])
     return np.minimum(offset, lowest + MAX_PENETRATION)
+
+
+def floor_contact(h: Humanoid, qpos: np.ndarray, fps: float = FPS, still: float = 0.2
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """How a take meets the floor: the sole heights at contact frames (a foot that is the lowest point of
+    the body and moves slower than ``still`` m/s), and every frame's lowest point. Shapes: (C,), (T,)"""
+    lowest = h.geom_bottoms(qpos).min(axis=1)
+    soles = h.geom_bottoms(qpos, h.foot_geoms)
+    feet = h.body_positions(qpos, [h.body_by_role["foot_l"], h.body_by_role["foot_r"]])
+    speed = np.zeros(soles.shape)
+    speed[1:] = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * fps
+    contact = (speed < still) & (soles <= lowest[:, None] + 1e-9)
+    return soles[contact], lowest
 
 
 def finite_difference_qvel(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from egopose.geometry import quat_conj, quat_mul, quat_rotate
+from egopose.geometry import quat_conj, quat_mul
 from egopose.humanoid.model import Humanoid
 from egopose.sim.features import (de_heading, end_effector_vectors, local_body_quats, state_vector,
                                   to_heading_frame)
