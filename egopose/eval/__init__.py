@@ -1,0 +1,1 @@
+"""Evaluation: the paper's metrics (Sec. 4.3), baselines and experiment tables."""

@@ -1,0 +1,62 @@
+"""The paper's metrics (Sec. 4.3), defined as the authors' released evaluation computes them.
+
+All trajectories are ``qpos`` arrays (T, nq) of the humanoid at ``fps`` (30); angles in radians.
+
+* ``pose_angles``: per frame the root's roll and pitch (heading removed) and every hinge angle — the pose
+  p_t that E_pose compares (global position and heading are left out: they drift by design).
+* E_pose = 1/T Σ_t ‖p_t − p̂_t‖₂                                (radians)
+* E_vel  = 1/T Σ_t ‖v_t − v̂_t‖₂, v = finite difference of p     (radians / s)
+* A_accl = 1/(T G) Σ_t ‖v̇_t‖₁ over the G hinges (prediction only) (radians / s²)
+* E_key  = 1/(T J) Σ_t Σ_j ‖x_t^j − x̂_t^j‖₂ on side-view 2D keypoints, each frame's keypoints moved so
+  the hip is the origin and scaled so that the shoulder–hip height is 0.5 (unitless)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from egopose.geometry import quat_to_euler
+from egopose.sim.features import de_heading
+
+
+def pose_angles(qpos: np.ndarray) -> np.ndarray:
+    """Root roll and pitch (heading removed) followed by the hinge angles. (T, nq) -> (T, 2 + H)"""
+    zyx = quat_to_euler(de_heading(qpos[:, 3:7]), "ZYX")  # yaw (≈ 0), pitch, roll
+    return np.concatenate([zyx[:, [2, 1]], qpos[:, 7:]], axis=1)
+
+
+def finite_difference(x: np.ndarray, fps: float) -> np.ndarray:
+    """Forward differences along time. (T, D) -> (T - 1, D)"""
+    return np.diff(x, axis=0) * fps
+
+
+def pose_error(qpos: np.ndarray, qpos_gt: np.ndarray) -> float:
+    """E_pose (radians)."""
+    return float(np.mean(np.linalg.norm(pose_angles(qpos) - pose_angles(qpos_gt), axis=1)))
+
+
+def velocity_error(qpos: np.ndarray, qpos_gt: np.ndarray, fps: float = 30.0) -> float:
+    """E_vel (radians / s)."""
+    v = finite_difference(pose_angles(qpos), fps)
+    v_gt = finite_difference(pose_angles(qpos_gt), fps)
+    return float(np.mean(np.linalg.norm(v - v_gt, axis=1)))
+
+
+def mean_acceleration(qpos: np.ndarray, fps: float = 30.0) -> float:
+    """A_accl over the actuated DoFs (hinges) of the prediction (radians / s²)."""
+    acc = finite_difference(finite_difference(qpos[:, 7:], fps), fps)
+    return float(np.mean(np.abs(acc)))
+
+
+def normalize_keypoints(kp: np.ndarray, hip: int, shoulder: int) -> np.ndarray:
+    """Hip keypoint at the origin, shoulder–hip distance scaled to 0.5, per frame. (T, J, 2) -> (T, J, 2)"""
+    rel = kp - kp[:, hip: hip + 1]
+    height = np.linalg.norm(rel[:, shoulder], axis=-1)
+    return 0.5 * rel / np.maximum(height, 1e-9)[:, None, None]
+
+
+def keypoint_error(kp: np.ndarray, kp_gt: np.ndarray, hip: int, shoulder: int) -> float:
+    """E_key on 2D keypoints (T, J, 2), both normalised with :func:`normalize_keypoints`."""
+    a = normalize_keypoints(kp, hip, shoulder)
+    b = normalize_keypoints(kp_gt, hip, shoulder)
+    return float(np.mean(np.linalg.norm(a - b, axis=-1)))

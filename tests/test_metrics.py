@@ -1,0 +1,69 @@
+"""Metrics against hand-computed values, and the fail-safe on a scripted value sequence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egopose.eval.metrics import (keypoint_error, mean_acceleration, normalize_keypoints, pose_angles, pose_error,
+                                  velocity_error)
+from egopose.geometry import quat_from_axis_angle, quat_mul
+from egopose.infer.failsafe import FailSafe
+
+
+def traj(hinges: np.ndarray, yaw=0.0, pitch=0.0, roll=0.0) -> np.ndarray:
+    T = len(hinges)
+    q = np.zeros((T, 7 + hinges.shape[1]))
+    z, y, x = (quat_from_axis_angle(np.array(a, float), np.array(v)) for a, v in
+               (([0, 0, 1], yaw), ([0, 1, 0], pitch), ([1, 0, 0], roll)))
+    q[:, 3:7] = quat_mul(quat_mul(z, y), x)
+    q[:, 7:] = hinges
+    q[:, 0] = np.arange(T)  # root position does not count
+    return q
+
+
+def test_pose_angles_drop_heading_keep_roll_pitch():
+    a = pose_angles(traj(np.zeros((2, 3)), yaw=1.0, pitch=0.2, roll=-0.1))
+    np.testing.assert_allclose(a[:, :2], [[-0.1, 0.2]] * 2, atol=1e-12)
+
+
+def test_pose_velocity_acceleration_by_hand():
+    gt = traj(np.zeros((4, 2)))
+    pred = traj(np.array([[0.3, 0.4], [0.3, 0.4], [0.0, 0.0], [0.0, 0.0]]))
+    assert pose_error(pred, gt) == pytest.approx((0.5 + 0.5 + 0 + 0) / 4)
+    # velocities (30 fps): 0, (-9, -12), 0 -> norms 0, 15, 0
+    assert velocity_error(pred, gt) == pytest.approx(15.0 / 3)
+    # accelerations: (-270, -360), (270, 360) -> mean |.| over 2 frames x 2 hinges = 315
+    assert mean_acceleration(pred) == pytest.approx((270 + 360 + 270 + 360) / 4)
+
+
+def test_keypoints_normalised_and_compared_by_hand():
+    kp = np.array([[[10.0, 10.0], [10.0, 0.0], [14.0, 10.0]]])  # hip, shoulder (10 px above), a knee-like point
+    n = normalize_keypoints(kp, hip=0, shoulder=1)
+    np.testing.assert_allclose(n[0], [[0, 0], [0, -0.5], [0.2, 0]])
+    other = kp.copy()
+    other[0, 2] = [10.0, 10.0 + 6.0]  # same scale; third point moved to (0, 0.3)
+    assert keypoint_error(other, kp, 0, 1) == pytest.approx(np.hypot(0.2, 0.3) / 3)
+    # invariant to translation and scale of the image
+    assert keypoint_error(kp * 3 + 7, kp, 0, 1) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_value_failsafe_resets_exactly_below_kappa_times_mean():
+    values = [10, 10, 10, 10, 6.1, 5.9, 10, 3, 8]
+    fs = FailSafe("value", kappa=0.6)
+    got = [fs.should_reset(v) for v in values]
+    # V̄ = 10, then 9.22 once 6.1 enters it, so 5.9 (< 6 but > 0.6·9.22) is kept; 3 < 0.6·8.86 resets
+    mean = np.mean([10, 10, 10, 10, 6.1, 5.9, 10])
+    assert got == [False, False, False, False, False, False, False, True, False]
+    assert fs.resets == 1 and fs.mean_value == pytest.approx((mean * 7 + 8) / 8)
+    for seq, expect in (((10, 6.0), [False, False]), ((10, 5.9), [False, True])):  # the boundary: 0.6·10 = 6
+        fresh = FailSafe("value")
+        assert [fresh.should_reset(v) for v in seq] == expect
+
+
+def test_other_modes():
+    none, fallen = FailSafe("none"), FailSafe("fallen")
+    assert not any(none.should_reset(v, fallen=True) for v in (10, 0, -5))
+    assert [fallen.should_reset(10, f) for f in (False, True, False)] == [False, True, False]
+    with pytest.raises(ValueError):
+        FailSafe("sometimes")
