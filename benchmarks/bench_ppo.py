@@ -43,23 +43,34 @@ def ours(ds, takes, steps, iterations, workers) -> float:
         tr.pool.close()
 
 
-def sb3(ds, takes, steps, iterations) -> float:
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
+def _make_env(path, takes):
     from egopose.rl.tracking import TRACKING_ENV
     from egopose.sim.gym_env import ImitationEnv
 
-    env = DummyVecEnv([lambda i=i: ImitationEnv(str(ds.path), list(takes), TRACKING_ENV) for i in range(16)])
-    model = PPO("MlpPolicy", env, n_steps=steps // 16, batch_size=2048, n_epochs=10, gamma=0.95, gae_lambda=0.95,
+    return ImitationEnv(path, list(takes), TRACKING_ENV)
+
+
+def sb3(ds, takes, steps, iterations, processes: int = 0) -> float:
+    """SB3 PPO; ``processes=0``: DummyVecEnv of 16 in this process, else SubprocVecEnv of that many."""
+    import functools
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    make = functools.partial(_make_env, str(ds.path), tuple(takes))
+    n = processes or 16
+    env = SubprocVecEnv([make] * n, start_method="spawn") if processes else DummyVecEnv([make] * n)
+    model = PPO("MlpPolicy", env, n_steps=steps // n, batch_size=2048, n_epochs=10, gamma=0.95, gae_lambda=0.95,
                 clip_range=0.2, learning_rate=5e-5, device="cpu", verbose=0, seed=0,
                 policy_kwargs=dict(net_arch=dict(pi=[300, 200], vf=[300, 200]), activation_fn=torch.nn.ReLU,
                                    log_std_init=float(np.log(np.sqrt(0.1)))))
     model.learn(total_timesteps=steps)  # warm-up iteration
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps * iterations, reset_num_timesteps=False)
-    return steps * iterations / (time.perf_counter() - t0)
+    rate = steps * iterations / (time.perf_counter() - t0)
+    env.close()
+    return rate
 
 
 def main() -> None:
@@ -84,6 +95,7 @@ def main() -> None:
     if not args.skip_sb3:
         base = sb3(ds, takes, args.steps, args.iterations)
         rows.append(("Stable-Baselines3 PPO, DummyVecEnv(16)", base))
+        rows.append(("Stable-Baselines3 PPO, SubprocVecEnv(2)", sb3(ds, takes, args.steps, args.iterations, 2)))
     else:
         base = float("nan")
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

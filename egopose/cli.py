@@ -27,9 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"egopose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("demo", help="build the embedded dataset, show what it holds, render one take",
+    p = sub.add_parser("demo", help="build the embedded dataset, show what it holds, render a take and its video",
                        description="The main job, end to end on the embedded data (CMU clips from envpool-assets). "
-                       "For now: build the dataset, print its summary, and render one take beside its source skeleton.")
+                       "For now: build the dataset, print its summary, render one take beside its source skeleton, "
+                       "and render its egocentric video in a lab and a wild scene with a contact sheet of frames, "
+                       "optical flow and side-view keypoints.")
     p.add_argument("--out", default="egopose-demo", help="folder for the demo's outputs (default: ./egopose-demo)")
     p.add_argument("--data", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
     p.add_argument("--frames", type=int, default=150, help="frames of the rendered take (default 150)")
@@ -373,15 +375,21 @@ def cmd_data_info(args) -> None:
 
 def cmd_demo(args) -> None:
     from egopose.data.build import build_embedded, default_dataset_dir
+    from egopose.video.render import render_dataset
+    from egopose.video.show import contact_sheet
 
     t0 = time.time()
     out = Path(args.out)
     ds = build_embedded(args.data or default_dataset_dir())
     print(ds.summary())
     print(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
-    take = ds.manifest["splits"]["single_subject"][ds.subjects[0]]["train"][0]
+    train = [n for s in ds.subjects for n in ds.split("single-subject", s)["train"]]
+    take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick demo
     res = _show(take, out / f"{take}", str(ds.path), args.frames, "480x360")
-    print(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take})")
+    print(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take} beside its source skeleton)")
+    dirs = [render_dataset(ds.path, fam, seed=0, takes=[take], progress=True)[0] for fam in ("lab", "wild")]
+    sheet = contact_sheet(dirs[0], dirs[1], out / f"{take}_video.png", frames=6)
+    print(f"wrote {dirs[0]} and {dirs[1]} (egocentric video, side view, keypoints) and the contact sheet {sheet}")
     print(f"demo done in {time.time() - t0:.1f} s")
 
 

@@ -1,0 +1,20 @@
+"""The main job, reduced: ``egopose demo`` on a fresh EGOPOSE_HOME."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+
+def test_demo_runs_end_to_end(tmp_path):
+    env = {**os.environ, "EGOPOSE_HOME": str(tmp_path / "home")}
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "egopose", "demo", "--out", str(out), "--frames", "20"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "subject" in r.stdout and "demo done" in r.stdout
+    names = sorted(p.name for p in out.iterdir())
+    assert any(n.endswith(".mp4") for n in names) and any(n.endswith("_video.png") for n in names)
+    video = tmp_path / "home" / "datasets" / "cmu-embedded" / "video"
+    assert (video / "lab").is_dir() and (video / "wild").is_dir()
