@@ -1,0 +1,73 @@
+"""State regressor shapes and learning on a toy problem; PoseReg integration by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from egopose.geometry import heading_angle
+from egopose.models.regressor import RegressorConfig, StateRegressor, StateScaler, integrate_states
+from egopose.sim.features import StateLayout, state_vector
+
+
+def test_shapes_and_bidirectional_context():
+    torch.manual_seed(0)
+    f = StateRegressor(RegressorConfig(feature_dim=8, context_dim=16, hidden=(32,), state_dim=5))
+    psi = torch.randn(2, 4, 8)
+    out = f(psi)
+    assert out.shape == (2, 4, 5) and f(torch.randn(3, 50, 8)).shape == (3, 50, 5)
+    # the context at frame 0 depends on the future (backward direction) — a BiLSTM, as the paper's
+    psi2 = psi.clone()
+    psi2[:, -1] += 10.0
+    assert not torch.allclose(f(psi2)[:, 0], out[:, 0])
+
+
+def test_learns_a_toy_mapping():
+    torch.manual_seed(1)
+    rng = np.random.default_rng(0)
+    psi = torch.tensor(rng.normal(size=(8, 40, 6)), dtype=torch.float32)
+    target = torch.cumsum(psi[..., :2], dim=1) / 5.0  # needs memory: an integral of the input
+    f = StateRegressor(RegressorConfig(feature_dim=6, context_dim=32, hidden=(64,), state_dim=2))
+    opt = torch.optim.Adam(f.parameters(), lr=3e-3)
+    first = None
+    for _ in range(150):
+        loss = (f(psi) - target).pow(2).mean()
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 0.2 * first
+
+
+def test_scaler_round_trip():
+    z = np.random.default_rng(2).normal(3, 2, (100, 4))
+    s = StateScaler.fit(z)
+    np.testing.assert_allclose(s.decode(s.encode(z)), z)
+
+
+def test_posereg_reproduces_a_reference_from_its_own_states(embedded_dataset):
+    """Integrating the exact states of a take gives back its path and heading (up to integration error)."""
+    t = embedded_dataset.take("cmu047_train0")
+    lay = StateLayout(t.qpos.shape[1] - 7)
+    z = state_vector(t.qpos, t.qvel)
+    q = integrate_states(z, lay, 30.0, start_xy=t.qpos[0, :2], start_heading=float(heading_angle(t.qpos[0, 3:7])))
+    np.testing.assert_allclose(q[:, 7:], t.qpos[:, 7:])
+    np.testing.assert_allclose(q[:, 2], t.qpos[:, 2])
+    drift = np.linalg.norm(q[:, :2] - t.qpos[:, :2], axis=1)
+    assert drift[:30].max() < 0.05 and drift.max() < 0.5  # forward differences: small, slowly growing
+    dh = np.angle(np.exp(1j * (heading_angle(q[:, 3:7]) - heading_angle(t.qpos[:, 3:7]))))
+    assert np.abs(dh).max() < 0.1
+
+
+def test_posereg_by_hand():
+    lay = StateLayout(1)
+    z = np.zeros((3, lay.size))
+    z[:, lay.root_height] = 0.9
+    z[:, lay.root_quat] = [1, 0, 0, 0]
+    z[:, lay.root_linvel] = [3.0, 0, 0]       # 3 m/s forward
+    z[:, lay.root_angvel] = [0, 0, 15.0]      # 15 rad/s yaw -> 0.5 rad per frame
+    q = integrate_states(z, lay, 30.0)
+    np.testing.assert_allclose(q[1, :2], [0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(q[2, :2], [0.1 + 0.1 * np.cos(0.5), 0.1 * np.sin(0.5)], atol=1e-12)
+    assert heading_angle(q[2, 3:7]) == pytest.approx(1.0)
