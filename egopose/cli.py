@@ -178,7 +178,7 @@ def cmd_features_compute(args) -> None:
 
     enc = args.encoder or default_encoder_dir(args.dataset)
     out = features_for_dataset(args.dataset, enc, args.family, progress=True)
-    print(f"wrote psi for {len(out)} takes with encoder {enc}: "
+    print(f"wrote psi for {len(out)} take videos with encoder {enc}: "
           f"{Path(args.dataset) / 'video'}/<family>/<take>/{next(iter(out.values())).name}")
 
 

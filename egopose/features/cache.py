@@ -106,13 +106,13 @@ def take_dirs(dataset: str | Path, family: str | None = None) -> list[Path]:
 
 def features_for_dataset(dataset: str | Path, encoder_dir: str | Path | None = None, family: str | None = None,
                          flow_cfg: FlowConfig | None = None, progress: bool = False) -> dict[str, Path]:
-    """:func:`features_for_take` for every take with video. Returns take folder name -> ψ file."""
+    """:func:`features_for_take` for every take with video. Returns ``family/take`` -> ψ file."""
     enc = load_encoder(default_encoder_dir(dataset) if encoder_dir is None else encoder_dir)
     cfg = enc.flow if flow_cfg is None else flow_cfg
     out = {}
     for d in tqdm(take_dirs(dataset, family), desc="features", unit="take", disable=not progress):
         features_for_take(d, enc, cfg)
-        out[d.name] = d / f"psi_{psi_key(cfg, enc)}.npy"
+        out[f"{d.parent.name}/{d.name}"] = d / f"psi_{psi_key(cfg, enc)}.npy"
     return out
 
 
