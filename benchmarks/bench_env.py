@@ -82,7 +82,28 @@ def main() -> None:
     raw = timed(raw_step, args.seconds) * n
     full = timed(lambda: env.step(zeros), args.seconds) * n
 
-    rows = [("raw MuJoCo (mj_step x15)", raw), ("ImitationBatch.step", full)]
+    # the physics inside the env on its own states: time spent in mj_step during env steps
+    spent = [0.0]
+    real_step = mujoco.mj_step
+
+    def counted(*a, **k):
+        t = time.perf_counter()
+        real_step(*a, **k)
+        spent[0] += time.perf_counter() - t
+
+    mujoco.mj_step = counted
+    try:
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < args.seconds:
+            env.step(zeros)
+            steps += n
+        total = time.perf_counter() - t0
+    finally:
+        mujoco.mj_step = real_step
+    inside = steps / spent[0]
+
+    rows = [("raw MuJoCo (mj_step x15), own reset loop", raw), ("ImitationBatch.step", full),
+            ("  of which mj_step (the env's own states)", inside)]
     try:
         from mujoco import rollout
 
@@ -109,7 +130,8 @@ def main() -> None:
     print(f"{'what':<46}{'policy steps/s':>16}{'vs raw':>10}")
     for name, rate in rows:
         print(f"{name:<46}{rate:>16.0f}{rate / raw:>10.2f}")
-    print(f"env overhead over the physics: {100 * (raw / full - 1):.1f} % (goal: at most 15 %)")
+    print(f"env overhead over the physics of the same states: {100 * (total / spent[0] - 1):.1f} % "
+          f"(against the separate raw loop: {100 * (raw / full - 1):.1f} %; goal: at most 15 %)")
 
 
 if __name__ == "__main__":

@@ -52,6 +52,12 @@ class ImitationBatch:
         self.dt = self.m.opt.timestep * cfg.substeps
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = lengths / lengths.sum()
+        # every take's reference tables end to end, so a batch looks its frames up with one index
+        self._offset = np.concatenate([[0], np.cumsum(lengths[:-1])]).astype(int)
+        self._ref = {a: np.concatenate([getattr(r, a) for r in refs]) for a in
+                     ("qpos", "state", "local_quats", "ee", "root_height", "root_quat", "root_lin", "root_ang")}
+        self._head_z_min = np.array([r.head_z_min for r in refs])
+        self._last = np.array([r.num_frames - 1 for r in refs])
         self.take = np.zeros(num_envs, dtype=int)
         self.start = np.zeros(num_envs, dtype=int)
         self.t = np.zeros(num_envs, dtype=int)
@@ -119,19 +125,20 @@ class ImitationBatch:
         """Reference frame index each env is compared against now. Shape: (N,)"""
         return self.start + self.t
 
+    def _rows(self, frames: np.ndarray) -> np.ndarray:
+        """Row of each env's take and frame in the concatenated reference tables. Shape: (N,)"""
+        return self._offset[self.take] + np.minimum(frames, self._last[self.take])
+
     def observe(self) -> np.ndarray:
         z = state_vector(self.qpos, self.qvel)
         if not self.cfg.obs_reference:
             return z
-        nxt = np.array([self.refs[k].state[min(f + 1, self.refs[k].num_frames - 1)]
-                        for k, f in zip(self.take, self.frame())])
-        return np.concatenate([z, nxt], axis=1)
+        return np.concatenate([z, self._ref["state"][self._rows(self.frame() + 1)]], axis=1)
 
     def reward_terms(self) -> dict[str, np.ndarray]:
         """Every term of Eq. 2 for each env at its current frame. Each: (N,)"""
-        f = self.frame()
-        refs = [self.refs[k] for k in self.take]
-        g = lambda attr: np.stack([getattr(r, attr)[i] for r, i in zip(refs, f)])  # noqa: E731
+        rows = self._rows(self.frame())
+        g = lambda attr: self._ref[attr][rows]  # noqa: E731
         lq = local_body_quats(self.xquat, self.kc.parent)
         ee = end_effector_vectors(self.xpos, self.kc.root_id, self.kc.ee_ids, self.qpos[:, 3:7])
         lin, ang = backward_root_velocities(self.qpos, self.prev_qpos, self.dt)
@@ -144,17 +151,13 @@ class ImitationBatch:
         }
 
     def fallen(self) -> np.ndarray:
-        head_z = self.xpos[:, self.kc.head_id, 2]
-        lim = np.array([self.refs[k].head_z_min for k in self.take]) - self.cfg.fall_margin
-        return head_z < lim
+        return self.xpos[:, self.kc.head_id, 2] < self._head_z_min[self.take] - self.cfg.fall_margin
 
     # ---- stepping -----------------------------------------------------------------------------------
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         if not self.cfg.residual_action:
             return actions
-        f = np.minimum(self.frame() + 1, [self.refs[k].num_frames - 1 for k in self.take])
-        ref = np.stack([self.refs[k].qpos[i, 7:] for k, i in zip(self.take, f)])
-        return ref + actions
+        return self._ref["qpos"][self._rows(self.frame() + 1), 7:] + actions
 
     def simulate(self, targets: np.ndarray) -> None:
         """Advance every env by one policy step with PD targets (N, H)."""
