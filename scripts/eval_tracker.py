@@ -20,7 +20,7 @@ from safetensors.numpy import load_file
 
 
 def load_policy(run: Path):
-    ck = run / "checkpoint"
+    ck = run / "checkpoint" if (run / "checkpoint").is_dir() else run  # a training run, or models/tracker
     w = load_file(str(ck / "policy.safetensors"))
     layers = []
     k = 0
@@ -95,7 +95,9 @@ def main() -> None:
     table = "\n".join(lines)
     print(table)
     out = Path(args.out)
-    plot_curve(run / "train_log.csv", out / "tracker_reward_curve.png", None)
+    log = run / "train_log.csv"
+    if log.exists():
+        plot_curve(log, out / "tracker_reward_curve.png", None)
     from egopose.io import write_text
 
     write_text(out / "tracker_eval.md", f"Held-out takes: {', '.join(r.name for r in refs)}; "
