@@ -78,10 +78,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8192)
     ap.add_argument("--iterations", type=int, default=2)
     ap.add_argument("--skip-sb3", action="store_true")
+    ap.add_argument("--torch-threads", type=int, default=os.cpu_count() or 1,
+                    help="threads for the learners' updates, egopose's and SB3's alike (default: all cores; the "
+                    "rollout workers of both run single-threaded)")
     args = ap.parse_args()
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.torch_threads)
     from egopose.data.build import build_embedded
     from egopose.rl.tracking import single_subject_takes
 
@@ -101,7 +104,7 @@ def main() -> None:
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; {args.steps} samples "
-          f"per iteration, {args.iterations} timed iterations after one warm-up")
+          f"per iteration, {args.iterations} timed iterations after one warm-up; torch threads {args.torch_threads}")
     print(f"{'what':<42}{'samples/s':>11}{'vs SB3':>9}")
     for name, r in rows:
         print(f"{name:<42}{r:>11.0f}{r / base:>9.2f}")

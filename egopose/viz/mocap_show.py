@@ -190,7 +190,7 @@ def source_leaf_ends(motion, roles, humanoid: Humanoid, scale: float, fps: float
         Shape: (T, B, 3), T frames at ``fps`` like the reference.
     """
     from egopose.geometry import quat_rotate
-    from egopose.mocap.retarget import _far_end, source_joint_for
+    from egopose.mocap.retarget import source_joint_for
 
     h = humanoid
     m = motion.resampled(fps)
@@ -200,7 +200,7 @@ def source_leaf_ends(motion, roles, humanoid: Humanoid, scale: float, fps: float
     leaves = [b for b in h.body_names if not any(h.parent(c) == b for c in h.body_names)]
     for b in leaves:
         k = source_joint_for(h.role(b), roles)
-        rest = _far_end(m, k) - m.rest_pos[k]
+        rest = m.far_end(k) - m.rest_pos[k]
         if np.linalg.norm(rest) < 1e-6:
             continue
         end = m.positions[:, k] + quat_rotate(D[:, k], np.broadcast_to(rest, (m.num_frames, 3)))
