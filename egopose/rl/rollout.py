@@ -5,7 +5,7 @@ process, or as a Ray actor.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,7 +43,6 @@ class Params:
     obs_std: np.ndarray
     clip: float = 5.0
     deterministic: bool = False
-    extra: dict = field(default_factory=dict)
 
 
 class RolloutWorker:
