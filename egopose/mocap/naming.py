@@ -193,19 +193,15 @@ def find_roles(names: list[str], parents: np.ndarray, rest_pos: np.ndarray, sour
         heads = [j for j in range(J) if _HEAD.search(norm[j])]
         if heads:
             idx["head"] = min(heads, key=depth)
+    # each limb from its anchor: the bone above is the anchor's parent, the one below its main child
     for s in SIDES:
-        if f"shin_{s}" in idx:
-            k = idx[f"shin_{s}"]
-            idx.setdefault(f"thigh_{s}", proximal(k))
-            c = main_child(k)
-            if c is not None:
-                idx.setdefault(f"foot_{s}", c)
-        if f"forearm_{s}" in idx:
-            k = idx[f"forearm_{s}"]
-            idx.setdefault(f"upperarm_{s}", proximal(k))
-            c = main_child(k)
-            if c is not None:
-                idx.setdefault(f"hand_{s}", c)
+        for anchor, above, below in (("shin", "thigh", "foot"), ("forearm", "upperarm", "hand")):
+            if f"{anchor}_{s}" in idx:
+                k = idx[f"{anchor}_{s}"]
+                idx.setdefault(f"{above}_{s}", proximal(k))
+                c = main_child(k)
+                if c is not None:
+                    idx.setdefault(f"{below}_{s}", c)
 
     if all(k in idx for k in ("thigh_l", "thigh_r", "head")):
         # pelvis: the deepest common ancestor of both thighs and the head
