@@ -27,14 +27,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"egopose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("demo", help="build the embedded dataset, show what it holds, render a take and its video",
-                       description="The main job, end to end on the embedded data (CMU clips from envpool-assets). "
-                       "For now: build the dataset, print its summary, render one take beside its source skeleton, "
-                       "and render its egocentric video in a lab and a wild scene with a contact sheet of frames, "
-                       "optical flow and side-view keypoints.")
+    p = sub.add_parser("demo", help="estimate held-out takes from egocentric video with the pretrained model",
+                       description="The main job, end to end on the embedded data (CMU clips from envpool-assets): "
+                       "build the dataset, render one take beside its source skeleton and its egocentric video in a "
+                       "lab and a wild scene (contact sheet), then render the egocentric video of the held-out "
+                       "subject's takes, estimate their motion with the pretrained model (models/estimator), print "
+                       "the metrics table (Ours, PoseReg, fail-safe ablations) and write an mp4 of the estimate "
+                       "beside the ground truth and the egocentric video.")
     p.add_argument("--out", default="egopose-demo", help="folder for the demo's outputs (default: ./egopose-demo)")
     p.add_argument("--data", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
-    p.add_argument("--frames", type=int, default=150, help="frames of the rendered take (default 150)")
+    p.add_argument("--frames", type=int, help="use only the first N frames of each take (default: all)")
+    p.add_argument("--model", metavar="DIR", help="estimation model (default: the shipped models/estimator)")
     p.set_defaults(func=cmd_demo)
 
     hum = sub.add_parser("humanoid", help="build or inspect MuJoCo humanoids").add_subparsers(
@@ -88,6 +91,65 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
     p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
     p.set_defaults(func=cmd_train_tracker)
+    p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",
+                      description="Train the state regressor F (paper Sec. 3.1) on the lab video of the training takes "
+                      "(every subject's first 80 %%, the --held-out subject left out), with MSE; also trains 3 "
+                      "cross-fitted copies whose outputs on the training takes become the estimation policy's "
+                      "training guides. Writes MODEL/encoder, MODEL/regressor, MODEL/guides_train.npz, "
+                      "MODEL/model.json. Needs rendered video and a flow encoder (egopose video render; "
+                      "egopose features train-encoder).")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--model", required=True, metavar="DIR", help="estimation model folder to write")
+    p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder (default: DATASET/features/encoder)")
+    p.add_argument("--steps", type=int, default=2000, help="Adam steps per regressor (default 2000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_train_regressor)
+    p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
+                      description="Train the estimation policy with PPO on the training takes of MODEL (written by "
+                      "'egopose train regressor'): 200-frame episodes from the ground-truth state, observation z_t + "
+                      "the regressor's estimate and visual context for the next frame, reward Eq. 2-6 against the "
+                      "ground truth. Resumes from MODEL/policy/checkpoint when it exists.")
+    p.add_argument("--model", required=True, metavar="DIR")
+    p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. models/tracker)")
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--envs", type=int, default=16, help="environments per worker")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
+    p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+    p.set_defaults(func=cmd_train_estimator)
+
+    p = sub.add_parser("estimate", help="estimate the wearer's 3D motion from an egocentric video",
+                       description="Estimate the camera wearer's pose sequence from egocentric VIDEO: optical flow, CNN "
+                       "features, the state regressor F, then the estimation policy under physics with the value "
+                       "fail-safe (paper Sec. 3.3). VIDEO is a video file (mp4/avi/mov/..., resampled to 30 fps), a "
+                       "rendered or imported take folder (with ego.npy), or an ego.npy. Writes OUT (.npz: qpos, "
+                       "joint positions, the regressor's estimate, values, resets) and optionally a BVH.")
+    p.add_argument("video", metavar="VIDEO")
+    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--out", required=True, metavar="FILE", help="result .npz")
+    p.add_argument("--bvh", metavar="FILE", help="also write the estimate as BVH (cm, Y up)")
+    p.add_argument("--failsafe", choices=["value", "none", "fallen"], default="value",
+                   help="value: reset when V(s) < kappa * running mean (default); none; fallen: reset once fallen")
+    p.add_argument("--kappa", type=float, default=0.6, help="fail-safe threshold (default 0.6)")
+    p.add_argument("--fps", type=float, help="the video file's true frame rate, overriding its metadata")
+    p.set_defaults(func=cmd_estimate)
+    p = sub.add_parser("eval", help="estimation tables (paper Table 1) on a protocol of the dataset",
+                       description="Run the estimation model on a protocol's test takes and write OUT/estimation.md, "
+                       "OUT/estimation.csv, OUT/estimation_per_take.csv and a per-joint error plot per protocol: Ours, "
+                       "PoseReg, and the fail-safe ablations (no fail-safe, naive reset). Protocols "
+                       "(egopose/eval/protocols.py): single-subject (training subjects' last 20 %%), cross-subject "
+                       "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects).")
+    p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],
+                   default=["single-subject", "cross-subject", "wild"])
+    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset, with its video)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--frames", type=int, help="score only the first N frames of each take (quick runs)")
+    p.add_argument("--no-ablation", action="store_true", help="only Ours and PoseReg")
+    p.set_defaults(func=cmd_eval)
 
     vid = sub.add_parser("video", help="render egocentric video, import real video, contact sheets").add_subparsers(
         dest="action", metavar="ACTION", required=True)
@@ -170,6 +232,8 @@ def add_features_parser(sub):
     p.add_argument("--samples", type=int, default=4096, help="frames drawn per epoch (default 4096)")
     p.add_argument("--width", type=int, default=16, help="base width; 64 is ResNet-18's (default 16)")
     p.add_argument("--seed", type=int, default=0, help="seed for initialisation and sampling (default 0)")
+    p.add_argument("--held-out", metavar="SUBJECT", help="leave this subject out of training entirely (the "
+                   "estimation model's cross-subject protocol; see egopose/eval/protocols.py)")
     p.set_defaults(func=cmd_features_train_encoder)
 
 
@@ -192,9 +256,15 @@ def cmd_features_train_encoder(args) -> None:
         val = f", val {rec['val_mse']:.3f}" if "val_mse" in rec else ""
         tqdm.write(f"epoch {rec['epoch']}: loss {rec['loss']:.3f}{val}")
 
+    takes = None
+    if args.held_out is not None:
+        from egopose.eval.protocols import training_takes
+
+        takes = training_takes(_dataset(args.dataset), args.held_out)
     trained = train_encoder_for_dataset(
         args.dataset, args.out, args.family, EncoderConfig(width=args.width),
-        TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples, seed=args.seed), callback=report, progress=True)
+        TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples, seed=args.seed), callback=report, progress=True,
+        train_takes=takes)
     print(f"wrote {Path(args.out) / 'encoder.safetensors'} and {Path(args.out) / 'encoder.json'} "
           f"(sha256 {trained.weights_sha256[:12]})")
 
@@ -317,6 +387,125 @@ def cmd_train_tracker(args) -> None:
           f"wrote {args.out}/checkpoint and {args.out}/train_log.csv")
 
 
+def cmd_train_regressor(args) -> None:
+    from tqdm import tqdm
+
+    from egopose.models.estimator import train_regressor_for_dataset
+    from egopose.models.regressor import RegressorTrainConfig
+
+    def report(r: dict) -> None:
+        if r["step"] % 500 == 0 or r["step"] == args.steps:
+            who = r.get("model") or f"fold {r.get('fold')}"
+            tqdm.write(f"{who}: step {r['step']} loss {r['loss']:.2f}")
+
+    ds = _dataset(args.data)
+    rec = train_regressor_for_dataset(ds.path, args.model, args.held_out, args.encoder,
+                                      RegressorTrainConfig(steps=args.steps, seed=args.seed), callback=report)
+    print(f"trained F on {', '.join(rec['training_takes'])} (held out: subject {rec['held_out_subject']}); "
+          f"wrote {args.model}/regressor, {args.model}/encoder, {args.model}/guides_train.npz")
+
+
+def cmd_train_estimator(args) -> None:
+    import json
+
+    from egopose.rl.estimation import ESTIMATION_ENV
+    from egopose.rl.trainer import TrainConfig, Trainer
+
+    model = Path(args.model)
+    meta_path = model / "model.json"
+    if not meta_path.exists():
+        raise InputError(meta_path, "missing: train the regressor first ('egopose train regressor --model DIR')")
+    meta = json.loads(meta_path.read_text())
+    cfg = TrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
+                      iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
+                      envs_per_worker=args.envs, seed=args.seed,
+                      time_limit_s=None if args.minutes is None else 60 * args.minutes,
+                      ray_address=args.ray_address, env=ESTIMATION_ENV, guides=str(model / "guides_train.npz"),
+                      init_from=args.init_from)
+    rows = Trainer(cfg).train()
+    last = rows[-1] if rows else {}
+    print(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); "
+          f"wrote {model}/policy/checkpoint and {model}/policy/train_log.csv")
+
+
+def default_model_dir() -> Path:
+    """The pretrained estimation model shipped in the repository."""
+    return Path(__file__).resolve().parent.parent / "models" / "estimator"
+
+
+def _read_frames(path: Path, fps: float | None):
+    import numpy as np
+
+    from egopose.features.flow import FRAMES_FILE, load_frames
+    from egopose.video.io import import_video
+
+    if not path.exists():
+        raise InputError(path, "missing: no such file or folder")
+    if path.is_dir():
+        if not (path / FRAMES_FILE).exists():
+            raise InputError(path, f"a take folder needs {FRAMES_FILE} (render or import the video first)")
+        return np.asarray(load_frames(path))
+    if path.suffix == ".npy":
+        try:
+            return np.load(path, mmap_mode="r")
+        except (ValueError, OSError) as e:
+            raise InputError(path, f"not a readable .npy array ({e})") from None
+    return import_video(path, input_fps=fps)
+
+
+def cmd_estimate(args) -> None:
+    from egopose.infer.estimate import EstimationModel, estimate, save_estimate, write_estimate_bvh
+
+    t0 = time.time()
+    model = EstimationModel.load(args.model or default_model_dir())
+    src = Path(args.video)
+    frames = _read_frames(src, args.fps)
+    est = estimate(model, frames, mode=args.failsafe, kappa=args.kappa, path=src)
+    for w in est.warnings:
+        print(f"egopose: warning: {w}", file=sys.stderr)
+    save_estimate(args.out, est, model.humanoid, source=str(src))
+    msg = f"wrote {args.out} ({len(est.qpos)} frames, {est.num_resets} fail-safe resets, {time.time() - t0:.1f} s)"
+    if args.bvh:
+        write_estimate_bvh(args.bvh, model.humanoid, est.qpos)
+        msg += f" and {args.bvh}"
+    print(msg)
+
+
+def cmd_eval(args) -> None:
+    from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
+    from egopose.infer.estimate import EstimationModel
+
+    model = EstimationModel.load(args.model or default_model_dir())
+    ds = _dataset(args.data or model.meta.get("dataset"))
+    _ensure_video(ds, args.protocol, model.meta.get("held_out_subject"))
+    methods = ("Ours", "PoseReg") if args.no_ablation else tuple(METHODS)
+    out = Path(args.out)
+    tables, per_take = {}, {}
+    for proto in args.protocol:
+        tables[proto], per_take[proto] = run_protocol(model, ds, proto, methods, args.frames, progress=True)
+        print(table_markdown(tables[proto], proto))
+        plot_per_joint(out / f"per_joint_{proto}.png", per_take[proto], model.humanoid,
+                       f"Per-joint error, {proto} protocol")
+    info = {"model": str(model.path), "dataset": str(ds.path), "held-out subject": model.meta.get("held_out_subject"),
+            "frames per take": args.frames or "all",
+            "command": "egopose eval " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "egopose eval"}
+    paths = write_tables(out, tables, per_take, info)
+    print("wrote " + ", ".join(str(p) for p in paths) + f" and {out}/per_joint_<protocol>.png")
+
+
+def _ensure_video(ds, protocols, held_out=None) -> None:
+    """Render the protocol takes' video (and nothing else) if it is missing."""
+    from egopose.eval.protocols import eval_set
+    from egopose.video.render import render_dataset
+
+    for proto in protocols:
+        es = eval_set(ds, proto, held_out)
+        missing = [n for n in es.takes if not (ds.path / "video" / es.family / n / "meta.json").exists()]
+        if missing:
+            print(f"rendering {es.family} video of {', '.join(missing)} ...", file=sys.stderr)
+            render_dataset(ds.path, es.family, seed=0, takes=missing, progress=True)
+
+
 def cmd_video_render(args) -> None:
     import json
 
@@ -374,22 +563,53 @@ def cmd_data_info(args) -> None:
 
 
 def cmd_demo(args) -> None:
+    import numpy as np
+
     from egopose.data.build import build_embedded, default_dataset_dir
+    from egopose.eval.experiments import combine, evaluate_take, plot_per_joint, table_markdown, write_tables
+    from egopose.eval.protocols import eval_set
+    from egopose.infer.estimate import EstimationModel
     from egopose.video.render import render_dataset
     from egopose.video.show import contact_sheet
+    from egopose.viz.estimate_video import render_estimate_video
 
     t0 = time.time()
     out = Path(args.out)
     ds = build_embedded(args.data or default_dataset_dir())
     print(ds.summary())
     print(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
+    model = EstimationModel.load(args.model or default_model_dir())
+    held = model.meta.get("held_out_subject")
     train = [n for s in ds.subjects for n in ds.split("single-subject", s)["train"]]
-    take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick demo
-    res = _show(take, out / f"{take}", str(ds.path), args.frames, "480x360")
+    take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick look at the data
+    res = _show(take, out / f"{take}", str(ds.path), min(args.frames or 150, 150), "480x360")
     print(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take} beside its source skeleton)")
     dirs = [render_dataset(ds.path, fam, seed=0, takes=[take], progress=True)[0] for fam in ("lab", "wild")]
     sheet = contact_sheet(dirs[0], dirs[1], out / f"{take}_video.png", frames=6)
     print(f"wrote {dirs[0]} and {dirs[1]} (egocentric video, side view, keypoints) and the contact sheet {sheet}")
+
+    es = eval_set(ds, "cross-subject", held)
+    _ensure_video(ds, ["cross-subject"], held)
+    print(f"\nestimating the held-out subject {held}'s takes ({', '.join(es.takes)}) from lab video with "
+          f"{model.path} ...")
+    t1 = time.time()
+    results = [evaluate_take(model, ds, n, es.family, frames=args.frames, keep_qpos=True) for n in es.takes]
+    frames = sum(r.frames for r in results)
+    t_est = time.time() - t1
+    table = combine(results)
+    print(table_markdown(table, f"cross-subject (subject {held}, {frames} frames; estimated in {t_est:.1f} s for "
+                                "all four methods)"))
+    write_tables(out, {"cross-subject": table}, {"cross-subject": results},
+                 {"model": str(model.path), "dataset": str(ds.path), "held-out subject": held,
+                  "frames per take": args.frames or "all", "command": "egopose demo"})
+    plot_per_joint(out / "per_joint_cross-subject.png", results, model.humanoid,
+                   f"Per-joint error, held-out subject {held}")
+    first = results[0]
+    ego = np.load(ds.path / "video" / es.family / first.take / "ego.npy", mmap_mode="r")
+    mp4 = render_estimate_video(model.humanoid, first.qpos["Ours"], ds.take(first.take).qpos[:first.frames], ego,
+                                out / f"{first.take}_estimate.mp4", title="(Ours)", resets=first.resets["Ours"])
+    print(f"wrote {out}/estimation.md, {out}/estimation.csv, {out}/per_joint_cross-subject.png and {mp4} "
+          "(egocentric input | estimate | ground truth)")
     print(f"demo done in {time.time() - t0:.1f} s")
 
 

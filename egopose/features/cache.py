@@ -128,11 +128,13 @@ def _split_names(dataset) -> tuple[set[str], set[str]]:
 def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str | None = "lab",
                               enc_cfg: EncoderConfig = EncoderConfig(), cfg: TrainConfig = TrainConfig(),
                               flow_cfg: FlowConfig = FlowConfig(), humanoid=None,
-                              callback: Callable[[dict], None] | None = None, progress: bool = False) -> TrainedEncoder:
+                              callback: Callable[[dict], None] | None = None, progress: bool = False,
+                              train_takes: list[str] | None = None) -> TrainedEncoder:
     """Pretext-train an encoder on a dataset's rendered takes and save it to ``out``.
 
     Trains on the single-subject *train* takes that have video (and reference motion), validates on
-    the *test* ones (never trained on), so later evaluation on test takes stays clean.
+    the *test* ones (never trained on), so later evaluation on test takes stays clean. ``train_takes``
+    narrows training to those takes (e.g. leaving a held-out subject out entirely).
     """
     from egopose.data.dataset import Dataset
     from egopose.humanoid.model import Humanoid
@@ -140,6 +142,9 @@ def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str 
     ds = Dataset(dataset)
     humanoid = Humanoid.load() if humanoid is None else humanoid
     train_names, test_names = _split_names(ds)
+    if train_takes is not None:
+        train_names = set(train_takes)
+        test_names = {n for n in test_names if ds.entry(n)["subject"] in {ds.entry(t)["subject"] for t in train_names}}
     known = set(ds.take_names)
     clips: dict[str, list] = {"train": [], "test": []}
     for d in tqdm(take_dirs(dataset, family), desc="flow", unit="take", disable=not progress):

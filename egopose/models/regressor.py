@@ -7,11 +7,19 @@ a global pose sequence by integrating the predicted root velocities (position an
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 from torch import nn
+
+from egopose.errors import InputError
+from egopose.io import atomic_path, write_json
 
 from egopose.geometry import quat_from_axis_angle, quat_mul, quat_normalize, quat_rotate
 from egopose.rl.networks import mlp
@@ -24,6 +32,7 @@ class RegressorConfig:
     context_dim: int = 128        # φ_t (the BiLSTM's two directions, 64 each)
     hidden: tuple[int, ...] = (300, 200)
     state_dim: int = 115          # z_t of the default humanoid
+    dropout: float = 0.2          # on φ before the MLP, while training only
 
 
 class VisualContext(nn.Module):
@@ -44,10 +53,11 @@ class StateRegressor(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.context = VisualContext(cfg.feature_dim, cfg.context_dim)
+        self.drop = nn.Dropout(cfg.dropout)
         self.head = mlp(cfg.context_dim, cfg.hidden, cfg.state_dim)
 
     def forward(self, psi: torch.Tensor) -> torch.Tensor:
-        return self.head(self.context(psi))
+        return self.head(self.drop(self.context(psi)))
 
 
 @dataclass
@@ -85,3 +95,204 @@ def integrate_states(z: np.ndarray, layout: StateLayout, fps: float = 30.0, star
     qpos[:, 3:7] = quat_normalize(quat_mul(hq, quat_normalize(z[:, layout.root_quat])))
     qpos[:, 7:] = z[:, layout.hinge_pos]
     return qpos
+
+
+# ---- training ----------------------------------------------------------------------------------------------
+WEIGHTS_FILE = "regressor.safetensors"
+CONFIG_FILE = "regressor.json"
+FORMAT = "egopose-state-regressor-1"
+
+
+@dataclass(frozen=True)
+class RegressorTrainConfig:
+    steps: int = 1500              # Adam steps (at most, with validation: the best step's weights are kept)
+    window: int = 120              # frames scored per sampled fragment
+    pad: int = 10                  # frames of ψ on both sides of a fragment (paper: 10, "border effects")
+    batch: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    input_noise: float = 0.1       # std of Gaussian noise on standardised ψ while training (regularises)
+    seed: int = 0
+
+
+@dataclass
+class TrainedRegressor:
+    """F with the statistics that standardise its input ψ and its output z."""
+
+    net: StateRegressor
+    psi_scaler: StateScaler
+    z_scaler: StateScaler
+    train: RegressorTrainConfig = field(default_factory=RegressorTrainConfig)
+    history: list = field(default_factory=list)
+
+    def predict(self, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-sequence inference. psi (T, F) -> (z (T, S) in state units, φ (T, context_dim))."""
+        if psi.ndim != 2 or psi.shape[1] != self.net.cfg.feature_dim:
+            raise ValueError(f"psi must be (T, {self.net.cfg.feature_dim}), got {psi.shape}")
+        self.net.eval()
+        with torch.no_grad():
+            x = torch.as_tensor(self.psi_scaler.encode(psi), dtype=torch.float32)[None]
+            phi = self.net.context(x)
+            zn = self.net.head(phi)
+        return self.z_scaler.decode(zn[0].numpy().astype(np.float64)), phi[0].numpy().astype(np.float32)
+
+
+Sequence_ = tuple[np.ndarray, np.ndarray]  # (ψ (T, F), z (T, S)) of one take
+
+
+def _fragments(lengths: Sequence[int], length: int, pad: int, rng: np.random.Generator, n: int):
+    """``n`` random fragments of ``length`` frames (or the whole take when shorter) as (seq, lo, hi, a, b):
+    ψ rows [lo, hi) are fed and rows [a, b) scored — all but ``pad`` frames at each end, except at a take
+    border, where there is no more context to wait for."""
+    p = np.asarray(lengths, float) / sum(lengths)
+    out = []
+    for _ in range(n):
+        k = int(rng.choice(len(lengths), p=p))
+        T = lengths[k]
+        L = min(length, T)
+        lo = int(rng.integers(0, T - L + 1))
+        hi = lo + L
+        out.append((k, lo, hi, lo + pad if lo > 0 else 0, hi - pad if hi < T else T))
+    return out
+
+
+def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = RegressorTrainConfig(),
+                    model_cfg: RegressorConfig | None = None,
+                    callback: Callable[[dict], None] | None = None,
+                    val: Sequence[Sequence_] = (), eval_every: int = 100) -> TrainedRegressor:
+    """Fit F with the MSE of Sec. 3.1 on standardised states, from random fragments of the sequences.
+
+    Each fragment feeds ``pad`` extra frames of ψ on both sides (when the take has them) and scores only
+    its inner ``window`` frames. With ``val`` sequences, the validation MSE (whole sequences, summed over
+    the standardised state dimensions) is recorded every ``eval_every`` steps and the weights of the best
+    evaluation are the ones returned. Deterministic for a seed.
+    """
+    if not seqs:
+        raise ValueError("no training sequences")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    psi_all = np.concatenate([p for p, _ in seqs])
+    z_all = np.concatenate([z for _, z in seqs])
+    psi_sc, z_sc = StateScaler.fit(psi_all), StateScaler.fit(z_all)
+    mcfg = model_cfg or RegressorConfig(feature_dim=psi_all.shape[1], state_dim=z_all.shape[1])
+    net = StateRegressor(mcfg)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.steps)
+    xs = [torch.as_tensor(psi_sc.encode(p), dtype=torch.float32) for p, _ in seqs]
+    ys = [torch.as_tensor(z_sc.encode(z), dtype=torch.float32) for _, z in seqs]
+    lengths = [len(p) for p, _ in seqs]
+    history = []
+    best = (float("inf"), None, 0)
+
+    def val_mse() -> float:
+        net.eval()
+        with torch.no_grad():
+            errs = [((net(torch.as_tensor(psi_sc.encode(p), dtype=torch.float32)[None])[0]
+                      - torch.as_tensor(z_sc.encode(z), dtype=torch.float32)) ** 2).sum(-1) for p, z in val]
+        net.train()
+        return float(torch.cat(errs).mean())
+
+    net.train()
+    for step in range(cfg.steps):
+        frags = _fragments(lengths, cfg.window + 2 * cfg.pad, cfg.pad, rng, cfg.batch)
+        loss = 0.0
+        opt.zero_grad()
+        # fragments of one length go through the BiLSTM together; a take shorter than a fragment alone
+        for L in sorted({hi - lo for _, lo, hi, _, _ in frags}):
+            group = [f for f in frags if f[2] - f[1] == L]
+            x = torch.stack([xs[k][lo:hi] for k, lo, hi, _, _ in group])
+            y = torch.stack([ys[k][lo:hi] for k, lo, hi, _, _ in group])
+            mask = torch.zeros(len(group), L)
+            for j, (_, lo, _, a, b) in enumerate(group):
+                mask[j, a - lo:b - lo] = 1.0
+            if cfg.input_noise > 0:
+                x = x + cfg.input_noise * torch.randn_like(x)
+            err = ((net(x) - y) ** 2).sum(-1)
+            loss = loss + (err * mask).sum() / mask.sum() * len(group) / len(frags)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+        sched.step()
+        if (step + 1) % eval_every == 0 or step + 1 == cfg.steps:
+            rec = {"step": step + 1, "loss": float(loss)}
+            if val:
+                rec["val"] = val_mse()
+                if rec["val"] < best[0]:
+                    best = (rec["val"], {k: v.clone() for k, v in net.state_dict().items()}, step + 1)
+            history.append(rec)
+            if callback:
+                callback(rec)
+    if best[1] is not None:
+        net.load_state_dict(best[1])
+        history.append({"best_step": best[2], "best_val": best[0]})
+    net.eval()
+    return TrainedRegressor(net, psi_sc, z_sc, cfg, history)
+
+
+def fold_pieces(T: int, folds: int) -> list[tuple[int, int]]:
+    """``folds`` contiguous pieces [a, b) covering 0..T."""
+    edges = np.linspace(0, T, folds + 1).round().astype(int)
+    return [(int(edges[i]), int(edges[i + 1])) for i in range(folds)]
+
+
+def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: RegressorTrainConfig = RegressorTrainConfig(),
+                         callback: Callable[[dict], None] | None = None
+                         ) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict[int, float]]:
+    """F's output on training takes as it is on unseen video: fold ``k`` holds out the ``k``-th contiguous
+    piece of every take, trains on the rest (keeping its best step on the held-out piece), and predicts
+    that piece (whole-take context). Returns per take (z (T, S), φ (T, C)) — what the estimation policy
+    trains on, so that it does not learn to trust an F that has memorised its training video — and the
+    mean held-out MSE per evaluated step (which picks the full model's number of steps)."""
+    zs = [np.zeros_like(z) for _, z in seqs]
+    phis = [None] * len(seqs)
+    curves = []
+    for k in range(folds):
+        parts, held = [], []
+        for psi, z in seqs:
+            for j, (a, b) in enumerate(fold_pieces(len(psi), folds)):
+                if b - a > 0:
+                    (held if j == k else parts).append((psi[a:b], z[a:b]))
+        f = train_regressor(parts, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)), val=held,
+                            callback=None if callback is None else (lambda r, k=k: callback({"fold": k, **r})))
+        curves.append({r["step"]: r["val"] for r in f.history if "val" in r})
+        for i, (psi, _) in enumerate(seqs):
+            a, b = fold_pieces(len(psi), folds)[k]
+            z_hat, phi = f.predict(psi)
+            zs[i][a:b] = z_hat[a:b]
+            if phis[i] is None:
+                phis[i] = np.zeros((len(psi), phi.shape[1]), np.float32)
+            phis[i][a:b] = phi[a:b]
+    steps = sorted(set.intersection(*[set(c) for c in curves]))
+    mean_val = {s: float(np.mean([c[s] for c in curves])) for s in steps}
+    return list(zip(zs, phis)), mean_val
+
+
+def save_regressor(directory: str | Path, tr: TrainedRegressor, extra: dict | None = None) -> Path:
+    """``regressor.safetensors`` (weights and scalers) then ``regressor.json`` (configs, history)."""
+    directory = Path(directory)
+    tensors = {f"net.{k}": v.detach().contiguous() for k, v in tr.net.state_dict().items()}
+    for name, sc in (("psi", tr.psi_scaler), ("z", tr.z_scaler)):
+        tensors[f"{name}_mean"] = torch.as_tensor(sc.mean, dtype=torch.float64)
+        tensors[f"{name}_std"] = torch.as_tensor(sc.std, dtype=torch.float64)
+    with atomic_path(directory / WEIGHTS_FILE) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": FORMAT})
+    write_json(directory / CONFIG_FILE, {"format": FORMAT, "model": dataclasses.asdict(tr.net.cfg),
+                                         "train": dataclasses.asdict(tr.train), "history": tr.history, **(extra or {})})
+    return directory
+
+
+def load_regressor(directory: str | Path) -> TrainedRegressor:
+    directory = Path(directory)
+    for p in (directory / CONFIG_FILE, directory / WEIGHTS_FILE):
+        if not p.exists():
+            raise InputError(p, "missing: not a state regressor folder (train one with 'egopose train regressor')")
+    meta = json.loads((directory / CONFIG_FILE).read_text())
+    if meta.get("format") != FORMAT:
+        raise InputError(directory / CONFIG_FILE, f"format {meta.get('format')!r}, expected {FORMAT!r}")
+    mc = meta["model"]
+    net = StateRegressor(RegressorConfig(**{**mc, "hidden": tuple(mc["hidden"])}))
+    t = load_file(str(directory / WEIGHTS_FILE))
+    net.load_state_dict({k[4:]: v for k, v in t.items() if k.startswith("net.")})
+    net.eval()
+    sc = lambda n: StateScaler(t[f"{n}_mean"].numpy(), t[f"{n}_std"].numpy())  # noqa: E731
+    return TrainedRegressor(net, sc("psi"), sc("z"), RegressorTrainConfig(**meta["train"]), meta.get("history", []))

@@ -21,6 +21,7 @@ class WorkerSpec:
     env_cfg: object                 # egopose.sim.env.EnvConfig
     num_envs: int = 16
     humanoid: str | None = None     # MJCF path (default humanoid if None)
+    guides: str | None = None       # .npz of per-take video guides (egopose.rl.estimation.save_guides)
 
 
 def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
@@ -54,7 +55,12 @@ class RolloutWorker:
 
         h = Humanoid.load(spec.humanoid)
         refs = load_references(Dataset(spec.dataset), list(spec.takes), h)
-        self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed)
+        guides = None
+        if spec.guides is not None:
+            from egopose.rl.estimation import load_guides
+
+            guides = load_guides(spec.guides, list(spec.takes))
+        self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides)
         self.rng = np.random.default_rng(seed + 7919)
 
     def get_rng_state(self) -> dict:

@@ -47,6 +47,8 @@ class TrainConfig:
     inline: bool = False
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    guides: str | None = None             # per-take video guides (.npz), appended to the observation
+    init_from: str | None = None          # warm start: a run or model folder whose obs is a prefix of ours
 
 
 def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -66,13 +68,17 @@ class Trainer:
         self.callback = callback
         torch.manual_seed(cfg.seed)
         torch.use_deterministic_algorithms(True)
-        spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker)
+        spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker, guides=cfg.guides)
         self.pool = make_pool(spec, cfg.num_workers, cfg.seed, cfg.ray_address, cfg.inline)
         from egopose.humanoid.model import Humanoid
         from egopose.sim.features import StateLayout
 
         h = Humanoid.load()
         obs_dim = StateLayout(h.num_hinges).size * (2 if cfg.env.obs_reference else 1)
+        if cfg.guides is not None:
+            from egopose.rl.estimation import guide_dim
+
+            obs_dim += guide_dim(cfg.guides)
         self.policy = GaussianPolicy(obs_dim, h.num_hinges)
         self.value = ValueNet(obs_dim)
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
@@ -83,6 +89,10 @@ class Trainer:
         self.samples = 0
         if (self.out / "checkpoint" / "state.json").exists():
             self.load()
+        elif cfg.init_from is not None:
+            from egopose.rl.estimation import warm_start
+
+            warm_start(self, cfg.init_from)
 
     # ---- checkpoints ------------------------------------------------------------------------------------
     def _optim_tensors(self, opt: torch.optim.Optimizer, prefix: str) -> dict[str, torch.Tensor]:

@@ -35,11 +35,26 @@ class EnvConfig:
     init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
 
 
+@dataclass
+class Guide:
+    """Per-frame inputs of one take that come from its video, not from the reference motion.
+
+    ``obs`` (T, C) is appended to the observation (the estimation policy's visual context φ_t and the
+    state regressor's estimate), ``base`` (T, H) is the pose that residual actions are added to. Row t
+    is used when stepping from frame t − 1 to t (like the reference's next frame)."""
+
+    obs: np.ndarray
+    base: np.ndarray
+
+
 class ImitationBatch:
-    """N environments imitating references. Shapes: actions (N, H), observations (N, obs_dim)."""
+    """N environments imitating references. Shapes: actions (N, H), observations (N, obs_dim).
+
+    Observation: z_t, then the next reference frame's z (``cfg.obs_reference``), then the take's
+    ``Guide.obs`` row for the next frame (when ``guides`` are given)."""
 
     def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
-                 seed: int = 0):
+                 seed: int = 0, guides: list[Guide] | None = None):
         self.h = humanoid
         self.m = humanoid.model
         self.cfg = cfg
@@ -56,6 +71,13 @@ class ImitationBatch:
         self._offset = np.concatenate([[0], np.cumsum(lengths[:-1])]).astype(int)
         self._ref = {a: np.concatenate([getattr(r, a) for r in refs]) for a in
                      ("qpos", "state", "local_quats", "ee", "root_height", "root_quat", "root_lin", "root_ang")}
+        self.guides = guides
+        if guides is not None:
+            if len(guides) != len(refs) or any(len(g.obs) != r.num_frames or len(g.base) != r.num_frames
+                                               for g, r in zip(guides, refs)):
+                raise ValueError("one guide per reference, with one row per reference frame")
+            self._guide_obs = np.concatenate([g.obs for g in guides]).astype(float)
+            self._guide_base = np.concatenate([g.base for g in guides]).astype(float)
         self._head_z_min = np.array([r.head_z_min for r in refs])
         self._last = np.array([r.num_frames - 1 for r in refs])
         self.take = np.zeros(num_envs, dtype=int)
@@ -75,7 +97,8 @@ class ImitationBatch:
 
     @property
     def obs_dim(self) -> int:
-        return self.layout.size * (2 if self.cfg.obs_reference else 1)
+        extra = 0 if self.guides is None else self._guide_obs.shape[1]
+        return self.layout.size * (2 if self.cfg.obs_reference else 1) + extra
 
     # ---- episode control ------------------------------------------------------------------------------
     def _sample_start(self, i: int) -> None:
@@ -130,10 +153,13 @@ class ImitationBatch:
         return self._offset[self.take] + np.minimum(frames, self._last[self.take])
 
     def observe(self) -> np.ndarray:
-        z = state_vector(self.qpos, self.qvel)
-        if not self.cfg.obs_reference:
-            return z
-        return np.concatenate([z, self._ref["state"][self._rows(self.frame() + 1)]], axis=1)
+        parts = [state_vector(self.qpos, self.qvel)]
+        rows = self._rows(self.frame() + 1)
+        if self.cfg.obs_reference:
+            parts.append(self._ref["state"][rows])
+        if self.guides is not None:
+            parts.append(self._guide_obs[rows])
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
 
     def reward_terms(self) -> dict[str, np.ndarray]:
         """Every term of Eq. 2 for each env at its current frame. Each: (N,)"""
@@ -157,7 +183,9 @@ class ImitationBatch:
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         if not self.cfg.residual_action:
             return actions
-        return self._ref["qpos"][self._rows(self.frame() + 1), 7:] + actions
+        rows = self._rows(self.frame() + 1)
+        base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
+        return base + actions
 
     def simulate(self, targets: np.ndarray) -> None:
         """Advance every env by one policy step with PD targets (N, H)."""

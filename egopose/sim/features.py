@@ -100,3 +100,17 @@ def end_effector_vectors(xpos: np.ndarray, root_id: int, ee_ids: list[int], q_ro
     """Root-to-end-effector vectors in the heading frame (Eq. 4's e_t). xpos (..., nbody, 3) -> (..., E, 3)"""
     v = xpos[..., ee_ids, :] - xpos[..., root_id: root_id + 1, :]
     return to_heading_frame(q_root, v)
+
+
+def pose_from_state(z: np.ndarray, layout: StateLayout, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`state_vector` given what z leaves out: the root's horizontal position ``xy``
+    (..., 2) and heading (...,) in radians. z (..., S) -> qpos (..., 7 + H), qvel (..., 6 + H)."""
+    heading = np.asarray(heading, float)
+    hq = quat_from_axis_angle(np.broadcast_to(Z, heading.shape + (3,)), heading)
+    q = quat_mul(hq, z[..., layout.root_quat] / np.linalg.norm(z[..., layout.root_quat], axis=-1, keepdims=True))
+    qpos = np.concatenate([np.asarray(xy, float), z[..., layout.root_height], q, z[..., layout.hinge_pos]], -1)
+    lin_w = quat_rotate(hq, z[..., layout.root_linvel])
+    ang_w = quat_rotate(hq, z[..., layout.root_angvel])
+    ang_body = quat_rotate(quat_conj(q), ang_w)
+    qvel = np.concatenate([lin_w, ang_body, z[..., layout.hinge_vel]], -1)
+    return qpos, qvel

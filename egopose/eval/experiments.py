@@ -1,0 +1,229 @@
+"""Estimation experiments (paper Table 1, estimation): run a model on a protocol's takes, score every method.
+
+Methods: ``Ours`` (the policy under physics, value fail-safe), ``PoseReg`` (F's states with the root
+integrated), and the ablations ``Ours (no fail-safe)`` and ``Ours (naive reset)`` (reset once fallen).
+Metrics per take (:mod:`egopose.eval.metrics`), combined over takes weighted by frames.
+
+E_key compares side-view keypoints: the estimate's keypoints are projected through the take's side
+camera after moving each frame's estimate rigidly to the ground truth's root position and heading
+(the side camera follows the ground-truth path; global drift is not what E_key measures).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from egopose.eval import metrics as M
+from egopose.eval.protocols import eval_set
+from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
+
+METHODS = {"Ours": "value", "PoseReg": None, "Ours (no fail-safe)": "none", "Ours (naive reset)": "fallen"}
+METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset")
+HIP, SHOULDER = 8, 1  # keypoint indices (mid_hip, neck) that normalise E_key
+
+
+@dataclass
+class TakeResult:
+    take: str
+    frames: int
+    metrics: dict[str, dict[str, float]]                 # method -> metric -> value
+    per_joint: dict[str, np.ndarray] = field(default_factory=dict)  # method -> (2 + H,) mean |angle error|
+    qpos: dict[str, np.ndarray] = field(default_factory=dict)       # method -> (T, nq)
+    resets: dict[str, list[int]] = field(default_factory=dict)      # method -> frames reset
+
+
+def align_to(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
+    """Each frame moved rigidly so its root's xy and heading equal the ground truth's. (T, nq) -> (T, nq)"""
+    out = qpos.copy()
+    dyaw = heading_angle(qpos_gt[:, 3:7]) - heading_angle(qpos[:, 3:7])
+    rot = quat_from_axis_angle(np.broadcast_to([0.0, 0.0, 1.0], (len(qpos), 3)), dyaw)
+    out[:, 3:7] = quat_mul(rot, qpos[:, 3:7])
+    out[:, :2] = qpos_gt[:, :2]
+    return out
+
+
+def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
+    """Keypoints of poses ``qpos`` (T, nq) through the side camera of a rendered take. -> (T, K, 2) pixels"""
+    import json
+
+    from egopose.video.camera import Pinhole, keypoint_sources, keypoints_world, project
+
+    meta = json.loads((take_dir / "meta.json").read_text())
+    cam = np.load(take_dir / "side_camera.npz")
+    m = humanoid.model
+    d = mujoco.MjData(m)
+    src = keypoint_sources(m, humanoid.body_by_role)
+    kp = np.empty((len(qpos), len(src), 3))
+    for t in range(len(qpos)):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        kp[t] = keypoints_world(d, src)
+    size = tuple(meta["side"]["size"])
+    fovy = float(np.rad2deg(2.0 * np.arctan(size[1] / (2.0 * meta["side"]["focal_px"]))))
+    T = len(qpos)
+    uv, _ = project(kp, Pinhole(cam["pos"][:T], cam["xmat"][:T], fovy, size))
+    return uv
+
+
+def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, humanoid, take_dir: Path | None,
+          fps: float, resets: int | None) -> dict[str, float]:
+    out = {"E_pose": M.pose_error(qpos, qpos_gt), "E_vel": M.velocity_error(qpos, qpos_gt, fps),
+           "A_accl": M.mean_acceleration(qpos, fps), "N_reset": float("nan") if resets is None else float(resets)}
+    out["E_key"] = float("nan")
+    if kp_gt is not None and take_dir is not None:
+        kp = side_keypoints(humanoid, align_to(qpos, qpos_gt), take_dir)
+        out["E_key"] = M.keypoint_error(kp, kp_gt, HIP, SHOULDER)
+    return out
+
+
+def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS), frames: int | None = None,
+                  keep_qpos: bool = False) -> TakeResult:
+    from egopose.infer.estimate import simulate_estimate
+    from egopose.models.estimator import take_psi
+
+    t = dataset.take(take)
+    take_dir = dataset.path / "video" / family / take
+    psi = take_psi(dataset.path, family, take, model.encoder)
+    gt = t.qpos
+    if frames is not None:
+        psi, gt = psi[:frames], gt[:frames]
+    kp_gt = np.load(take_dir / "keypoints.npy")[:len(gt)] if (take_dir / "keypoints.npy").exists() else None
+    z_hat, phi = model.regressor.predict(psi)
+    start_xy, start_heading = gt[0, :2], float(heading_angle(gt[0, 3:7]))
+    res = TakeResult(take, len(gt), {})
+    cache = {}
+    for name in methods:
+        mode = METHODS[name]
+        if mode is None:
+            from egopose.models.regressor import integrate_states
+
+            q = integrate_states(z_hat, model.layout, start_xy=start_xy, start_heading=start_heading)
+            resets = None
+        else:
+            if mode not in cache:
+                cache[mode] = simulate_estimate(model, z_hat, phi, mode, start_xy=start_xy, start_heading=start_heading)
+            est = cache[mode]
+            q, resets = est.qpos, est.num_resets
+            res.resets[name] = list(est.resets)
+        res.metrics[name] = score(q, gt, kp_gt, model.humanoid, take_dir, dataset.fps, resets)
+        res.per_joint[name] = np.abs(M.pose_angles(q) - M.pose_angles(gt)).mean(0)
+        if keep_qpos:
+            res.qpos[name] = q
+    return res
+
+
+def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
+    """Frame-weighted means over takes (N_reset: the total)."""
+    w = np.array([r.frames for r in results], float)
+    out = {}
+    for name in results[0].metrics:
+        row = {}
+        for k in METRICS:
+            v = np.array([r.metrics[name][k] for r in results])
+            if k == "N_reset":
+                row[k] = float(np.nansum(v)) if not np.isnan(v).all() else float("nan")
+            else:
+                row[k] = float(np.sum(v * w) / w.sum())
+        out[name] = row
+    return out
+
+
+def run_protocol(model, dataset, protocol: str, methods=tuple(METHODS), frames: int | None = None,
+                 takes: list[str] | None = None, progress: bool = False) -> tuple[dict, list[TakeResult]]:
+    es = eval_set(dataset, protocol, model.meta.get("held_out_subject"))
+    names = list(takes or es.takes)
+    results = []
+    from tqdm import tqdm
+
+    for n in tqdm(names, desc=protocol, unit="take", disable=not progress):
+        results.append(evaluate_take(model, dataset, n, es.family, methods, frames))
+    return combine(results), results
+
+
+def _fmt(v: float, k: str) -> str:
+    if np.isnan(v):
+        return "–"
+    return f"{v:.0f}" if k == "N_reset" else f"{v:.3f}"
+
+
+def table_markdown(table: dict[str, dict[str, float]], title: str) -> str:
+    lines = [f"**{title}**", "", "| method | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    for name, row in table.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(row[k], k) for k in METRICS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(out_dir: str | Path, tables: dict[str, dict], per_take: dict[str, list[TakeResult]], info: dict) -> list[Path]:
+    """``estimation.md`` / ``estimation.csv`` (one row per protocol and method) and per-take CSV."""
+    from egopose.io import atomic_path, write_text
+
+    out_dir = Path(out_dir)
+    md = ["# Ego-pose estimation results", "",
+          "E_pose, E_vel in radians (per s); A_accl radians / s²; E_key unitless (side-view keypoints, hip at "
+          "the origin, shoulder–hip height 0.5); N_reset: fail-safe resets over all test frames.", ""]
+    for k, v in info.items():
+        md.append(f"- {k}: {v}")
+    md.append("")
+    for proto, table in tables.items():
+        frames = sum(r.frames for r in per_take[proto])
+        md.append(table_markdown(table, f"{proto} ({len(per_take[proto])} takes, {frames} frames)"))
+    write_text(out_dir / "estimation.md", "\n".join(md))
+    paths = [out_dir / "estimation.md"]
+    with atomic_path(out_dir / "estimation.csv") as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["protocol", "method", *METRICS])
+            for proto, table in tables.items():
+                for name, row in table.items():
+                    w.writerow([proto, name, *[f"{row[k]:.6g}" for k in METRICS]])
+    paths.append(out_dir / "estimation.csv")
+    with atomic_path(out_dir / "estimation_per_take.csv") as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["protocol", "take", "frames", "method", *METRICS])
+            for proto, results in per_take.items():
+                for r in results:
+                    for name, row in r.metrics.items():
+                        w.writerow([proto, r.take, r.frames, name, *[f"{row[k]:.6g}" for k in METRICS]])
+    paths.append(out_dir / "estimation_per_take.csv")
+    return paths
+
+
+def plot_per_joint(out_png: str | Path, per_take: list[TakeResult], humanoid, title: str,
+                   methods=("Ours", "PoseReg")) -> Path:
+    """Bar chart of the mean absolute angle error per joint (root roll/pitch, then each body's hinges)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from egopose.io import atomic_path
+
+    # one bar per body: the mean over its hinges (the root: roll and pitch)
+    bodies = ["root", "root"] + [h.body for h in humanoid.hinges]  # the order of pose_angles
+    groups = list(dict.fromkeys(bodies))
+    idx = {g: [i for i, b in enumerate(bodies) if b == g] for g in groups}
+    w = np.array([r.frames for r in per_take], float)
+    fig, ax = plt.subplots(figsize=(12, 3.8))
+    width = 0.8 / len(methods)
+    for j, m in enumerate(methods):
+        if m not in per_take[0].per_joint:
+            continue
+        err = sum(r.per_joint[m] * wi for r, wi in zip(per_take, w)) / w.sum()
+        vals = [np.rad2deg(err[idx[g]].mean()) for g in groups]
+        ax.bar(np.arange(len(groups)) + j * width, vals, width, label=m)
+    ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2)
+    ax.set_xticklabels(groups, rotation=60, ha="right", fontsize=8)
+    ax.set_ylabel("mean |angle error| (degrees)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(out_png) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return Path(out_png)

@@ -1,0 +1,56 @@
+"""Which takes train the estimation model and which takes each evaluation protocol scores (paper Sec. 4).
+
+One model (flow encoder, state regressor F, estimation policy) is trained per dataset with one subject
+held out entirely (``held_out``). It learns from the *first 80 %* of every other subject (the single-subject
+train takes) rendered in lab scenes. Then:
+
+* ``single-subject``: the last 20 % of the training subjects (frames no component saw), lab video;
+* ``cross-subject``: every take of the held-out subject, lab video (a subject no component saw);
+* ``wild``: the same test takes as both protocols above, rendered in the held-out outdoor "wild" family
+  (other scenes, camera noise, motion blur, mounting wobble) — the in-the-wild stand-in, since no
+  registry ships real egocentric video with ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PROTOCOLS = ("single-subject", "cross-subject", "wild")
+#: default held-out subject of the embedded dataset: its 1,045 frames (35 s) make the largest test set
+#: that still leaves the largest subject (69) for training
+DEFAULT_HELD_OUT = "16"
+
+
+@dataclass(frozen=True)
+class EvalSet:
+    protocol: str
+    family: str            # video family: "lab" or "wild"
+    takes: tuple[str, ...]
+
+
+def held_out_subject(dataset, held_out: str | None = None) -> str:
+    subjects = dataset.subjects
+    if held_out is None:
+        held_out = DEFAULT_HELD_OUT if DEFAULT_HELD_OUT in subjects else subjects[0]
+    if held_out not in subjects:
+        raise KeyError(f"no subject {held_out!r} in {dataset.path}; subjects: {', '.join(subjects)}")
+    return held_out
+
+
+def training_takes(dataset, held_out: str | None = None) -> list[str]:
+    """The single-subject train takes (first 80 %) of every subject except the held-out one."""
+    s0 = held_out_subject(dataset, held_out)
+    return [n for s in dataset.subjects if s != s0 for n in dataset.split("single-subject", s)["train"]]
+
+
+def eval_set(dataset, protocol: str, held_out: str | None = None) -> EvalSet:
+    s0 = held_out_subject(dataset, held_out)
+    seen = [n for s in dataset.subjects if s != s0 for n in dataset.split("single-subject", s)["test"]]
+    unseen = [n for n in dataset.take_names if dataset.entry(n)["subject"] == s0]
+    if protocol == "single-subject":
+        return EvalSet(protocol, "lab", tuple(seen))
+    if protocol == "cross-subject":
+        return EvalSet(protocol, "lab", tuple(unseen))
+    if protocol == "wild":
+        return EvalSet(protocol, "wild", tuple(seen + unseen))
+    raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, not {protocol!r}")

@@ -1,0 +1,245 @@
+"""Ego-pose estimation at inference (paper Sec. 3.3): video -> ψ -> F -> policy under physics + fail-safe.
+
+1. ψ_{1:T} from the video's optical flow (:mod:`egopose.features`), F gives ẑ_{1:T} and φ_{1:T}.
+2. The humanoid starts in F's estimate of frame 1 (no ground truth at test time).
+3. Each step the policy sees z_t, ẑ_{t+1}, φ_{t+1} and sets PD targets; physics runs 15 substeps.
+4. Fail-safe (:class:`~egopose.infer.failsafe.FailSafe`): on a reset the humanoid takes F's estimate of
+   that frame, keeping its current horizontal position and heading; N_reset counts them. A simulation
+   that blows up (non-finite state) is always reset and counted too.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from egopose.errors import InputError
+from egopose.geometry import quat_mul
+from egopose.infer.failsafe import FailSafe
+from egopose.rl.rollout import Params, mlp_forward
+from egopose.sim.env import EnvConfig, ImitationBatch
+from egopose.sim.features import StateLayout, pose_from_state, state_vector
+
+#: at take borders the BiLSTM context of the paper is padded with 10 frames; shorter videos still get an
+#: estimate for every frame, with a warning that they have less context than training had
+CONTEXT_PAD = 10
+
+
+def load_policy_params(directory: str | Path) -> tuple[Params, dict]:
+    """Policy, value and z-filter of a PPO run (``DIR/checkpoint``) or of a model folder (``DIR``)."""
+    from safetensors.numpy import load_file
+
+    d = Path(directory)
+    ck = d / "checkpoint" if (d / "checkpoint").is_dir() else d
+    for f in ("policy.safetensors", "value.safetensors", "normalizer.safetensors"):
+        if not (ck / f).exists():
+            raise InputError(ck / f, "missing: not a trained policy folder")
+
+    def layers(w):
+        out, k = [], 0
+        while f"net.{k}.weight" in w:
+            out.append((w[f"net.{k}.weight"].astype(np.float64), w[f"net.{k}.bias"].astype(np.float64)))
+            k += 2
+        return out
+
+    pw = load_file(str(ck / "policy.safetensors"))
+    vw = load_file(str(ck / "value.safetensors"))
+    norm = load_file(str(ck / "normalizer.safetensors"))
+    cfg = json.loads((ck / "config.json").read_text()) if (ck / "config.json").exists() else {}
+    return Params(policy=layers(pw), value=layers(vw), log_std=pw["log_std"].astype(np.float64),
+                  obs_mean=norm["mean"].astype(np.float64), obs_std=np.sqrt(norm["var"].astype(np.float64) + 1e-8),
+                  deterministic=True), cfg
+
+
+@dataclass
+class EstimationModel:
+    """A loaded ``MODEL/`` folder (:mod:`egopose.models.estimator`)."""
+
+    path: Path
+    encoder: object
+    regressor: object
+    policy: Params | None
+    humanoid: object
+    meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, directory: str | Path, require_policy: bool = True) -> "EstimationModel":
+        from egopose.features.cnn import load_encoder
+        from egopose.humanoid.model import Humanoid
+        from egopose.models.regressor import load_regressor
+
+        d = Path(directory)
+        if not d.is_dir():
+            raise InputError(d, "missing: no estimation model folder here")
+        policy = None
+        if (d / "policy").is_dir():
+            policy, _ = load_policy_params(d / "policy")
+        elif require_policy:
+            raise InputError(d / "policy", "missing: train it with 'egopose train estimator --model DIR'")
+        meta = json.loads((d / "model.json").read_text()) if (d / "model.json").exists() else {}
+        return cls(d, load_encoder(d / "encoder"), load_regressor(d / "regressor"), policy, Humanoid.load(), meta)
+
+    @property
+    def layout(self) -> StateLayout:
+        return StateLayout(self.humanoid.num_hinges)
+
+    def psi(self, frames: np.ndarray, path=None) -> np.ndarray:
+        """ψ (T, 128) of egocentric frames (T, H, W, 3) uint8 (T ≥ 2)."""
+        from egopose.features.cache import encode
+        from egopose.features.flow import check_frames, compute_flow
+
+        check_frames(frames, path)
+        return encode(self.encoder.encoder, compute_flow(np.asarray(frames), self.encoder.flow, path=path))
+
+
+@dataclass
+class Estimate:
+    """Result of :func:`estimate`. T frames at 30 fps.
+
+    qpos (T, nq): the simulated humanoid; qpos_regressor (T, nq): PoseReg (F's states, root integrated);
+    z_regressor (T, S): F's states; values (T,): V(s_t) (NaN at frame 0); resets: frames where the
+    fail-safe reset the humanoid; mode: the fail-safe mode."""
+
+    qpos: np.ndarray
+    qpos_regressor: np.ndarray
+    z_regressor: np.ndarray
+    values: np.ndarray
+    resets: list[int]
+    mode: str
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def num_resets(self) -> int:
+        return len(self.resets)
+
+
+def _norm(p: Params, obs: np.ndarray) -> np.ndarray:
+    return np.clip((obs - p.obs_mean) / p.obs_std, -p.clip, p.clip)
+
+
+def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
+                      kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0) -> Estimate:
+    """Steps 2–4 above from F's output z_hat (T, S), φ (T, C)."""
+    from egopose.models.regressor import integrate_states
+    from egopose.rl.estimation import guide_from_estimate
+    from egopose.sim.reference import reference_features
+
+    if model.policy is None:
+        raise InputError(model.path / "policy", "missing: this model has no estimation policy")
+    h, lay, p = model.humanoid, model.layout, model.policy
+    T = len(z_hat)
+    posereg = integrate_states(z_hat, lay, start_xy=start_xy, start_heading=start_heading)
+    _, qvel_hat = pose_from_state(z_hat, lay, posereg[:, :2], np.zeros(T))
+    # F's estimate as the episode's "reference": only its fall threshold (lowest head height) is used here
+    ref = reference_features(h, "estimate", posereg, qvel_hat)
+    guide = guide_from_estimate(z_hat, phi, lay)
+    env = ImitationBatch(h, [ref], 1, EnvConfig(horizon=T, obs_reference=False, residual_action=True), guides=[guide])
+    if env.obs_dim != p.obs_mean.size:
+        raise InputError(model.path / "policy", f"policy expects {p.obs_mean.size} inputs, this model gives "
+                         f"{env.obs_dim}")
+
+    def reset_to(t: int, xy, heading):
+        q, v = pose_from_state(z_hat[t], lay, np.asarray(xy), np.asarray(heading))
+        env._set_state(0, q, v)
+
+    env.take[:] = 0
+    env.start[:] = 0
+    env.t[:] = 0
+    env.limit[:] = T
+    q0, v0 = pose_from_state(z_hat[0], lay, np.asarray(start_xy, float), np.asarray(start_heading, float))
+    env._set_state(0, q0, v0)
+    fs = FailSafe(mode, kappa)
+    out = np.zeros((T, h.nq))
+    out[0] = env.qpos[0]
+    values = np.full(T, np.nan)
+    resets = []
+    from egopose.geometry import heading_angle
+
+    for t in range(T - 1):
+        act = mlp_forward(p.policy, _norm(p, env.observe()))
+        env.simulate(env.pd_targets(act))  # now at frame t + 1
+        finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
+        if finite:
+            values[t + 1] = float(mlp_forward(p.value, _norm(p, env.observe()))[0, 0])
+        if not finite or fs.should_reset(values[t + 1], bool(env.fallen()[0])):
+            if not finite:
+                fs.resets += 1
+                xy, heading = out[t, :2], heading_angle(out[t, 3:7])
+            else:
+                xy, heading = env.qpos[0, :2].copy(), heading_angle(env.qpos[0, 3:7])
+            reset_to(t + 1, xy, heading)
+            resets.append(t + 1)
+        out[t + 1] = env.qpos[0]
+    warnings = []
+    if T < 2 * CONTEXT_PAD + 1:
+        warnings.append(f"only {T} frames: less visual context than the {CONTEXT_PAD}-frame padding on both "
+                        "sides that training used; the estimate is less reliable")
+    return Estimate(out, posereg, z_hat, values, resets, mode, warnings)
+
+
+def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,
+             mode: str = "value", kappa: float = 0.6, path=None) -> Estimate:
+    """Estimate the wearer's motion from egocentric frames (T, H, W, 3) uint8 or precomputed ψ (T, 128)."""
+    if psi is None:
+        psi = model.psi(frames, path)
+    z_hat, phi = model.regressor.predict(psi)
+    return simulate_estimate(model, z_hat, phi, mode, kappa)
+
+
+def joint_positions(humanoid, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """World positions of every body (joint centre) of the humanoid. (T, nq) -> (T, B, 3), body names."""
+    names = humanoid.body_names()
+    return humanoid.body_positions(qpos, names), names
+
+
+#: Z-up (MuJoCo) to Y-up (BVH viewers): (x, y, z) -> (x, z, -y)
+_Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+_Z_TO_Y_QUAT = np.array([np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0])  # the same rotation, as (w, x, y, z)
+
+
+def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float = 30.0) -> Path:
+    """The estimate as a BVH file: one joint per humanoid body, centimetres, Y up, ZYX Euler channels.
+
+    Joint offsets are the bodies' rest offsets and each joint's rotation is the body's orientation relative
+    to its parent, so forward kinematics of the file reproduces the simulated bodies' positions."""
+    from egopose.geometry import quat_conj
+    from egopose.mocap.bvh import write_bvh
+
+    m = humanoid.model
+    d = mujoco.MjData(m)
+    bodies = list(range(1, m.nbody))
+    parents = np.array([bodies.index(m.body_parentid[b]) if m.body_parentid[b] != 0 else -1 for b in bodies])
+    T = len(qpos)
+    xquat = np.empty((T, len(bodies), 4))
+    xpos = np.empty((T, len(bodies), 3))
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        xquat[t], xpos[t] = d.xquat[1:], d.xpos[1:]
+    c = np.broadcast_to(_Z_TO_Y_QUAT, xquat.shape)
+    xq = quat_mul(c, xquat)  # world rotated into Y-up; body frames keep their axes
+    local = xq.copy()
+    for j, p in enumerate(parents):
+        if p >= 0:
+            local[:, j] = quat_mul(quat_conj(xq[:, p]), xq[:, j])
+    offsets = np.array([np.zeros(3) if p < 0 else m.body_pos[b] for b, p in zip(bodies, parents)]) * 100.0
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies]
+    root = xpos[:, 0] @ _Z_TO_Y.T * 100.0
+    write_bvh(path, names, parents, offsets, {}, root, local, fps)
+    return Path(path)
+
+
+def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "") -> Path:
+    """``result.npz``: qpos (T, nq), joints (T, B, 3) world body positions (m), body_names, qpos_regressor,
+    z_regressor, values, resets, fps, mode, source — written atomically."""
+    from egopose.io import write_npz
+
+    joints, names = joint_positions(humanoid, est.qpos)
+    write_npz(path, qpos=est.qpos, joints=joints, body_names=np.array(names), qpos_regressor=est.qpos_regressor,
+              z_regressor=est.z_regressor, values=est.values, resets=np.array(est.resets, dtype=np.int64),
+              fps=np.array(fps), mode=np.array(est.mode), source=np.array(source))
+    return Path(path)

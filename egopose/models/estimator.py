@@ -1,0 +1,86 @@
+"""The estimation model folder: everything ``egopose estimate`` needs, trained on one dataset.
+
+Layout (``MODEL/``)::
+
+    encoder/      flow CNN (encoder.safetensors + encoder.json)          — ψ_t from optical flow
+    regressor/    state regressor F (regressor.safetensors + .json)      — ẑ_t, φ_t from ψ
+    guides_train.npz  cross-fitted F outputs on the training takes        — what the policy trains on
+    policy/       estimation policy, value and z-filter (PPO checkpoint)  — π(a | z_t, φ_t), V(s)
+    model.json    dataset, held-out subject, training takes, commands
+
+:func:`train_regressor_for_dataset` writes the first three; ``egopose train estimator`` the policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from egopose.errors import InputError
+from egopose.io import atomic_dir, write_json
+
+MODEL_FILE = "model.json"
+
+
+def take_psi(dataset_path: Path, family: str, take: str, encoder) -> np.ndarray:
+    from egopose.features.cache import features_for_take
+
+    d = Path(dataset_path) / "video" / family / take
+    if not (d / "ego.npy").exists():
+        raise InputError(d, f"no rendered {family} video for take {take}; run 'egopose video render' first")
+    return features_for_take(d, encoder)
+
+
+def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: str | None = None,
+                                encoder_dir: str | Path | None = None, cfg=None, folds: int = 3,
+                                callback: Callable[[dict], None] | None = None) -> dict:
+    """Train F on the lab video of :func:`~egopose.eval.protocols.training_takes`, save it with its encoder,
+    and write the cross-fitted training guides. Returns the model.json record."""
+    from egopose.data.dataset import Dataset
+    from egopose.eval.protocols import held_out_subject, training_takes
+    from egopose.features.cache import default_encoder_dir
+    from egopose.features.cnn import load_encoder
+    from egopose.models.regressor import (RegressorTrainConfig, crossfit_predictions, save_regressor,
+                                          train_regressor)
+    from egopose.rl.estimation import guide_from_estimate, save_guides
+    from egopose.sim.features import StateLayout, state_vector
+
+    ds = Dataset(dataset)
+    out = Path(out)
+    cfg = cfg or RegressorTrainConfig()
+    s0 = held_out_subject(ds, held_out)
+    takes = training_takes(ds, s0)
+    enc_dir = Path(encoder_dir) if encoder_dir else default_encoder_dir(ds.path)
+    enc = load_encoder(enc_dir)
+    seqs = []
+    for n in takes:
+        t = ds.take(n)
+        psi = take_psi(ds.path, "lab", n, enc)
+        if len(psi) != t.num_frames:
+            raise InputError(ds.path / "video" / "lab" / n, f"{len(psi)} video frames but {t.num_frames} poses")
+        seqs.append((psi, state_vector(t.qpos, t.qvel)))
+    guides, val_curve = crossfit_predictions(seqs, folds, cfg, callback)
+    best_steps = min(val_curve, key=val_curve.get)
+    report = (lambda r: callback({"model": "full", **r})) if callback else None
+    full = train_regressor(seqs, dataclasses.replace(cfg, steps=best_steps), callback=report)
+    layout = StateLayout((seqs[0][1].shape[1] - 11) // 2)
+    mse_cf = float(np.mean([np.mean(((full.z_scaler.encode(z_hat) - full.z_scaler.encode(z)) ** 2).sum(1))
+                            for (z_hat, _), (_, z) in zip(guides, seqs)]))
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(out / "encoder") as tmp:
+        for f in enc_dir.iterdir():
+            if f.is_file():
+                shutil.copy2(f, tmp / f.name)
+    with atomic_dir(out / "regressor") as tmp:
+        save_regressor(tmp, full, {"dataset": str(ds.path), "takes": takes, "held_out": s0})
+    save_guides(out / "guides_train.npz", {n: guide_from_estimate(z_hat, phi, layout)
+                                           for n, (z_hat, phi) in zip(takes, guides)})
+    rec = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
+           "regressor": {"final_loss": full.history[-1]["loss"], "crossfit_folds": folds, "steps": best_steps,
+                         "crossfit_val_curve": val_curve, "crossfit_mse_standardised": mse_cf}}
+    write_json(out / MODEL_FILE, rec)
+    return rec

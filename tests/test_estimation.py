@@ -1,0 +1,165 @@
+"""Estimation pieces: state <-> pose, guides in the environment, regressor training and cross-fitting,
+warm start, BVH export of an estimate, E_key alignment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egopose.geometry import heading_angle
+from egopose.sim.features import StateLayout, pose_from_state, state_vector
+
+
+def test_pose_from_state_inverts_state_vector(embedded_dataset, humanoid):
+    t = embedded_dataset.take(embedded_dataset.take_names[0])
+    q, v = t.qpos[::25], t.qvel[::25]
+    lay = StateLayout(humanoid.num_hinges)
+    q2, v2 = pose_from_state(state_vector(q, v), lay, q[:, :2], heading_angle(q[:, 3:7]))
+    np.testing.assert_allclose(q2[:, [0, 1, 2] + list(range(7, q.shape[1]))],
+                               q[:, [0, 1, 2] + list(range(7, q.shape[1]))], atol=1e-9)
+    same = np.abs(np.sum(q2[:, 3:7] * q[:, 3:7], axis=1))  # q and -q are one rotation
+    np.testing.assert_allclose(same, 1.0, atol=1e-9)
+    np.testing.assert_allclose(v2, v, atol=1e-8)
+
+
+def _refs(embedded_dataset, humanoid, names):
+    from egopose.sim.reference import load_references
+
+    return load_references(embedded_dataset, names, humanoid)
+
+
+def test_guides_extend_the_observation_and_set_the_residual_base(embedded_dataset, humanoid):
+    from egopose.rl.estimation import ESTIMATION_ENV
+    from egopose.sim.env import Guide, ImitationBatch
+
+    names = embedded_dataset.take_names[:2]
+    refs = _refs(embedded_dataset, humanoid, names)
+    rng = np.random.default_rng(0)
+    guides = [Guide(rng.normal(size=(r.num_frames, 7)), r.qpos[:, 7:] + 0.05) for r in refs]
+    env = ImitationBatch(humanoid, refs, 3, ESTIMATION_ENV, seed=1, guides=guides)
+    obs = env.reset()
+    assert env.obs_dim == 115 + 7 and obs.shape == (3, 122)
+    rows = env._rows(env.frame() + 1)
+    np.testing.assert_array_equal(obs[:, 115:], np.concatenate([g.obs for g in guides])[rows])
+    np.testing.assert_allclose(env.pd_targets(np.zeros((3, 52))), np.concatenate([g.base for g in guides])[rows])
+    with pytest.raises(ValueError, match="one row per reference frame"):
+        ImitationBatch(humanoid, refs, 1, ESTIMATION_ENV, guides=[Guide(g.obs[:-1], g.base) for g in guides])
+
+
+def test_regressor_training_is_deterministic_and_learns(tmp_path):
+    from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, load_regressor, save_regressor,
+                                          train_regressor)
+
+    rng = np.random.default_rng(0)
+    seqs = []
+    for T in (60, 45):
+        psi = rng.normal(size=(T, 8))
+        z = np.stack([np.cumsum(psi[:, 0]) / 5, psi[:, 1] * 2 + 1, psi[:, 2] - psi[:, 3]], 1)
+        seqs.append((psi, z))
+    cfg = RegressorTrainConfig(steps=120, window=30, pad=5, batch=4, lr=3e-3, input_noise=0.0)
+    mc = RegressorConfig(feature_dim=8, context_dim=16, hidden=(32,), state_dim=3)
+    a = train_regressor(seqs, cfg, mc)
+    b = train_regressor(seqs, cfg, mc)
+    za, _ = a.predict(seqs[0][0])
+    np.testing.assert_array_equal(za, b.predict(seqs[0][0])[0])
+    assert a.history[-1]["loss"] < 0.5 * a.history[0]["loss"]
+    save_regressor(tmp_path / "f", a)
+    c = load_regressor(tmp_path / "f")
+    zc, phic = c.predict(seqs[1][0])
+    np.testing.assert_allclose(zc, a.predict(seqs[1][0])[0], atol=1e-6)
+    assert phic.shape == (45, 16)
+
+
+def test_fragments_score_inner_frames_except_at_take_borders():
+    from egopose.models.regressor import _fragments, fold_pieces
+
+    rng = np.random.default_rng(3)
+    for k, lo, hi, a, b in _fragments([100, 30], 50, 10, rng, 200):
+        T = (100, 30)[k]
+        assert hi - lo == min(50, T) and 0 <= lo and hi <= T
+        assert a == (0 if lo == 0 else lo + 10) and b == (T if hi == T else hi - 10)
+    assert fold_pieces(10, 3) == [(0, 3), (3, 7), (7, 10)]
+
+
+def test_crossfit_predicts_each_piece_with_a_model_that_did_not_see_it(monkeypatch):
+    from egopose.models import regressor as R
+
+    seen = []
+
+    class Fake:
+        def __init__(self, parts):
+            self.parts = parts
+
+        def predict(self, psi):
+            # mark every frame this model trained on
+            trained = np.zeros(len(psi))
+            for p, _ in self.parts:
+                for row in p:
+                    trained[np.all(psi == row, axis=1)] = 1
+            return np.repeat(trained[:, None], 2, 1), np.zeros((len(psi), 3), np.float32)
+
+    def fake_train(parts, cfg, model_cfg=None, callback=None):
+        seen.append(cfg.seed)
+        return Fake(parts)
+
+    monkeypatch.setattr(R, "train_regressor", fake_train)
+    rng = np.random.default_rng(0)
+    seqs = [(rng.normal(size=(31, 4)), np.zeros((31, 2))), (rng.normal(size=(17, 4)), np.zeros((17, 2)))]
+    out = R.crossfit_predictions(seqs, folds=3)
+    assert len(set(seen)) == 3
+    for z_hat, phi in out:
+        assert (z_hat == 0).all() and phi.shape[1] == 3  # no frame was predicted by a model trained on it
+
+
+def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
+    import torch
+
+    from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate, save_guides
+    from egopose.rl.trainer import TrainConfig, Trainer
+    from egopose.rl.tracking import TRACKING_ENV
+
+    names = embedded_dataset.take_names[:1]
+    src = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "src"),
+                              iterations=1, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
+                              env=TRACKING_ENV, ppo=__import__("egopose.rl.ppo", fromlist=["x"]).PPOConfig(
+                                  epochs=1, minibatch=64)), progress=False)
+    src.train()
+    T = embedded_dataset.take(names[0]).num_frames
+    rng = np.random.default_rng(0)
+    z_hat = state_vector(embedded_dataset.take(names[0]).qpos, embedded_dataset.take(names[0]).qvel)
+    g = guide_from_estimate(z_hat, rng.normal(size=(T, 6)).astype(np.float32), StateLayout(52))
+    save_guides(tmp_path / "g.npz", {names[0]: g})
+    dst = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "dst"),
+                              iterations=0, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
+                              env=ESTIMATION_ENV, guides=str(tmp_path / "g.npz"), init_from=str(tmp_path / "src")),
+                  progress=False)
+    x = torch.randn(5, 230 + 6)
+    with torch.no_grad():
+        np.testing.assert_allclose(dst.policy.net(x).numpy(), src.policy.net(x[:, :230]).numpy(), atol=1e-6)
+        np.testing.assert_allclose(dst.value.net(x).numpy(), src.value.net(x[:, :230]).numpy(), atol=1e-6)
+    np.testing.assert_allclose(dst.norm.mean[:230], src.norm.mean)
+    np.testing.assert_allclose(dst.norm.mean[230:], g.obs[:, -6:].mean(0), rtol=1e-5, atol=1e-6)
+
+
+def test_estimate_bvh_reproduces_body_positions(tmp_path, embedded_dataset, humanoid):
+    from egopose.infer.estimate import _Z_TO_Y, write_estimate_bvh
+    from egopose.mocap.bvh import bvh_to_motion, read_bvh
+
+    q = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:12]
+    write_estimate_bvh(tmp_path / "e.bvh", humanoid, q)
+    mot = bvh_to_motion(read_bvh(tmp_path / "e.bvh"))
+    want = humanoid.body_positions(q, humanoid.body_names()) @ _Z_TO_Y.T * 100.0
+    assert mot.positions.shape == want.shape
+    np.testing.assert_allclose(mot.positions, want, atol=1e-3)  # cm; file has 6 decimals
+
+
+def test_align_to_moves_root_and_heading_only(embedded_dataset):
+    from egopose.eval.experiments import align_to
+    from egopose.eval.metrics import pose_angles
+
+    q = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:40]
+    other = embedded_dataset.take(embedded_dataset.take_names[1]).qpos[:40]
+    a = align_to(q, other)
+    np.testing.assert_allclose(a[:, :2], other[:, :2])
+    np.testing.assert_allclose(heading_angle(a[:, 3:7]), heading_angle(other[:, 3:7]), atol=1e-9)
+    np.testing.assert_allclose(pose_angles(a), pose_angles(q), atol=1e-9)
