@@ -476,7 +476,7 @@ def cmd_eval(args) -> None:
     from egopose.infer.estimate import EstimationModel
 
     model = EstimationModel.load(args.model or default_model_dir())
-    ds = _dataset(args.data or model.meta.get("dataset"))
+    ds = _dataset(args.data)
     _ensure_video(ds, args.protocol, model.meta.get("held_out_subject"))
     methods = ("Ours", "PoseReg") if args.no_ablation else tuple(METHODS)
     out = Path(args.out)

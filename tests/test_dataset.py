@@ -101,3 +101,17 @@ def test_manifest_is_documented_json(embedded):
     m = json.loads((embedded.path / "manifest.json").read_text())
     assert m["format"] == "egopose-dataset" and m["version"] == 1 and m["fps"] == 30.0
     assert m["humanoid"]["name"] == "default" and m["humanoid"]["nq"] == 59
+
+
+def test_rebuilding_keeps_derived_video_and_features(tmp_path):
+    """The demo rebuilds the embedded dataset every run: rendered video and features must survive."""
+    from egopose.data.build import build_embedded
+
+    out = tmp_path / "cmu"
+    build_embedded(out, progress=False)
+    (out / "video" / "lab" / "x").mkdir(parents=True)
+    (out / "video" / "lab" / "x" / "ego.npy").write_bytes(b"frames")
+    (out / "features").mkdir()
+    build_embedded(out, progress=False)
+    assert (out / "video" / "lab" / "x" / "ego.npy").read_bytes() == b"frames" and (out / "features").is_dir()
+    assert not list(tmp_path.glob(".cmu*"))  # no temporary or old folders left behind

@@ -14,7 +14,11 @@ def test_demo_runs_end_to_end(tmp_path):
                        capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "subject" in r.stdout and "demo done" in r.stdout
+    assert "| Ours |" in r.stdout and "| PoseReg |" in r.stdout and "N_reset" in r.stdout
     names = sorted(p.name for p in out.iterdir())
     assert any(n.endswith(".mp4") for n in names) and any(n.endswith("_video.png") for n in names)
+    assert any(n.endswith("_estimate.mp4") for n in names) and "estimation.md" in names
+    rows = (out / "estimation.csv").read_text().splitlines()
+    assert rows[0].startswith("protocol,method,E_pose") and len(rows) == 5
     video = tmp_path / "home" / "datasets" / "cmu-embedded" / "video"
     assert (video / "lab").is_dir() and (video / "wild").is_dir()

@@ -62,7 +62,11 @@ def test_regressor_training_is_deterministic_and_learns(tmp_path):
     b = train_regressor(seqs, cfg, mc)
     za, _ = a.predict(seqs[0][0])
     np.testing.assert_array_equal(za, b.predict(seqs[0][0])[0])
-    assert a.history[-1]["loss"] < 0.5 * a.history[0]["loss"]
+    import dataclasses
+
+    untrained = train_regressor(seqs, dataclasses.replace(cfg, steps=0), mc)
+    err = lambda f: np.mean([((f.predict(p)[0] - z) ** 2).sum(1).mean() for p, z in seqs])  # noqa: E731
+    assert err(a) < 0.5 * err(untrained)
     save_regressor(tmp_path / "f", a)
     c = load_regressor(tmp_path / "f")
     zc, phic = c.predict(seqs[1][0])
@@ -87,8 +91,9 @@ def test_crossfit_predicts_each_piece_with_a_model_that_did_not_see_it(monkeypat
     seen = []
 
     class Fake:
-        def __init__(self, parts):
+        def __init__(self, parts, val):
             self.parts = parts
+            self.history = [{"step": 10, "val": 2.0 + len(seen)}, {"step": 20, "val": 1.0}]
 
         def predict(self, psi):
             # mark every frame this model trained on
@@ -98,15 +103,17 @@ def test_crossfit_predicts_each_piece_with_a_model_that_did_not_see_it(monkeypat
                     trained[np.all(psi == row, axis=1)] = 1
             return np.repeat(trained[:, None], 2, 1), np.zeros((len(psi), 3), np.float32)
 
-    def fake_train(parts, cfg, model_cfg=None, callback=None):
+    def fake_train(parts, cfg, model_cfg=None, callback=None, val=()):
         seen.append(cfg.seed)
-        return Fake(parts)
+        trained = {r.tobytes() for p, _ in parts for r in p}
+        assert val and not any(r.tobytes() in trained for p, _ in val for r in p)  # validates on unseen frames
+        return Fake(parts, val)
 
     monkeypatch.setattr(R, "train_regressor", fake_train)
     rng = np.random.default_rng(0)
     seqs = [(rng.normal(size=(31, 4)), np.zeros((31, 2))), (rng.normal(size=(17, 4)), np.zeros((17, 2)))]
-    out = R.crossfit_predictions(seqs, folds=3)
-    assert len(set(seen)) == 3
+    out, curve = R.crossfit_predictions(seqs, folds=3)
+    assert len(set(seen)) == 3 and curve == {10: 4.0, 20: 1.0}
     for z_hat, phi in out:
         assert (z_hat == 0).all() and phi.shape[1] == 3  # no frame was predicted by a model trained on it
 
@@ -148,7 +155,7 @@ def test_estimate_bvh_reproduces_body_positions(tmp_path, embedded_dataset, huma
     q = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:12]
     write_estimate_bvh(tmp_path / "e.bvh", humanoid, q)
     mot = bvh_to_motion(read_bvh(tmp_path / "e.bvh"))
-    want = humanoid.body_positions(q, humanoid.body_names()) @ _Z_TO_Y.T * 100.0
+    want = humanoid.body_positions(q, humanoid.body_names) @ _Z_TO_Y.T * 100.0
     assert mot.positions.shape == want.shape
     np.testing.assert_allclose(mot.positions, want, atol=1e-3)  # cm; file has 6 decimals
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -139,7 +141,44 @@ def build_dataset(out: str | Path, paths: list[Path], *, humanoid: Humanoid | No
         for name, (q, v, sp) in arrays.items():
             write_npz(tmp / "takes" / f"{name}.npz", qpos=q, qvel=v, source_pos=sp)
         write_json(tmp / "manifest.json", manifest)
+        _carry_over_derived(Path(out), tmp, manifest, arrays)
     return Dataset(out)
+
+
+DATASET_ENTRIES = ("takes", "manifest.json")
+
+
+def _same_takes(out: Path, manifest: dict, arrays: dict) -> bool:
+    try:
+        old = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if old.get("takes") != manifest["takes"]:
+        return False
+    for name, (q, _, _) in arrays.items():
+        try:
+            with np.load(out / "takes" / f"{name}.npz") as z:
+                if not np.array_equal(z["qpos"], q):
+                    return False
+        except (OSError, KeyError, ValueError):
+            return False
+    return True
+
+
+def _carry_over_derived(out: Path, tmp: Path, manifest: dict, arrays: dict) -> None:
+    """Rebuilding a dataset keeps what was derived from it (rendered video, features, encoders) when its
+    takes come out identical; when they changed, those folders no longer match and are dropped, loudly."""
+    if not out.is_dir():
+        return
+    derived = [p for p in out.iterdir() if p.name not in DATASET_ENTRIES]
+    if not derived:
+        return
+    if _same_takes(out, manifest, arrays):
+        for p in derived:
+            os.replace(p, tmp / p.name)
+    else:
+        print(f"egopose: warning: the takes of {out} changed; dropping what was derived from the old ones: "
+              + ", ".join(p.name for p in derived), file=sys.stderr)
 
 
 def build_embedded(out: str | Path | None = None, progress: bool = True) -> Dataset:

@@ -192,7 +192,7 @@ def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.n
 
 def joint_positions(humanoid, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """World positions of every body (joint centre) of the humanoid. (T, nq) -> (T, B, 3), body names."""
-    names = humanoid.body_names()
+    names = humanoid.body_names
     return humanoid.body_positions(qpos, names), names
 
 

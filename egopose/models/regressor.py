@@ -214,7 +214,7 @@ def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = Regre
         opt.step()
         sched.step()
         if (step + 1) % eval_every == 0 or step + 1 == cfg.steps:
-            rec = {"step": step + 1, "loss": float(loss)}
+            rec = {"step": step + 1, "loss": float(loss.detach())}
             if val:
                 rec["val"] = val_mse()
                 if rec["val"] < best[0]:

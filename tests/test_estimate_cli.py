@@ -1,0 +1,82 @@
+"""``egopose estimate`` with the shipped model: every frame gets a pose; odd and bad inputs are handled."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egopose.cli import default_model_dir, main
+
+MODEL = default_model_dir()
+pytestmark = pytest.mark.skipif(not (MODEL / "policy").is_dir(), reason="no shipped estimation model")
+
+
+@pytest.fixture(scope="module")
+def short_take(embedded_dataset):
+    """The shortest take rendered in a lab scene."""
+    from egopose.video.render import render_dataset
+
+    name = min(embedded_dataset.take_names, key=lambda n: embedded_dataset.entry(n)["num_frames"])
+    return render_dataset(embedded_dataset.path, "lab", seed=0, takes=[name])[0], embedded_dataset.take(name)
+
+
+def test_estimate_a_rendered_take_gives_a_pose_for_every_frame(short_take, tmp_path, capsys):
+    from egopose.mocap.bvh import read_bvh
+
+    take_dir, take = short_take
+    out, bvh = tmp_path / "r.npz", tmp_path / "r.bvh"
+    assert main(["estimate", str(take_dir), "--model", str(MODEL), "--out", str(out), "--bvh", str(bvh)]) == 0
+    r = np.load(out)
+    T = take.num_frames
+    assert r["qpos"].shape == (T, take.qpos.shape[1]) and np.isfinite(r["qpos"]).all()
+    assert r["joints"].shape[0] == T and r["joints"].shape[2] == 3 and r["qpos_regressor"].shape == r["qpos"].shape
+    assert read_bvh(bvh).values.shape[0] == T
+    # the fail-safe resets exactly where V(s) < 0.6 V̄ of the kept states (replayed from the recorded values)
+    from egopose.infer.failsafe import FailSafe
+
+    fs, want = FailSafe("value", 0.6), []
+    for t in range(1, T):
+        if fs.should_reset(float(r["values"][t])):
+            want.append(t)
+    assert list(r["resets"]) == want
+    assert "fail-safe resets" in capsys.readouterr().out
+
+
+def test_still_and_very_short_videos_give_sensible_results(short_take, tmp_path, capsys):
+    take_dir, _ = short_take
+    ego = np.load(take_dir / "ego.npy")
+    np.save(tmp_path / "still.npy", np.repeat(ego[:1], 40, axis=0))
+    assert main(["estimate", str(tmp_path / "still.npy"), "--model", str(MODEL), "--out", str(tmp_path / "s.npz")]) == 0
+    s = np.load(tmp_path / "s.npz")
+    assert s["qpos"].shape[0] == 40 and np.isfinite(s["qpos"]).all()
+    np.save(tmp_path / "short.npy", ego[:5])
+    assert main(["estimate", str(tmp_path / "short.npy"), "--model", str(MODEL), "--out", str(tmp_path / "t.npz")]) == 0
+    assert np.load(tmp_path / "t.npz")["qpos"].shape[0] == 5
+    assert "less visual context" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["one-frame", "corrupt", "missing", "text-npy"])
+def test_bad_videos_are_one_clear_error_and_no_output(kind, short_take, tmp_path, capsys):
+    take_dir, _ = short_take
+    if kind == "one-frame":
+        src = tmp_path / "one.npy"
+        np.save(src, np.load(take_dir / "ego.npy")[:1])
+    elif kind == "corrupt":
+        src = tmp_path / "broken.mp4"
+        src.write_bytes(b"\0\0\0\x18ftypmp42" + bytes(range(256)) * 4)
+    elif kind == "text-npy":
+        src = tmp_path / "notes.npy"
+        src.write_text("not an array")
+    else:
+        src = tmp_path / "nothing.mp4"
+    out = tmp_path / "r.npz"
+    assert main(["estimate", str(src), "--model", str(MODEL), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert src.name in err and "Traceback" not in err and err.count("error") == 1
+    assert not out.exists() and not list(tmp_path.glob(".r.npz*"))
+
+
+def test_missing_model_is_a_clear_error(short_take, tmp_path, capsys):
+    take_dir, _ = short_take
+    assert main(["estimate", str(take_dir), "--model", str(tmp_path / "nope"), "--out", str(tmp_path / "r.npz")]) == 2
+    assert "nope" in capsys.readouterr().err

@@ -1,0 +1,40 @@
+"""The training commands of an estimation model, reduced to seconds: regressor (with cross-fitting) then
+one PPO iteration of the estimation policy warm-started from the shipped tracker; the result estimates."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from egopose.cli import default_model_dir, main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.skipif(not (default_model_dir() / "encoder").is_dir(), reason="no shipped encoder")
+def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path):
+    from egopose.eval.protocols import training_takes
+    from egopose.video.render import RenderConfig, render_dataset
+
+    ds = embedded_dataset
+    takes = training_takes(ds)
+    assert "16" not in {ds.entry(n)["subject"] for n in takes}
+    render_dataset(ds.path, "lab", seed=0, takes=takes, config=RenderConfig(side=False, mp4=False))
+    model = tmp_path / "model"
+    assert main(["train", "regressor", "--data", str(ds.path), "--model", str(model), "--steps", "20",
+                 "--encoder", str(default_model_dir() / "encoder")]) == 0
+    meta = json.loads((model / "model.json").read_text())
+    assert meta["held_out_subject"] == "16" and meta["training_takes"] == takes
+    with np.load(model / "guides_train.npz") as g:
+        assert {f"obs/{n}" for n in takes} <= set(g.files)
+        assert g[f"obs/{takes[0]}"].shape == (ds.entry(takes[0])["num_frames"], 115 + 128)
+    assert main(["train", "estimator", "--model", str(model), "--init-from", str(REPO / "models" / "tracker"),
+                 "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2"]) == 0
+    rows = (model / "policy" / "train_log.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[0].startswith("iteration,samples,reward")
+    out = tmp_path / "r.npz"
+    assert main(["estimate", str(ds.path / "video" / "lab" / takes[0]), "--model", str(model), "--out", str(out)]) == 0
+    assert np.load(out)["qpos"].shape[0] == ds.entry(takes[0])["num_frames"]
