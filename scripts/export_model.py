@@ -1,0 +1,43 @@
+"""Copy what inference needs from a trained estimation model folder into a small shippable one.
+
+    .venv/bin/python scripts/export_model.py runs/estimator models/estimator
+
+Keeps encoder/, regressor/, model.json and the policy's weights, value, z-filter, config, state and
+training log; leaves out the optimiser moments, TensorBoard events and the training guides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from egopose.io import atomic_dir
+
+POLICY_FILES = ("policy.safetensors", "value.safetensors", "normalizer.safetensors", "config.json", "state.json")
+
+
+def export(src: Path, dst: Path) -> None:
+    ck = src / "policy" / "checkpoint"
+    with atomic_dir(dst) as tmp:
+        for sub in ("encoder", "regressor"):
+            shutil.copytree(src / sub, tmp / sub)
+        shutil.copy2(src / "model.json", tmp / "model.json")
+        (tmp / "policy").mkdir()
+        for f in POLICY_FILES:
+            shutil.copy2(ck / f, tmp / "policy" / f)
+        log = src / "policy" / "train_log.csv"
+        if log.exists():
+            shutil.copy2(log, tmp / "policy" / "train_log.csv")
+        readme = dst / "README.md"
+        if readme.exists():
+            shutil.copy2(readme, tmp / "README.md")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("src", type=Path)
+    ap.add_argument("dst", type=Path)
+    a = ap.parse_args()
+    export(a.src, a.dst)
+    print(f"wrote {a.dst}")
