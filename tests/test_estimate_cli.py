@@ -80,3 +80,13 @@ def test_missing_model_is_a_clear_error(short_take, tmp_path, capsys):
     take_dir, _ = short_take
     assert main(["estimate", str(take_dir), "--model", str(tmp_path / "nope"), "--out", str(tmp_path / "r.npz")]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_estimate_a_video_file(short_take, tmp_path):
+    """A user's own video: an mp4 is decoded, resampled to 30 fps and estimated frame by frame."""
+    take_dir, take = short_take
+    out = tmp_path / "v.npz"
+    assert main(["estimate", str(take_dir / "ego.mp4"), "--model", str(MODEL), "--out", str(out),
+                 "--failsafe", "fallen"]) == 0
+    r = np.load(out)
+    assert abs(r["qpos"].shape[0] - take.num_frames) <= 1 and str(r["mode"]) == "fallen"
