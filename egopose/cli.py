@@ -597,8 +597,8 @@ def cmd_demo(args) -> None:
     frames = sum(r.frames for r in results)
     t_est = time.time() - t1
     table = combine(results)
-    print(table_markdown(table, f"cross-subject (subject {held}, {frames} frames; estimated in {t_est:.1f} s for "
-                                "all four methods)"))
+    print(table_markdown(table, f"cross-subject (subject {held}, {frames} frames; estimated in {t_est:.1f} s, all "
+                                f"{len(table)} methods)"))
     write_tables(out, {"cross-subject": table}, {"cross-subject": results},
                  {"model": str(model.path), "dataset": str(ds.path), "held-out subject": held,
                   "frames per take": args.frames or "all", "command": "egopose demo"})

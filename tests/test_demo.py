@@ -19,6 +19,6 @@ def test_demo_runs_end_to_end(tmp_path):
     assert any(n.endswith(".mp4") for n in names) and any(n.endswith("_video.png") for n in names)
     assert any(n.endswith("_estimate.mp4") for n in names) and "estimation.md" in names
     rows = (out / "estimation.csv").read_text().splitlines()
-    assert rows[0].startswith("protocol,method,E_pose") and len(rows) == 5
+    assert rows[0].startswith("protocol,method,E_pose") and len(rows) == 6
     video = tmp_path / "home" / "datasets" / "cmu-embedded" / "video"
     assert (video / "lab").is_dir() and (video / "wild").is_dir()

@@ -1,7 +1,8 @@
 """Estimation experiments (paper Table 1, estimation): run a model on a protocol's takes, score every method.
 
 Methods: ``Ours`` (the policy under physics, value fail-safe), ``PoseReg`` (F's states with the root
-integrated), and the ablations ``Ours (no fail-safe)`` and ``Ours (naive reset)`` (reset once fallen).
+integrated), and the ablations ``Ours (no fail-safe)``, ``Ours (naive reset)`` (reset once fallen) and
+``PD on F, no policy`` (PD targets = F's next pose, value fail-safe: what the learned correction adds).
 Metrics per take (:mod:`egopose.eval.metrics`), combined over takes weighted by frames.
 
 E_key compares side-view keypoints: the estimate's keypoints are projected through the take's side
@@ -22,7 +23,9 @@ from egopose.eval import metrics as M
 from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 
-METHODS = {"Ours": "value", "PoseReg": None, "Ours (no fail-safe)": "none", "Ours (naive reset)": "fallen"}
+#: method -> (fail-safe mode, zero action); PoseReg has no simulation
+METHODS = {"Ours": ("value", False), "PoseReg": None, "Ours (no fail-safe)": ("none", False),
+           "Ours (naive reset)": ("fallen", False), "PD on F, no policy": ("value", True)}
 METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset")
 HIP, SHOULDER = 8, 1  # keypoint indices (mid_hip, neck) that normalise E_key
 
@@ -106,7 +109,8 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
             resets = None
         else:
             if mode not in cache:
-                cache[mode] = simulate_estimate(model, z_hat, phi, mode, start_xy=start_xy, start_heading=start_heading)
+                cache[mode] = simulate_estimate(model, z_hat, phi, mode[0], start_xy=start_xy,
+                                                start_heading=start_heading, zero_action=mode[1])
             est = cache[mode]
             q, resets = est.qpos, est.num_resets
             res.resets[name] = list(est.resets)

@@ -122,8 +122,10 @@ def _norm(p: Params, obs: np.ndarray) -> np.ndarray:
 
 
 def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
-                      kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0) -> Estimate:
-    """Steps 2–4 above from F's output z_hat (T, S), φ (T, C)."""
+                      kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0,
+                      zero_action: bool = False) -> Estimate:
+    """Steps 2–4 above from F's output z_hat (T, S), φ (T, C). ``zero_action``: PD targets are F's
+    next pose itself (the ablation without the learned correction; the value still drives the fail-safe)."""
     from egopose.models.regressor import integrate_states
     from egopose.rl.estimation import guide_from_estimate
     from egopose.sim.reference import reference_features
@@ -160,7 +162,7 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     from egopose.geometry import heading_angle
 
     for t in range(T - 1):
-        act = mlp_forward(p.policy, _norm(p, env.observe()))
+        act = np.zeros((1, h.num_hinges)) if zero_action else mlp_forward(p.policy, _norm(p, env.observe()))
         env.simulate(env.pd_targets(act))  # now at frame t + 1
         finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
         if finite:
