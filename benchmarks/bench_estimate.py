@@ -83,7 +83,7 @@ def main() -> None:
     print(machine())
     print(f"torch threads {a.torch_threads}, mujoco {mujoco.__version__}")
     print(f"input: {take} lab video, {T} frames at 128x128; model {a.model}; {est.num_resets} resets\n")
-    print(f"| stage | ms/frame | frames/s |\n|---|---|---|")
+    print("| stage | ms/frame | frames/s |\n|---|---|---|")
     for name, t in rows:
         print(f"| {name} | {1e3 * t / T:.2f} | {T / t:.0f} |")
     print(f"| **all stages** | {1e3 * total / T:.2f} | {T / total:.0f} |")

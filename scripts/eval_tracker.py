@@ -11,7 +11,6 @@ the training reward curve (PNG).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
@@ -35,33 +34,6 @@ def load_policy(run: Path):
         return mlp_forward(layers, np.clip((obs - mean) / std, -5.0, 5.0))
 
     return policy, json.loads((ck / "state.json").read_text())
-
-
-def plot_curve(log: Path, out_png: Path, baseline_reward: float | None) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = list(csv.DictReader(log.open()))
-    x = np.array([float(r["samples"]) for r in rows]) / 1e6
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
-    ax[0].plot(x, [float(r["reward"]) for r in rows], label="reward per step (training, with exploration noise)")
-    for k in ("r_pose", "r_end_effector", "r_root_pose", "r_root_velocity"):
-        ax[0].plot(x, [float(r[k]) for r in rows], lw=0.8, alpha=0.7, label=k[2:])
-    ax[0].set_xlabel("samples (millions)")
-    ax[0].set_ylabel("reward")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(x, [float(r["episode_len"]) for r in rows], color="C3")
-    ax[1].set_xlabel("samples (millions)")
-    ax[1].set_ylabel("mean episode length (steps, max 200)")
-    fig.suptitle("PPO tracking policy on the embedded dataset's training takes")
-    fig.tight_layout()
-    from egopose.io import atomic_path
-
-    with atomic_path(out_png) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
 
 
 def main() -> None:
@@ -97,7 +69,10 @@ def main() -> None:
     out = Path(args.out)
     log = run / "train_log.csv"
     if log.exists():
-        plot_curve(log, out / "tracker_reward_curve.png", None)
+        from egopose.viz.training_curve import plot_training_curve
+
+        plot_training_curve(log, out / "tracker_reward_curve.png",
+                            "PPO tracking policy on the embedded dataset's training takes")
     from egopose.io import write_text
 
     write_text(out / "tracker_eval.md", f"Held-out takes: {', '.join(r.name for r in refs)}; "

@@ -22,7 +22,7 @@ from egopose.geometry import quat_mul
 from egopose.infer.failsafe import FailSafe
 from egopose.rl.rollout import Params, mlp_forward
 from egopose.sim.env import EnvConfig, ImitationBatch
-from egopose.sim.features import StateLayout, pose_from_state, state_vector
+from egopose.sim.features import StateLayout, pose_from_state
 
 #: at take borders the BiLSTM context of the paper is padded with 10 frames; shorter videos still get an
 #: estimate for every frame, with a warning that they have less context than training had
