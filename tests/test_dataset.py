@@ -115,3 +115,19 @@ def test_rebuilding_keeps_derived_video_and_features(tmp_path):
     build_embedded(out, progress=False)
     assert (out / "video" / "lab" / "x" / "ego.npy").read_bytes() == b"frames" and (out / "features").is_dir()
     assert not list(tmp_path.glob(".cmu*"))  # no temporary or old folders left behind
+
+
+def test_rebuilding_with_changed_takes_drops_stale_video_loudly(tmp_path, bvh_dir, capsys):
+    import shutil
+
+    from egopose.data.build import build_dataset, mocap_files_in
+
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(bvh_dir / "cmu_131_01.bvh", src)
+    out = tmp_path / "mine"
+    build_dataset(out, mocap_files_in(src), progress=False)
+    (out / "video").mkdir()
+    shutil.copy(bvh_dir / "cmu_131_02.bvh", src)
+    build_dataset(out, mocap_files_in(src), progress=False)
+    assert not (out / "video").exists() and "dropping" in capsys.readouterr().err
