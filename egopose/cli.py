@@ -112,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "ground truth. Resumes from MODEL/policy/checkpoint when it exists.")
     p.add_argument("--model", required=True, metavar="DIR")
     p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. models/tracker)")
+    p.add_argument("--start-from-estimate", type=float, default=0.0, metavar="P",
+                   help="probability that an episode starts in the regressor's estimate instead of the ground "
+                   "truth (default 0: the paper's ground-truth starts)")
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
     p.add_argument("--workers", type=int, default=2)
@@ -406,6 +409,7 @@ def cmd_train_regressor(args) -> None:
 
 
 def cmd_train_estimator(args) -> None:
+    import dataclasses
     import json
 
     from egopose.rl.estimation import ESTIMATION_ENV
@@ -420,7 +424,8 @@ def cmd_train_estimator(args) -> None:
                       iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
                       envs_per_worker=args.envs, seed=args.seed,
                       time_limit_s=None if args.minutes is None else 60 * args.minutes,
-                      ray_address=args.ray_address, env=ESTIMATION_ENV, guides=str(model / "guides_train.npz"),
+                      ray_address=args.ray_address, guides=str(model / "guides_train.npz"),
+                      env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=args.start_from_estimate),
                       init_from=args.init_from)
     rows = Trainer(cfg).train()
     last = rows[-1] if rows else {}

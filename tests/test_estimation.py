@@ -170,3 +170,26 @@ def test_align_to_moves_root_and_heading_only(embedded_dataset):
     np.testing.assert_allclose(a[:, :2], other[:, :2])
     np.testing.assert_allclose(heading_angle(a[:, 3:7]), heading_angle(other[:, 3:7]), atol=1e-9)
     np.testing.assert_allclose(pose_angles(a), pose_angles(q), atol=1e-9)
+
+
+def test_episodes_can_start_in_the_estimate(embedded_dataset, humanoid):
+    import dataclasses
+
+    from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate
+    from egopose.sim.env import ImitationBatch
+
+    names = embedded_dataset.take_names[:1]
+    refs = _refs(embedded_dataset, humanoid, names)
+    lay = StateLayout(humanoid.num_hinges)
+    z_est = refs[0].state.copy()
+    z_est[:, lay.hinge_pos] += 0.1  # an "estimate" that differs from the ground truth
+    g = guide_from_estimate(z_est, np.zeros((len(z_est), 4), np.float32), lay)
+    env = ImitationBatch(humanoid, refs, 2, dataclasses.replace(ESTIMATION_ENV, init_from_guide=1.0), guides=[g])
+    env.reset()
+    for i in range(2):
+        s0 = env.start[i]
+        np.testing.assert_allclose(state_vector(env.qpos[i], env.qvel[i]), z_est[s0], atol=1e-6)
+        np.testing.assert_allclose(env.qpos[i, :2], refs[0].qpos[s0, :2])
+    env0 = ImitationBatch(humanoid, refs, 2, ESTIMATION_ENV, guides=[g])
+    env0.reset()
+    np.testing.assert_allclose(env0.qpos[0], refs[0].qpos[env0.start[0]])

@@ -32,7 +32,7 @@ ESTIMATION_ENV = EnvConfig(obs_reference=False, residual_action=True)
 
 def guide_from_estimate(z_hat: np.ndarray, phi: np.ndarray, layout: StateLayout) -> Guide:
     """Guide of one take from F's output: obs = [ẑ (T, S), φ (T, C)], base = ẑ's hinge angles (T, H)."""
-    return Guide(obs=np.concatenate([z_hat, phi], axis=1), base=z_hat[:, layout.hinge_pos].copy())
+    return Guide(obs=np.concatenate([z_hat, phi], axis=1), base=z_hat[:, layout.hinge_pos].copy(), state=z_hat.copy())
 
 
 def save_guides(path: str | Path, guides: dict[str, Guide]) -> Path:
@@ -41,6 +41,8 @@ def save_guides(path: str | Path, guides: dict[str, Guide]) -> Path:
     for name, g in guides.items():
         arrays[f"obs/{name}"] = np.asarray(g.obs, np.float32)
         arrays[f"base/{name}"] = np.asarray(g.base, np.float32)
+        if g.state is not None:
+            arrays[f"state/{name}"] = np.asarray(g.state, np.float32)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
@@ -52,7 +54,8 @@ def load_guides(path: str | Path, names: list[str]) -> list[Guide]:
         missing = [n for n in names if f"obs/{n}" not in z]
         if missing:
             raise KeyError(f"{path}: no guides for {', '.join(missing)}")
-        return [Guide(z[f"obs/{n}"].astype(float), z[f"base/{n}"].astype(float)) for n in names]
+        return [Guide(z[f"obs/{n}"].astype(float), z[f"base/{n}"].astype(float),
+                      z[f"state/{n}"].astype(float) if f"state/{n}" in z else None) for n in names]
 
 
 def guide_dim(path: str | Path) -> int:

@@ -18,8 +18,9 @@ import numpy as np
 
 from egopose.humanoid.model import Humanoid
 from egopose.sim import rewards as R
+from egopose.geometry import heading_angle
 from egopose.sim.features import (StateLayout, de_heading, end_effector_vectors, local_body_quats,
-                                  state_vector)
+                                  pose_from_state, state_vector)
 from egopose.sim.reference import KinematicsCache, ReferenceFeatures, backward_root_velocities
 
 
@@ -33,6 +34,7 @@ class EnvConfig:
     obs_reference: bool = True            # append the next reference frame's z (tracking policy, no video)
     residual_action: bool = False         # a = reference pose + action (off: a = action)
     init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
+    init_from_guide: float = 0.0          # probability that an episode starts in the guide's state estimate
 
 
 @dataclass
@@ -45,6 +47,7 @@ class Guide:
 
     obs: np.ndarray
     base: np.ndarray
+    state: np.ndarray | None = None   # (T, S) a state estimate per frame (episodes may start there)
 
 
 class ImitationBatch:
@@ -133,10 +136,16 @@ class ImitationBatch:
             self.start[i] = start or 0
             self.limit[i] = min(self.cfg.horizon, self.refs[take].num_frames - 2 - self.start[i])
         ref = self.refs[self.take[i]]
-        q = ref.qpos[self.start[i]].copy()
+        s0 = self.start[i]
+        q, v = ref.qpos[s0].copy(), ref.qvel[s0]
+        g = None if self.guides is None else self.guides[self.take[i]]
+        if self.cfg.init_from_guide > 0 and g is not None and g.state is not None \
+                and self.rng.random() < self.cfg.init_from_guide:
+            # the estimate's pose, placed at the ground truth's position and heading
+            q, v = pose_from_state(g.state[s0], self.layout, q[:2], heading_angle(q[3:7]))
         if self.cfg.init_noise > 0:
             q[7:] += self.rng.normal(0.0, self.cfg.init_noise, q.size - 7)
-        self._set_state(i, q, ref.qvel[self.start[i]])
+        self._set_state(i, q, v)
 
     def reset(self) -> np.ndarray:
         for i in range(self.n):
