@@ -19,6 +19,24 @@ def _add_mapping(p):
                    "do not cover (keys: joints {source joint: role}, unit, up); see docs/mocap.md")
 
 
+def _add_ppo_args(p) -> None:
+    """The PPO run options shared by ``train tracker`` and ``train estimator``."""
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--envs", type=int, default=16, help="environments per worker")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
+    p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+
+
+def _ppo_kwargs(args) -> dict:
+    """TrainConfig fields from :func:`_add_ppo_args`'s options."""
+    return dict(iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
+                envs_per_worker=args.envs, seed=args.seed,
+                time_limit_s=None if args.minutes is None else 60 * args.minutes, ray_address=args.ray_address)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="egopose", description=DESCRIPTION,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -83,13 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "from OUT/checkpoint when it exists.")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--iterations", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--envs", type=int, default=16, help="environments per worker")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
-    p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+    _add_ppo_args(p)
     p.set_defaults(func=cmd_train_tracker)
     p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",
                       description="Train the state regressor F (paper Sec. 3.1) on the lab video of the training takes "
@@ -102,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, metavar="DIR", help="estimation model folder to write")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
     p.add_argument("--encoder", metavar="DIR", help="flow encoder (default: DATASET/features/encoder)")
-    p.add_argument("--steps", type=int, default=2000, help="Adam steps per regressor (default 2000)")
+    p.add_argument("--steps", type=int, default=1000, help="Adam steps at most per regressor (default 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train_regressor)
     p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
@@ -115,13 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-from-estimate", type=float, default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
-    p.add_argument("--iterations", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=50_000, help="samples per iteration (paper: 50k)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--envs", type=int, default=16, help="environments per worker")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
-    p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+    _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
 
     p = sub.add_parser("estimate", help="estimate the wearer's 3D motion from an egocentric video",
@@ -380,10 +386,7 @@ def cmd_train_tracker(args) -> None:
 
     ds = _dataset(args.data)
     cfg = TrainConfig(dataset=str(ds.path), takes=tuple(single_subject_takes(ds, "train")), out=args.out,
-                      iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
-                      envs_per_worker=args.envs, seed=args.seed,
-                      time_limit_s=None if args.minutes is None else 60 * args.minutes,
-                      ray_address=args.ray_address, env=TRACKING_ENV)
+                      env=TRACKING_ENV, **_ppo_kwargs(args))
     rows = Trainer(cfg).train()
     last = rows[-1] if rows else {}
     print(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); "
@@ -421,11 +424,9 @@ def cmd_train_estimator(args) -> None:
         raise InputError(meta_path, "missing: train the regressor first ('egopose train regressor --model DIR')")
     meta = json.loads(meta_path.read_text())
     cfg = TrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
-                      iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
-                      envs_per_worker=args.envs, seed=args.seed,
-                      time_limit_s=None if args.minutes is None else 60 * args.minutes,
-                      ray_address=args.ray_address, guides=str(model / "guides_train.npz"),
+                      guides=str(model / "guides_train.npz"),
                       env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=args.start_from_estimate),
+                      **_ppo_kwargs(args),
                       init_from=args.init_from)
     rows = Trainer(cfg).train()
     last = rows[-1] if rows else {}

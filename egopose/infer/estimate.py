@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.geometry import quat_mul
+from egopose.geometry import heading_angle, quat_mul
 from egopose.infer.failsafe import FailSafe
 from egopose.rl.rollout import Params, mlp_forward
 from egopose.sim.env import EnvConfig, ImitationBatch
@@ -159,8 +159,6 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     out[0] = env.qpos[0]
     values = np.full(T, np.nan)
     resets = []
-    from egopose.geometry import heading_angle
-
     for t in range(T - 1):
         act = np.zeros((1, h.num_hinges)) if zero_action else mlp_forward(p.policy, _norm(p, env.observe()))
         env.simulate(env.pd_targets(act))  # now at frame t + 1
