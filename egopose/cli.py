@@ -28,12 +28,25 @@ def _add_ppo_args(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
     p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
+    p.add_argument("--action-std", type=float, metavar="SIGMA",
+                   help="σ of the policy's fixed Gaussian, rad (default: 0.316, σ² = 0.1 as the paper's text reads)")
+    p.add_argument("--smooth-temporal", type=float, default=0.0, metavar="LAMBDA",
+                   help="weight of the action-smoothness term ‖μ(s_t) − μ(s_t+1)‖² in the policy loss (default 0)")
+    p.add_argument("--smooth-spatial", type=float, default=0.0, metavar="LAMBDA",
+                   help="weight of ‖μ(s) − μ(s + ε)‖², ε ~ N(0, 0.05²) on the normalised state (default 0)")
 
 
 def _ppo_kwargs(args) -> dict:
     """TrainConfig fields from :func:`_add_ppo_args`'s options."""
+    import dataclasses
+
+    from egopose.rl.ppo import PPOConfig
+
+    ppo = dataclasses.replace(PPOConfig(), smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial)
+    if args.action_std is not None:
+        ppo = dataclasses.replace(ppo, action_std=args.action_std)
     return dict(iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,
-                envs_per_worker=args.envs, seed=args.seed,
+                envs_per_worker=args.envs, seed=args.seed, ppo=ppo,
                 time_limit_s=None if args.minutes is None else 60 * args.minutes, ray_address=args.ray_address)
 
 

@@ -119,17 +119,19 @@ def test_crossfit_predicts_each_piece_with_a_model_that_did_not_see_it(monkeypat
 
 
 def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
+    import dataclasses
+
     import torch
 
     from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate, save_guides
+    from egopose.rl.ppo import PPOConfig
     from egopose.rl.trainer import TrainConfig, Trainer
     from egopose.rl.tracking import TRACKING_ENV
 
     names = embedded_dataset.take_names[:1]
     src = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "src"),
                               iterations=1, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
-                              env=TRACKING_ENV, ppo=__import__("egopose.rl.ppo", fromlist=["x"]).PPOConfig(
-                                  epochs=1, minibatch=64)), progress=False)
+                              env=TRACKING_ENV, ppo=PPOConfig(epochs=1, minibatch=64)), progress=False)
     src.train()
     T = embedded_dataset.take(names[0]).num_frames
     rng = np.random.default_rng(0)
@@ -138,8 +140,16 @@ def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
     save_guides(tmp_path / "g.npz", {names[0]: g})
     dst = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "dst"),
                               iterations=0, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
-                              env=ESTIMATION_ENV, guides=str(tmp_path / "g.npz"), init_from=str(tmp_path / "src")),
+                              env=ESTIMATION_ENV, guides=str(tmp_path / "g.npz"), init_from=str(tmp_path / "src"),
+                              ppo=PPOConfig(action_std=0.1)),
                   progress=False)
+    # σ is the new run's (not copied from the source), also when a run resumes with another σ
+    np.testing.assert_allclose(src.policy.log_std.numpy(), 0.5 * np.log(0.1), rtol=1e-6)
+    np.testing.assert_allclose(dst.policy.log_std.numpy(), np.log(0.1), rtol=1e-6)
+    dst.save()
+    again = Trainer(dataclasses.replace(dst.cfg, ppo=PPOConfig(action_std=0.2)), progress=False)
+    np.testing.assert_allclose(again.policy.log_std.numpy(), np.log(0.2), rtol=1e-6)
+    np.testing.assert_array_equal(again.policy.net[0].weight.detach().numpy(), dst.policy.net[0].weight.detach().numpy())
     x = torch.randn(5, 230 + 6)
     with torch.no_grad():
         np.testing.assert_allclose(dst.policy.net(x).numpy(), src.policy.net(x[:, :230]).numpy(), atol=1e-6)

@@ -85,3 +85,72 @@ def test_training_changes_params_and_resumes_after_kill(tmp_path, embedded_datas
     assert len(log) == 4 and "r_pose" in log[0]
     moved = [float(np.abs(a[k] - init[k].numpy()).max()) for k in a if k != "log_std"]
     assert min(moved) > 0 and max(moved) > 1e-4
+
+
+def test_policy_smoothness_loss_by_hand():
+    import torch
+
+    from egopose.rl.ppo import policy_smoothness_loss
+
+    mean = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+    nxt = torch.tensor([[1.0, 0.0], [1.0, 3.0]])      # row 1 ends its episode: not counted
+    pert = torch.tensor([[0.0, 2.0], [1.0, 1.0]])
+    got = policy_smoothness_loss(mean, nxt, torch.tensor([True, False]), pert, lam_t=0.5, lam_s=0.25)
+    assert float(got) == 0.5 * 1.0 + 0.25 * (4.0 + 0.0) / 2
+
+
+def test_rollout_next_observation_is_the_same_envs_next_step(embedded_dataset):
+    from egopose.rl.rollout import RolloutWorker, WorkerSpec
+    from egopose.rl.trainer import TrainConfig, Trainer
+
+    cfg = TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(embedded_dataset.take_names[:2]), out="unused",
+                      num_workers=1, envs_per_worker=3, inline=True)
+    w = RolloutWorker(WorkerSpec(cfg.dataset, cfg.takes, cfg.env, 3), seed=0)
+    b = w.collect(Trainer(cfg, progress=False).params(), 60, 0.95, 0.95)
+    n = 3
+    nxt = np.flatnonzero(b["has_next"])
+    assert len(nxt) > 0 and not b["has_next"][-n:].any()  # the iteration's last step has no next
+    np.testing.assert_array_equal(b["obs_next"][nxt], b["obs"][nxt + n])
+
+
+def test_smoothness_term_makes_the_policy_mean_smoother():
+    import torch
+
+    from egopose.rl.networks import GaussianPolicy, ValueNet
+    from egopose.rl.ppo import PPOConfig, ppo_update
+
+    def change(policy, obs, obs_next):
+        with torch.no_grad():
+            return float((policy(obs) - policy(obs_next)).pow(2).sum(-1).mean())
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(512, 6)).astype(np.float32)
+    batch = {"obs": obs, "obs_next": rng.normal(size=(512, 6)).astype(np.float32), "has_next": np.ones(512, bool),
+             "act": rng.normal(size=(512, 3)).astype(np.float32), "logp": np.zeros(512), "adv": rng.normal(size=512),
+             "ret": np.zeros(512)}
+    after = {}
+    for lam in (0.0, 10.0):
+        torch.manual_seed(0)
+        pi, v = GaussianPolicy(6, 3), ValueNet(6)
+        pi.net[-1].weight.data.mul_(10.0)  # start from a mean that changes between the two states
+        before = change(pi, torch.as_tensor(obs), torch.as_tensor(batch["obs_next"]))
+        stats = ppo_update(pi, v, torch.optim.Adam(pi.parameters(), 1e-3), torch.optim.Adam(v.parameters(), 1e-3),
+                           batch, PPOConfig(epochs=5, minibatch=128, smooth_temporal=lam), np.random.default_rng(0))
+        assert abs(stats["action_change"] - before) < 1e-5  # logged for the policy that collected the batch
+        after[lam] = change(pi, torch.as_tensor(obs), torch.as_tensor(batch["obs_next"]))
+    assert after[10.0] < 0.5 * after[0.0]
+
+
+def test_train_log_gains_new_columns_without_shifting_old_rows(tmp_path):
+    import csv
+
+    from egopose.rl.trainer import append_log_row
+
+    log = tmp_path / "train_log.csv"
+    append_log_row(log, {"iteration": 1, "reward": 0.5})
+    append_log_row(log, {"iteration": 2, "reward": 0.6})
+    append_log_row(log, {"iteration": 3, "reward": 0.7, "action_change": 4.5})  # a newer version's columns
+    rows = list(csv.DictReader(log.open()))
+    assert [r["iteration"] for r in rows] == ["1", "2", "3"]
+    assert [r["reward"] for r in rows] == ["0.5", "0.6", "0.7"]
+    assert [r["action_change"] for r in rows] == ["", "", "4.5"]

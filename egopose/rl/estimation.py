@@ -82,7 +82,7 @@ def warm_start(trainer, source: str | Path) -> None:
         src = load_file(str(ck / fname))
         sd = net.state_dict()
         for k, v in src.items():
-            if k not in sd:
+            if k not in sd or k == "log_std":  # σ is the new run's choice (PPOConfig.action_std)
                 continue
             if sd[k].shape == v.shape:
                 sd[k] = v.clone()

@@ -32,7 +32,10 @@ class GaussianPolicy(nn.Module):
         return self.net(obs)
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        mean = self.net(obs)
+        return self.log_prob_of_mean(self.net(obs), act)
+
+    def log_prob_of_mean(self, mean: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """log π(act) for the Gaussian of mean ``mean`` (N, A) -> (N,)."""
         std = self.log_std.exp()
         z = (act - mean) / std
         return (-0.5 * z.pow(2) - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)

@@ -20,6 +20,10 @@ class PPOConfig:
     epochs: int = 10
     minibatch: int = 2048
     max_grad_norm: float = 40.0
+    action_std: float = 0.1 ** 0.5    # σ of the fixed Gaussian (σ² = 0.1: the paper's text; the authors' code: σ = 0.1)
+    smooth_temporal: float = 0.0      # λ_T of policy_smoothness_loss (0: the paper's plain PPO)
+    smooth_spatial: float = 0.0       # λ_S of policy_smoothness_loss
+    smooth_sigma: float = 0.05        # σ_S: perturbation of the normalised observation for the spatial term
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -43,6 +47,20 @@ def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, termin
     return adv, adv + values
 
 
+def policy_smoothness_loss(mean: torch.Tensor, mean_next: torch.Tensor, has_next: torch.Tensor,
+                           mean_perturbed: torch.Tensor, lam_t: float, lam_s: float) -> torch.Tensor:
+    """Action-smoothness regulariser (CAPS, Mysore et al. 2021), squared form, on the policy mean:
+
+        λ_T · mean_{t with a next step} ‖μ(s_t) − μ(s_t+1)‖²  +  λ_S · mean_t ‖μ(s_t) − μ(s_t + ε)‖²,  ε ~ N(0, σ_S² I)
+
+    mean, mean_next, mean_perturbed: (N, A); has_next: (N,) bool (s_t+1 is in the same episode)."""
+    temporal = (mean - mean_next).pow(2).sum(-1)
+    w = has_next.to(mean.dtype)
+    t_term = (temporal * w).sum() / w.sum().clamp(min=1.0)
+    s_term = (mean - mean_perturbed).pow(2).sum(-1).mean()
+    return lam_t * t_term + lam_s * s_term
+
+
 def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Optimizer, opt_v: torch.optim.Optimizer,
                batch: dict[str, np.ndarray], cfg: PPOConfig, rng: np.random.Generator) -> dict[str, float]:
     """Clipped-surrogate epochs over a batch (obs (N,S) normalised, act (N,A), logp (N,), adv, ret (N,))."""
@@ -52,18 +70,36 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
     adv = torch.as_tensor(batch["adv"], dtype=torch.float32)
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ret = torch.as_tensor(batch["ret"], dtype=torch.float32)
+    smooth = cfg.smooth_temporal > 0 or cfg.smooth_spatial > 0
+    if smooth:
+        obs_next = torch.as_tensor(batch["obs_next"], dtype=torch.float32)
+        has_next = torch.as_tensor(batch["has_next"], dtype=torch.bool)
     n = len(obs)
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0}
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "smooth_loss": 0.0}
     count = 0
+    action_change = float("nan")  # mean ‖μ(s_t) − μ(s_t+1)‖² of the policy that collected the batch
+    if "obs_next" in batch:
+        with torch.no_grad():
+            nxt = torch.as_tensor(batch["has_next"], dtype=torch.bool)
+            if bool(nxt.any()):
+                o, o2 = obs[nxt], torch.as_tensor(batch["obs_next"], dtype=torch.float32)[nxt]
+                action_change = float((policy(o) - policy(o2)).pow(2).sum(-1).mean())
     for _ in range(cfg.epochs):
         perm = rng.permutation(n)
         for s in range(0, n, cfg.minibatch):
             idx = torch.as_tensor(perm[s:s + cfg.minibatch])
-            ratio = torch.exp(policy.log_prob(obs[idx], act[idx]) - logp_old[idx])
+            mean = policy(obs[idx])
+            ratio = torch.exp(policy.log_prob_of_mean(mean, act[idx]) - logp_old[idx])
             a = adv[idx]
             loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+            loss_s = torch.zeros(())
+            if smooth:
+                x = obs[idx]
+                loss_s = policy_smoothness_loss(mean, policy(obs_next[idx]), has_next[idx],
+                                                policy(x + cfg.smooth_sigma * torch.randn_like(x)),
+                                                cfg.smooth_temporal, cfg.smooth_spatial)
             opt_pi.zero_grad()
-            loss_pi.backward()
+            (loss_pi + loss_s).backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
             opt_pi.step()
             loss_v = (value(obs[idx]) - ret[idx]).pow(2).mean()
@@ -73,8 +109,9 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
             opt_v.step()
             with torch.no_grad():
                 stats["policy_loss"] += float(loss_pi)
+                stats["smooth_loss"] += float(loss_s)
                 stats["value_loss"] += float(loss_v)
                 stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
                 stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
             count += 1
-    return {k: v / max(count, 1) for k, v in stats.items()}
+    return {**{k: v / max(count, 1) for k, v in stats.items()}, "action_change": action_change}

@@ -80,7 +80,7 @@ class RolloutWorker:
         T = -(-num_steps // n)
         obs = env.reset()
         std = np.exp(p.log_std)
-        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val")}
+        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val", "obs_next")}
         terms = {}
         ep_len, ep_ret, falls = [], [], 0
         ret_acc = np.zeros(n)
@@ -100,8 +100,11 @@ class RolloutWorker:
             final = np.where(end[:, None], info["final_obs"], nobs)
             final = np.nan_to_num(final)
             next_val = mlp_forward(p.value, self._norm(p, final))[:, 0]
+            # the next observation of the same episode (policy-smoothness term); rows of ended episodes are
+            # marked by ``end`` and unused
+            x_next = self._norm(p, np.nan_to_num(nobs))
             for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
-                         ("term", term), ("end", end), ("next_val", next_val)):
+                         ("term", term), ("end", end), ("next_val", next_val), ("obs_next", x_next)):
                 buf[k].append(v)
             for k, v in info["terms"].items():
                 terms.setdefault(k, []).append(v)
@@ -123,6 +126,7 @@ class RolloutWorker:
             "obs_raw": flat(arr["obs_raw"]), "obs": flat(arr["obs"]).astype(np.float32),
             "act": flat(arr["act"]).astype(np.float32), "logp": flat(arr["logp"]), "adv": flat(adv),
             "ret": flat(ret), "rew": flat(arr["rew"]),
+            "obs_next": flat(arr["obs_next"]).astype(np.float32), "has_next": ~flat(arr["end"]),
             "terms": {k: float(np.mean(v)) for k, v in terms.items()},
             "ep_len": ep_len, "ep_ret": ep_ret, "falls": falls, "samples": T * n,
         }

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ from safetensors.numpy import load_file as np_load
 from safetensors.numpy import save_file as np_save
 from safetensors.torch import load_file, save_file
 
-from egopose.io import atomic_dir, write_json
+from egopose.io import atomic_dir, write_json, write_text
 from egopose.rl.networks import GaussianPolicy, ValueNet
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.pool import make_pool
@@ -60,6 +61,34 @@ def config_to_json(cfg: TrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def append_log_row(path: Path, row: dict) -> None:
+    """Append one row to a CSV log; a log written with other columns (an older version) is rewritten
+    once, atomically, with the union of the columns (blanks where a row had no value)."""
+    import io
+
+    if path.exists():
+        with path.open(newline="") as f:
+            old = list(csv.DictReader(f))
+            f.seek(0)
+            header = next(csv.reader(f), [])
+        if header != list(row):
+            fields = header + [k for k in row if k not in header]
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=fields)
+            w.writeheader()
+            w.writerows(old)
+            write_text(path, buf.getvalue())
+        else:
+            fields = header
+    else:
+        fields = list(row)
+        buf = io.StringIO()
+        csv.DictWriter(buf, fieldnames=fields).writeheader()
+        write_text(path, buf.getvalue())
+    with path.open("a", newline="") as f:
+        csv.DictWriter(f, fieldnames=fields).writerow(row)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, progress: bool = True, callback=None):
         self.cfg = cfg
@@ -79,7 +108,7 @@ class Trainer:
             from egopose.rl.estimation import guide_dim
 
             obs_dim += guide_dim(cfg.guides)
-        self.policy = GaussianPolicy(obs_dim, h.num_hinges)
+        self.policy = GaussianPolicy(obs_dim, h.num_hinges, action_var=cfg.ppo.action_std ** 2)
         self.value = ValueNet(obs_dim)
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
         self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
@@ -138,6 +167,7 @@ class Trainer:
         self._load_optim(self.opt_pi, "pi", opt)
         self._load_optim(self.opt_v, "v", opt)
         self.norm.load(np_load(str(ck / "normalizer.safetensors")))
+        self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))  # the run's config sets σ, also on resume
         st = json.loads((ck / "state.json").read_text())
         self.iteration, self.samples = st["iteration"], st["samples"]
         self.rng.bit_generator.state = st["learner_rng"]
@@ -156,7 +186,8 @@ class Trainer:
         per_worker = -(-cfg.steps_per_iter // cfg.num_workers)
         batches = self.pool.collect(self.params(), per_worker, cfg.ppo.gamma, cfg.ppo.lam)
         t1 = time.time()
-        batch = {k: np.concatenate([b[k] for b in batches]) for k in ("obs", "act", "logp", "adv", "ret", "rew")}
+        keys = ("obs", "act", "logp", "adv", "ret", "rew", "obs_next", "has_next")
+        batch = {k: np.concatenate([b[k] for b in batches]) for k in keys}
         stats = ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, cfg.ppo, self.rng)
         t2 = time.time()
         for b in batches:  # z-filter: the states seen this iteration, used from the next one on
@@ -190,12 +221,7 @@ class Trainer:
                 for k, v in row.items():
                     if k != "iteration":
                         writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
-                new = not log_path.exists()
-                with log_path.open("a", newline="") as f:
-                    w = csv.DictWriter(f, fieldnames=list(row))
-                    if new:
-                        w.writeheader()
-                    w.writerow(row)
+                append_log_row(log_path, row)
                 if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
                     self.save()
                 bar.update(1)
