@@ -111,6 +111,29 @@ def test_reference_start_scores_full_reward(humanoid, refs):
         assert terms[k][0] == pytest.approx(1.0, abs=1e-9)
 
 
+def test_lift_raises_a_sunken_state_out_of_the_floor_only(humanoid, refs):
+    from egopose.sim.env import floor_penetration
+
+    env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
+    env.reset_env(0, take=0, start=10)
+    q = env.qpos[0].copy()
+    v = env.qvel[0].copy()
+    sunk = q.copy()
+    sunk[2] -= 0.04  # 4 cm into the floor, as F's estimates typically are
+    env._set_state(0, sunk, v)
+    deep = floor_penetration(env.m, env.data[0])
+    assert deep > 0.03
+    env._set_state(0, sunk, v, lift=True)
+    assert floor_penetration(env.m, env.data[0]) < 1e-6
+    assert env.qpos[0, 2] == pytest.approx(sunk[2] + deep)
+    np.testing.assert_array_equal(np.delete(env.qpos[0], 2), np.delete(sunk, 2))  # only the height moved
+    np.testing.assert_array_equal(env.qvel[0], v)
+    high = q.copy()
+    high[2] += 0.05  # in the air: left as it is
+    env._set_state(0, high, v, lift=True)
+    assert env.qpos[0, 2] == high[2]
+
+
 def test_fall_terminates(humanoid, refs):
     env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
     env.reset_env(0, take=0, start=10)

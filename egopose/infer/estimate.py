@@ -123,9 +123,11 @@ def _norm(p: Params, obs: np.ndarray) -> np.ndarray:
 
 def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
                       kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0,
-                      zero_action: bool = False) -> Estimate:
+                      zero_action: bool = False, lift: bool = True) -> Estimate:
     """Steps 2–4 above from F's output z_hat (T, S), φ (T, C). ``zero_action``: PD targets are F's
-    next pose itself (the ablation without the learned correction; the value still drives the fail-safe)."""
+    next pose itself (the ablation without the learned correction; the value still drives the fail-safe).
+    ``lift``: the start and every reset state (F's estimate) is raised until no geom is inside the floor
+    (F's poses sink a few cm into it; off: placed as F says)."""
     from egopose.models.regressor import integrate_states
     from egopose.rl.estimation import guide_from_estimate
     from egopose.sim.reference import reference_features
@@ -146,14 +148,14 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
 
     def reset_to(t: int, xy, heading):
         q, v = pose_from_state(z_hat[t], lay, np.asarray(xy), np.asarray(heading))
-        env._set_state(0, q, v)
+        env._set_state(0, q, v, lift=lift)
 
     env.take[:] = 0
     env.start[:] = 0
     env.t[:] = 0
     env.limit[:] = T
     q0, v0 = pose_from_state(z_hat[0], lay, np.asarray(start_xy, float), np.asarray(start_heading, float))
-    env._set_state(0, q0, v0)
+    env._set_state(0, q0, v0, lift=lift)
     fs = FailSafe(mode, kappa)
     out = np.zeros((T, h.nq))
     out[0] = env.qpos[0]

@@ -24,6 +24,16 @@ from egopose.sim.features import (StateLayout, de_heading, end_effector_vectors,
 from egopose.sim.reference import KinematicsCache, ReferenceFeatures, backward_root_velocities
 
 
+def floor_penetration(m: mujoco.MjModel, d: mujoco.MjData) -> float:
+    """How deep (m, ≥ 0) the humanoid's deepest geom is inside the floor, from the contacts of the last
+    ``mj_forward``: the floor is every geom of the world body."""
+    depth = 0.0
+    for c in d.contact[:d.ncon]:
+        if m.geom_bodyid[c.geom1] == 0 or m.geom_bodyid[c.geom2] == 0:
+            depth = max(depth, -float(c.dist))
+    return depth
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     horizon: int = 200                    # policy steps per episode (paper: 200-frame fragments)
@@ -35,6 +45,7 @@ class EnvConfig:
     residual_action: bool = False         # a = reference pose + action (off: a = action)
     init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
     init_from_guide: float = 0.0          # probability that an episode starts in the guide's state estimate
+    lift_estimate: bool = True            # such a start is raised out of the floor (_set_state's lift)
 
 
 @dataclass
@@ -113,12 +124,19 @@ class ImitationBatch:
         self.limit[i] = horizon
         self.t[i] = 0
 
-    def _set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
+    def _set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> None:
+        """Put env i in state (qpos, qvel). ``lift``: raise the root until no geom is inside the floor (for
+        estimated states; a pose a few cm inside the floor meets a large contact impulse)."""
         d = self.data[i]
         mujoco.mj_resetData(self.m, d)
         d.qpos[:] = qpos
         d.qvel[:] = qvel
         mujoco.mj_forward(self.m, d)
+        if lift:
+            depth = floor_penetration(self.m, d)
+            if depth > 0:
+                d.qpos[2] += depth
+                mujoco.mj_forward(self.m, d)
         self._read(i)
         self.prev_qpos[i] = self.qpos[i]
 
@@ -139,13 +157,15 @@ class ImitationBatch:
         s0 = self.start[i]
         q, v = ref.qpos[s0].copy(), ref.qvel[s0]
         g = None if self.guides is None else self.guides[self.take[i]]
+        estimated = False
         if self.cfg.init_from_guide > 0 and g is not None and g.state is not None \
                 and self.rng.random() < self.cfg.init_from_guide:
             # the estimate's pose, placed at the ground truth's position and heading
             q, v = pose_from_state(g.state[s0], self.layout, q[:2], heading_angle(q[3:7]))
+            estimated = self.cfg.lift_estimate
         if self.cfg.init_noise > 0:
             q[7:] += self.rng.normal(0.0, self.cfg.init_noise, q.size - 7)
-        self._set_state(i, q, v)
+        self._set_state(i, q, v, lift=estimated)
 
     def reset(self) -> np.ndarray:
         for i in range(self.n):
