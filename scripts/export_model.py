@@ -1,6 +1,6 @@
 """Copy what inference needs from a trained estimation model folder into a small shippable one.
 
-    .venv/bin/python scripts/export_model.py runs/estimator models/estimator
+    .venv/bin/python scripts/export_model.py runs/estimator models/estimator [--earlier RUN ...]
 
 Keeps encoder/, regressor/, model.json and the policy's weights, value, z-filter, config, state and
 training log; leaves out the optimiser moments, TensorBoard events and the training guides.
@@ -17,7 +17,9 @@ from egopose.io import atomic_dir
 POLICY_FILES = ("policy.safetensors", "value.safetensors", "normalizer.safetensors", "config.json", "state.json")
 
 
-def export(src: Path, dst: Path) -> None:
+def export(src: Path, dst: Path, earlier: list[Path] = ()) -> None:
+    """``earlier``: the runs this one was warm-started from, oldest first; their training logs are kept as
+    ``policy/history/<n>_<run>.csv``."""
     ck = src / "policy" / "checkpoint"
     with atomic_dir(dst) as tmp:
         for sub in ("encoder", "regressor"):
@@ -29,6 +31,9 @@ def export(src: Path, dst: Path) -> None:
         log = src / "policy" / "train_log.csv"
         if log.exists():
             shutil.copy2(log, tmp / "policy" / "train_log.csv")
+        for i, run in enumerate(earlier, 1):
+            (tmp / "policy" / "history").mkdir(exist_ok=True)
+            shutil.copy2(run / "policy" / "train_log.csv", tmp / "policy" / "history" / f"{i}_{run.name}.csv")
         readme = dst / "README.md"
         if readme.exists():
             shutil.copy2(readme, tmp / "README.md")
@@ -38,6 +43,8 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("src", type=Path)
     ap.add_argument("dst", type=Path)
+    ap.add_argument("--earlier", type=Path, nargs="*", default=[], metavar="RUN",
+                    help="runs SRC was warm-started from, oldest first (their train logs go to policy/history/)")
     a = ap.parse_args()
-    export(a.src, a.dst)
+    export(a.src, a.dst, a.earlier)
     print(f"wrote {a.dst}")

@@ -154,3 +154,19 @@ def test_train_log_gains_new_columns_without_shifting_old_rows(tmp_path):
     assert [r["iteration"] for r in rows] == ["1", "2", "3"]
     assert [r["reward"] for r in rows] == ["0.5", "0.6", "0.7"]
     assert [r["action_change"] for r in rows] == ["", "", "4.5"]
+
+
+def test_training_stages_continue_each_others_sample_count(tmp_path):
+    from egopose.rl.trainer import append_log_row
+    from egopose.viz.training_curve import concat_stages, plot_training_curve
+
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    for i in (1, 2):
+        append_log_row(a, {"iteration": i, "samples": 100 * i, "reward": 0.1, "episode_len": 5})
+    for i in (1, 2, 3):
+        append_log_row(b, {"iteration": i, "samples": 50 * i, "reward": 0.2, "episode_len": 6, "action_change": 1.0})
+    rows, bounds = concat_stages([(a, "one"), (b, "two")])
+    assert [r["samples"] for r in rows] == [100.0, 200.0, 250.0, 300.0, 350.0]
+    assert bounds == [(0.0, "one"), (200.0, "two")]
+    png = plot_training_curve([(a, "one"), (b, "two")], tmp_path / "c.png", "t")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,4 +1,6 @@
-"""Training curves of a PPO run from its ``train_log.csv``: reward (and every term) and episode length."""
+"""Training curves of a PPO run from its ``train_log.csv``: reward (and every term), episode length and,
+where logged, the policy's action change between consecutive steps. A run trained in stages (each warm-started
+from the one before) is drawn end to end, stage boundaries marked."""
 
 from __future__ import annotations
 
@@ -10,24 +12,52 @@ import numpy as np
 from egopose.io import atomic_path
 
 
-def plot_training_curve(log: str | Path, out_png: str | Path, title: str) -> Path:
+def _col(rows: list[dict], k: str) -> np.ndarray:
+    return np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
+
+
+def concat_stages(stages: list[tuple[str | Path, str | None]]) -> tuple[list[dict], list[tuple[float, str | None]]]:
+    """The rows of several stages' logs end to end: each stage counts its samples from 0, here they continue
+    from the stage before. Returns the rows (``samples`` as float) and (first sample, label) per stage."""
+    rows, bounds, offset = [], [], 0.0
+    for path, label in stages:
+        for r in csv.DictReader(Path(path).open()):
+            rows.append({**r, "samples": offset + float(r["samples"])})
+        bounds.append((offset, label))
+        offset = rows[-1]["samples"] if rows else offset
+    return rows, bounds
+
+
+def plot_training_curve(log: str | Path | list, out_png: str | Path, title: str) -> Path:
+    """``log``: one ``train_log.csv``, or a list of (path, stage label) drawn one after the other."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(csv.DictReader(Path(log).open()))
-    x = np.array([float(r["samples"]) for r in rows]) / 1e6
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
-    ax[0].plot(x, [float(r["reward"]) for r in rows], label="reward per step (training, with exploration noise)")
+    rows, bounds = concat_stages([(log, None)] if isinstance(log, (str, Path)) else list(log))
+    x = _col(rows, "samples") / 1e6
+    has_change = np.isfinite(_col(rows, "action_change")).any() if rows and "action_change" in rows[-1] else False
+    fig, ax = plt.subplots(1, 3 if has_change else 2, figsize=(15 if has_change else 10, 3.6))
+    ax[0].plot(x, _col(rows, "reward"), label="reward per step (training, with exploration noise)")
     for k in ("r_pose", "r_end_effector", "r_root_pose", "r_root_velocity"):
-        ax[0].plot(x, [float(r[k]) for r in rows], lw=0.8, alpha=0.7, label=k[2:])
-    ax[0].set_xlabel("samples (millions)")
+        ax[0].plot(x, _col(rows, k), lw=0.8, alpha=0.7, label=k[2:])
     ax[0].set_ylabel("reward")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(x, [float(r["episode_len"]) for r in rows], color="C3")
-    ax[1].set_xlabel("samples (millions)")
+    ax[0].legend(fontsize=6, loc="lower right")
+    ax[1].plot(x, _col(rows, "episode_len"), color="C3")
     ax[1].set_ylabel("mean episode length (steps, max 200)")
+    if has_change:
+        ax[2].plot(x, _col(rows, "action_change"), color="C4")
+        ax[2].set_ylabel("‖μ(s_t) − μ(s_t+1)‖² (rad²)")
+        ax[2].set_xlim(ax[0].get_xlim())
+    for a in ax:
+        a.set_xlabel("samples (millions)")
+        for b, _ in bounds[1:]:
+            a.axvline(b / 1e6, color="0.5", lw=0.8, ls="--")
+    if len(bounds) > 1:
+        for b, label in bounds:
+            ax[1].annotate(label, (b / 1e6, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
+                           rotation=90, va="top", ha="left")
     fig.suptitle(title)
     fig.tight_layout()
     with atomic_path(out_png) as tmp:
