@@ -196,9 +196,16 @@ def test_episodes_can_start_in_the_estimate(embedded_dataset, humanoid):
     g = guide_from_estimate(z_est, np.zeros((len(z_est), 4), np.float32), lay)
     env = ImitationBatch(humanoid, refs, 2, dataclasses.replace(ESTIMATION_ENV, init_from_guide=1.0), guides=[g])
     env.reset()
+    from egopose.sim.env import floor_penetration
+
     for i in range(2):
         s0 = env.start[i]
-        np.testing.assert_allclose(state_vector(env.qpos[i], env.qvel[i]), z_est[s0], atol=1e-6)
+        z = state_vector(env.qpos[i], env.qvel[i])
+        keep = np.ones(z.size, bool)
+        keep[lay.root_height] = False
+        np.testing.assert_allclose(z[keep], z_est[s0][keep], atol=1e-6)  # the estimate's state ...
+        assert z[lay.root_height][0] >= z_est[s0][lay.root_height][0] - 1e-9  # ... raised out of the floor
+        assert floor_penetration(env.m, env.data[i]) < 1e-6
         np.testing.assert_allclose(env.qpos[i, :2], refs[0].qpos[s0, :2])
     env0 = ImitationBatch(humanoid, refs, 2, ESTIMATION_ENV, guides=[g])
     env0.reset()

@@ -1,0 +1,85 @@
+"""Where an estimate's error and jerk come from, on one protocol's takes (the numbers in docs/estimation.md).
+
+    .venv/bin/python scripts/diagnose_estimate.py --model models/estimator [--protocol cross-subject]
+
+For the policy and for PD control on F's pose (no policy), each with and without lifting F's states out of
+the floor: E_pose, E_vel, A_accl and N_reset over all frames, and E_vel and A_accl on the frames more than 2
+away from any fail-safe reset (what the controller does between resets). Also how deep F's poses sit in the
+floor (the deepest geom per frame) against the ground truth's.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import mujoco
+import numpy as np
+
+from egopose.data.dataset import Dataset
+from egopose.eval import metrics as M
+from egopose.eval.protocols import eval_set
+from egopose.geometry import heading_angle
+from egopose.infer.estimate import EstimationModel, simulate_estimate
+from egopose.models.estimator import take_psi
+from egopose.sim.env import floor_penetration
+from egopose.sim.features import pose_from_state
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default="models/estimator")
+    ap.add_argument("--data", help="dataset folder (default: the model's)")
+    ap.add_argument("--protocol", default="cross-subject", choices=["single-subject", "cross-subject", "wild"])
+    a = ap.parse_args()
+    model = EstimationModel.load(a.model)
+    ds = Dataset(a.data or model.meta["dataset"])
+    es = eval_set(ds, a.protocol, model.meta.get("held_out_subject"))
+    m = model.humanoid.model
+    d = mujoco.MjData(m)
+
+    def depth(q):
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        return floor_penetration(m, d)
+
+    inputs, pen_f, pen_gt = [], [], []
+    for take in es.takes:
+        gt = ds.take(take).qpos
+        z_hat, phi = model.regressor.predict(take_psi(ds.path, es.family, take, model.encoder))
+        inputs.append((gt, z_hat, phi))
+        q_f, _ = pose_from_state(z_hat, model.layout, np.zeros((len(z_hat), 2)), np.zeros(len(z_hat)))
+        pen_f += [depth(q) for q in q_f]
+        pen_gt += [depth(q) for q in gt]
+    pct = (5, 25, 50, 75, 95)
+    print(f"{a.protocol}: {len(es.takes)} takes, {sum(len(g) for g, _, _ in inputs)} frames")
+    print(f"floor penetration (cm) at percentiles {pct}: F {np.round(np.percentile(pen_f, pct) * 100, 1)}, "
+          f"ground truth {np.round(np.percentile(pen_gt, pct) * 100, 1)}")
+    print("| controller | lift | E_pose | E_vel | A_accl | N_reset | E_vel away from resets | A_accl away | frames away |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for zero in (False, True):
+        for lift in (True, False):
+            n, ep, ev, aa, resets, ev_away, aa_away = 0, 0.0, [], [], 0, [], []
+            for gt, z_hat, phi in inputs:
+                est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
+                                        start_heading=float(heading_angle(gt[0, 3:7])), zero_action=zero, lift=lift)
+                p, pg = M.pose_angles(est.qpos), M.pose_angles(gt)
+                ve = np.linalg.norm(np.diff(p, axis=0) * 30 - np.diff(pg, axis=0) * 30, axis=1)  # step t -> t+1
+                acc = np.abs(np.diff(est.qpos[:, 7:], 2, axis=0)).mean(1) * 900                  # centred on t+1
+                near = np.zeros(len(gt), bool)
+                for r in est.resets:
+                    near[max(r - 2, 0):r + 3] = True
+                n += len(gt)
+                ep += M.pose_error(est.qpos, gt) * len(gt)
+                ev.append(ve)
+                aa.append(acc)
+                resets += est.num_resets
+                ev_away.append(ve[~near[1:]])
+                aa_away.append(acc[~near[1:-1]])
+            c = np.concatenate
+            print(f"| {'PD on F, no policy' if zero else 'policy'} | {'on' if lift else 'off'} | {ep / n:.3f} | "
+                  f"{c(ev).mean():.3f} | {c(aa).mean():.3f} | {resets} | {c(ev_away).mean():.3f} | "
+                  f"{c(aa_away).mean():.3f} | {len(c(aa_away))} |")
+
+
+if __name__ == "__main__":
+    main()
