@@ -21,8 +21,17 @@ from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle
 from egopose.infer.estimate import EstimationModel, simulate_estimate
 from egopose.models.estimator import take_psi
+from egopose.models.regressor import integrate_states
 from egopose.sim.env import floor_penetration
 from egopose.sim.features import pose_from_state
+
+
+def _per_frame(qpos: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame terms of E_vel (step t -> t+1, (T-1,)) and A_accl (centred on t+1, (T-2,)), as in metrics."""
+    p, pg = M.pose_angles(qpos), M.pose_angles(gt)
+    ve = np.linalg.norm(np.diff(p, axis=0) * 30 - np.diff(pg, axis=0) * 30, axis=1)
+    acc = np.abs(np.diff(qpos[:, 7:], 2, axis=0)).mean(1) * 900
+    return ve, acc
 
 
 def main() -> None:
@@ -54,17 +63,19 @@ def main() -> None:
     print(f"{a.protocol}: {len(es.takes)} takes, {sum(len(g) for g, _, _ in inputs)} frames")
     print(f"floor penetration (cm) at percentiles {pct}: F {np.round(np.percentile(pen_f, pct) * 100, 1)}, "
           f"ground truth {np.round(np.percentile(pen_gt, pct) * 100, 1)}")
-    print("| controller | lift | E_pose | E_vel | A_accl | N_reset | E_vel away from resets | A_accl away | frames away |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| controller | lift | E_pose | E_vel | A_accl | N_reset | E_vel away from resets | A_accl away | frames away "
+          "| PoseReg on those frames: E_vel, A_accl |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for zero in (False, True):
         for lift in (True, False):
-            n, ep, ev, aa, resets, ev_away, aa_away = 0, 0.0, [], [], 0, [], []
+            n, ep, ev, aa, resets, ev_away, aa_away, pr_ev, pr_aa = 0, 0.0, [], [], 0, [], [], [], []
             for gt, z_hat, phi in inputs:
+                pr = integrate_states(z_hat, model.layout, start_xy=gt[0, :2],
+                                      start_heading=float(heading_angle(gt[0, 3:7])))
                 est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
                                         start_heading=float(heading_angle(gt[0, 3:7])), zero_action=zero, lift=lift)
-                p, pg = M.pose_angles(est.qpos), M.pose_angles(gt)
-                ve = np.linalg.norm(np.diff(p, axis=0) * 30 - np.diff(pg, axis=0) * 30, axis=1)  # step t -> t+1
-                acc = np.abs(np.diff(est.qpos[:, 7:], 2, axis=0)).mean(1) * 900                  # centred on t+1
+                ve, acc = _per_frame(est.qpos, gt)
+                pr_ve, pr_acc = _per_frame(pr, gt)
                 near = np.zeros(len(gt), bool)
                 for r in est.resets:
                     near[max(r - 2, 0):r + 3] = True
@@ -75,10 +86,12 @@ def main() -> None:
                 resets += est.num_resets
                 ev_away.append(ve[~near[1:]])
                 aa_away.append(acc[~near[1:-1]])
+                pr_ev.append(pr_ve[~near[1:]])
+                pr_aa.append(pr_acc[~near[1:-1]])
             c = np.concatenate
             print(f"| {'PD on F, no policy' if zero else 'policy'} | {'on' if lift else 'off'} | {ep / n:.3f} | "
                   f"{c(ev).mean():.3f} | {c(aa).mean():.3f} | {resets} | {c(ev_away).mean():.3f} | "
-                  f"{c(aa_away).mean():.3f} | {len(c(aa_away))} |")
+                  f"{c(aa_away).mean():.3f} | {len(c(aa_away))} | {c(pr_ev).mean():.3f}, {c(pr_aa).mean():.3f} |")
 
 
 if __name__ == "__main__":
