@@ -67,3 +67,22 @@ def test_other_modes():
     assert [fallen.should_reset(10, f) for f in (False, True, False)] == [False, True, False]
     with pytest.raises(ValueError):
         FailSafe("sometimes")
+
+
+def test_diagnose_script_per_frame_terms_average_to_the_metrics(embedded_dataset):
+    import importlib.util
+    from pathlib import Path
+
+    from egopose.eval import metrics as M
+
+    spec = importlib.util.spec_from_file_location(
+        "diagnose_estimate", Path(__file__).resolve().parents[1] / "scripts" / "diagnose_estimate.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    gt = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:60]
+    q = gt.copy()
+    q[:, 7:] += np.random.default_rng(0).normal(0, 0.05, q[:, 7:].shape)
+    ve, acc = mod._per_frame(q, gt)
+    assert ve.shape == (59,) and acc.shape == (58,)
+    assert ve.mean() == pytest.approx(M.velocity_error(q, gt, 30.0))
+    assert acc.mean() == pytest.approx(M.mean_acceleration(q, 30.0))
