@@ -71,7 +71,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ret = torch.as_tensor(batch["ret"], dtype=torch.float32)
     smooth = cfg.smooth_temporal > 0 or cfg.smooth_spatial > 0
-    if smooth:
+    if "obs_next" in batch:
         obs_next = torch.as_tensor(batch["obs_next"], dtype=torch.float32)
         has_next = torch.as_tensor(batch["has_next"], dtype=torch.bool)
     n = len(obs)
@@ -80,10 +80,8 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
     action_change = float("nan")  # mean ‖μ(s_t) − μ(s_t+1)‖² of the policy that collected the batch
     if "obs_next" in batch:
         with torch.no_grad():
-            nxt = torch.as_tensor(batch["has_next"], dtype=torch.bool)
-            if bool(nxt.any()):
-                o, o2 = obs[nxt], torch.as_tensor(batch["obs_next"], dtype=torch.float32)[nxt]
-                action_change = float((policy(o) - policy(o2)).pow(2).sum(-1).mean())
+            if bool(has_next.any()):
+                action_change = float((policy(obs[has_next]) - policy(obs_next[has_next])).pow(2).sum(-1).mean())
     for _ in range(cfg.epochs):
         perm = rng.permutation(n)
         for s in range(0, n, cfg.minibatch):

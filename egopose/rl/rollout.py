@@ -80,7 +80,7 @@ class RolloutWorker:
         T = -(-num_steps // n)
         obs = env.reset()
         std = np.exp(p.log_std)
-        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val", "obs_next")}
+        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val")}
         terms = {}
         ep_len, ep_ret, falls = [], [], 0
         ret_acc = np.zeros(n)
@@ -100,11 +100,8 @@ class RolloutWorker:
             final = np.where(end[:, None], info["final_obs"], nobs)
             final = np.nan_to_num(final)
             next_val = mlp_forward(p.value, self._norm(p, final))[:, 0]
-            # the next observation of the same episode (policy-smoothness term); rows of ended episodes are
-            # marked by ``end`` and unused
-            x_next = self._norm(p, np.nan_to_num(nobs))
             for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
-                         ("term", term), ("end", end), ("next_val", next_val), ("obs_next", x_next)):
+                         ("term", term), ("end", end), ("next_val", next_val)):
                 buf[k].append(v)
             for k, v in info["terms"].items():
                 terms.setdefault(k, []).append(v)
@@ -116,6 +113,10 @@ class RolloutWorker:
             falls += int(term.sum())
             obs = nobs
         arr = {k: np.stack(v) for k, v in buf.items()}  # (T, n, ...)
+        # the same episode's next observation (policy-smoothness term): the next step's row where the
+        # episode goes on (``end`` false); rows of ended episodes are unused
+        arr["obs_next"] = np.zeros_like(arr["obs"])
+        arr["obs_next"][:-1] = arr["obs"][1:]
         adv = np.zeros((T, n))
         ret = np.zeros((T, n))
         for i in range(n):
