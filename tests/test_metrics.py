@@ -52,13 +52,22 @@ def test_value_failsafe_resets_exactly_below_kappa_times_mean():
     values = [10, 10, 10, 10, 6.1, 5.9, 10, 3, 8]
     fs = FailSafe("value", kappa=0.6)
     got = [fs.should_reset(v) for v in values]
-    # V̄ = 10, then 9.22 once 6.1 enters it, so 5.9 (< 6 but > 0.6·9.22) is kept; 3 < 0.6·8.86 resets
-    mean = np.mean([10, 10, 10, 10, 6.1, 5.9, 10])
+    # each value enters V̄ first: 6.1 vs 0.6·9.22, 5.9 vs 0.6·8.67 are kept; 3 < 0.6·(65/8) = 4.875 resets
     assert got == [False, False, False, False, False, False, False, True, False]
-    assert fs.resets == 1 and fs.mean_value == pytest.approx((mean * 7 + 8) / 8)
-    for seq, expect in (((10, 6.0), [False, False]), ((10, 5.9), [False, True])):  # the boundary: 0.6·10 = 6
+    assert fs.resets == 1 and fs.count == 9 and fs.mean_value == pytest.approx(sum(values) / 9)
+    # the boundary after one value of 10: v resets iff v < 0.6·(10 + v)/2, i.e. v < 6/1.4 = 4.2857...
+    for seq, expect in (((10, 4.29), [False, False]), ((10, 4.28), [False, True])):
         fresh = FailSafe("value")
         assert [fresh.should_reset(v) for v in seq] == expect
+
+
+def test_reset_values_lower_the_running_mean():
+    # 4 resets (V̄ = 7); it entered V̄, so 4.5 is kept (0.6·18.5/3 = 3.7). Kept out of V̄, V̄ would stay 10
+    # and 4.5 < 6 would reset again: the ratchet the authors' evaluation does not have.
+    fs = FailSafe("value")
+    assert [fs.should_reset(v) for v in (10, 4, 4.5)] == [False, True, False]
+    assert fs.mean_value == pytest.approx(18.5 / 3)
+    assert FailSafe("value").should_reset(-1.0) is False  # the first state never resets, whatever its value
 
 
 def test_other_modes():

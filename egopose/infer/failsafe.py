@@ -2,7 +2,13 @@
 
 While the policy runs, keep a running mean V̄ of the value of the visited states; when the current
 state's value drops below κ·V̄ (κ = 0.6) the humanoid is about to become unstable: reset it to the state
-regressor's estimate for that frame (keeping its position and heading). A reset state does not enter V̄.
+regressor's estimate for that frame (keeping its position and heading).
+
+Every visited state's value enters V̄ before the comparison, the ones that trigger a reset included, as in
+the authors' released evaluation (``value_stat.push(value)`` then ``value < 0.6 * value_stat.mean``). An
+earlier version of this module kept reset states out of V̄; that makes V̄ a ratchet: values below κ·V̄ never
+lower it, so on a take whose values settle below the first frames' (a new subject) it resets every few
+frames (shipped model, cross-subject: 121 resets that way, 97 this way; docs/estimation.md).
 """
 
 from __future__ import annotations
@@ -27,16 +33,14 @@ class FailSafe:
             raise ValueError(f"fail-safe mode must be one of {MODES}, got {self.mode!r}")
 
     def should_reset(self, value: float, fallen: bool = False) -> bool:
-        """Decide for the current state; updates V̄ with states that are kept."""
+        """Decide for the current state, whose value first enters V̄ (the first state never resets)."""
+        self.count += 1
+        self.mean_value += (value - self.mean_value) / self.count
         if self.mode == "none":
             reset = False
         elif self.mode == "fallen":
             reset = bool(fallen)
         else:
-            reset = self.count > 0 and value < self.kappa * self.mean_value
-        if reset:
-            self.resets += 1
-        else:
-            self.count += 1
-            self.mean_value += (value - self.mean_value) / self.count
+            reset = self.count > 1 and value < self.kappa * self.mean_value
+        self.resets += reset
         return reset
