@@ -8,8 +8,32 @@ it runs, so a run is the same on every pool.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import sys
+from contextlib import contextmanager
 
 from egopose.rl.rollout import RolloutWorker, WorkerSpec
+
+#: One thread per numeric library in a rollout worker process. A worker's matrices are (16, ~360): too
+#: small to split, and with as many workers as cores the libraries' spinning helper threads fight over the
+#: cores (docs/sim.md "Throughput": 2 workers on 2 cores collected ~770 samples/s with the defaults).
+WORKER_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextmanager
+def _environment(values: dict[str, str]):
+    """Set environment variables for processes started inside the block (spawned children read them
+    before they import NumPy), then restore the parent's."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _seed(seed: int, i: int) -> int:
@@ -35,9 +59,8 @@ class InlinePool:
 
 
 def _serve(conn, spec, seed):
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "torch" in sys.modules:  # imported on the way here: keep it to one thread too
+        sys.modules["torch"].set_num_threads(1)
     try:
         w = RolloutWorker(spec, seed)
         conn.send(("ok", None))
@@ -61,12 +84,13 @@ class ProcessPool:
     def __init__(self, spec: WorkerSpec, num_workers: int, seed: int):
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []
-        for i in range(num_workers):
-            a, b = ctx.Pipe()
-            p = ctx.Process(target=_serve, args=(b, spec, _seed(seed, i)), daemon=True)
-            p.start()
-            self.conns.append(a)
-            self.procs.append(p)
+        with _environment(WORKER_THREAD_ENV):
+            for i in range(num_workers):
+                a, b = ctx.Pipe()
+                p = ctx.Process(target=_serve, args=(b, spec, _seed(seed, i)), daemon=True)
+                p.start()
+                self.conns.append(a)
+                self.procs.append(p)
         for c in self.conns:
             self._check(c.recv())
 
@@ -90,6 +114,9 @@ class ProcessPool:
 
     def set_rng_states(self, states):
         self._all("set_rng_state", [(s,) for s in states])
+
+    def thread_settings(self):
+        return self._all("thread_settings", [()] * len(self.conns))
 
     def close(self):
         for c in self.conns:
@@ -115,7 +142,7 @@ class RayPool:
             else:
                 ray.init(address=address, log_to_driver=False)
         self.ray = ray
-        actor = ray.remote(num_cpus=1)(RolloutWorker)
+        actor = ray.remote(num_cpus=1, runtime_env={"env_vars": WORKER_THREAD_ENV})(RolloutWorker)
         self.workers = [actor.remote(spec, _seed(seed, i)) for i in range(num_workers)]
 
     def collect(self, params, steps, gamma, lam):

@@ -63,6 +63,17 @@ class RolloutWorker:
         self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides)
         self.rng = np.random.default_rng(seed + 7919)
 
+    @staticmethod
+    def thread_settings() -> dict:
+        """The thread settings this worker's process runs with: the numeric libraries' environment
+        variables and, when torch is loaded, its intra-op thread count (a pool sets them: ``pool.py``)."""
+        import os
+        import sys
+
+        out = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        out["torch_threads"] = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
+        return out
+
     def get_rng_state(self) -> dict:
         return {"env": self.env.rng.bit_generator.state, "act": self.rng.bit_generator.state}
 
