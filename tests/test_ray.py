@@ -18,9 +18,16 @@ def test_one_iteration_on_ray(tmp_path, embedded_dataset):
     try:
         tr = Trainer(TrainConfig(out=str(tmp_path / "ray"), ray_address="local", **common), progress=False)
         rows = tr.train()
+        from egopose.rl.pool import WORKER_THREAD_ENV, RayPool
+        from egopose.rl.rollout import WorkerSpec
+
+        pool = RayPool(WorkerSpec(common["dataset"], takes[:1], TRACKING_ENV, num_envs=1), 1, 0, "local")
+        settings = pool.thread_settings()
+        pool.close()
     finally:
         ray.shutdown()
     assert rows[0]["samples"] == 200 and np.isfinite(rows[0]["reward"])
+    assert {k: settings[0][k] for k in WORKER_THREAD_ENV} == WORKER_THREAD_ENV  # actors single-threaded too
     # the same seed through local processes gives the same iteration: workers are seeded by index
     local = Trainer(TrainConfig(out=str(tmp_path / "local"), **common), progress=False).train()
     assert local[0]["reward"] == pytest.approx(rows[0]["reward"], rel=1e-12)

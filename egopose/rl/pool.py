@@ -54,6 +54,9 @@ class InlinePool:
         for w, s in zip(self.workers, states):
             w.set_rng_state(s)
 
+    def thread_settings(self):  # in-process workers share the learner's settings
+        return [w.thread_settings() for w in self.workers]
+
     def close(self):
         pass
 
@@ -154,6 +157,9 @@ class RayPool:
 
     def set_rng_states(self, states):
         self.ray.get([w.set_rng_state.remote(s) for w, s in zip(self.workers, states)])
+
+    def thread_settings(self):
+        return self.ray.get([w.thread_settings.remote() for w in self.workers])
 
     def close(self):
         for w in self.workers:
