@@ -4,8 +4,9 @@
 
 For the policy and for PD control on F's pose (no policy), each with and without lifting F's states out of
 the floor: E_pose, E_vel, A_accl and N_reset over all frames, and E_vel and A_accl on the frames more than 2
-away from any fail-safe reset (what the controller does between resets). Also how deep F's poses sit in the
-floor (the deepest geom per frame) against the ground truth's.
+away from any fail-safe reset (what the controller does between resets); the policy's pose error by frames
+since the last reset against PoseReg's on the same frames. Also how deep F's poses sit in the floor (the
+deepest geom per frame) against the ground truth's.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ def main() -> None:
     print("| controller | lift | E_pose | E_vel | A_accl | N_reset | E_vel away from resets | A_accl away | frames away "
           "| PoseReg on those frames: E_vel, A_accl |")
     print("|---|---|---|---|---|---|---|---|---|---|")
+    by_since = {}  # policy, lift on: frames since the last reset -> (policy's, PoseReg's) per-frame pose error
     for zero in (False, True):
         for lift in (True, False):
             n, ep, ev, aa, resets, ev_away, aa_away, pr_ev, pr_aa = 0, 0.0, [], [], 0, [], [], [], []
@@ -88,10 +90,35 @@ def main() -> None:
                 aa_away.append(acc[~near[1:-1]])
                 pr_ev.append(pr_ve[~near[1:]])
                 pr_aa.append(pr_acc[~near[1:-1]])
+                if not zero and lift:
+                    for t, k in enumerate(_since_reset(len(gt), est.resets)):
+                        by_since.setdefault(min(k, 10), []).append(
+                            (_pose_err(est.qpos[t], gt[t]), _pose_err(pr[t], gt[t])))
             c = np.concatenate
             print(f"| {'PD on F, no policy' if zero else 'policy'} | {'on' if lift else 'off'} | {ep / n:.3f} | "
                   f"{c(ev).mean():.3f} | {c(aa).mean():.3f} | {resets} | {c(ev_away).mean():.3f} | "
                   f"{c(aa_away).mean():.3f} | {len(c(aa_away))} | {c(pr_ev).mean():.3f}, {c(pr_aa).mean():.3f} |")
+
+    print("\npolicy (lift on), E_pose by frames since the last reset (0: the reset frame, F's estimate itself):")
+    print("| frames since reset | frames | policy | PoseReg | policy − PoseReg |")
+    print("|---|---|---|---|---|")
+    for k in sorted(by_since):
+        e = np.array(by_since[k]).mean(0)
+        print(f"| {k if k < 10 else '10+'} | {len(by_since[k])} | {e[0]:.3f} | {e[1]:.3f} | {e[0] - e[1]:+.3f} |")
+
+
+def _since_reset(T: int, resets) -> np.ndarray:
+    """Frames since the last reset (or since the start) for each of T frames. Shape: (T,)"""
+    last, out, rs = 0, np.zeros(T, int), set(resets)
+    for t in range(T):
+        last = t if t in rs else last
+        out[t] = t - last
+    return out
+
+
+def _pose_err(q: np.ndarray, q_gt: np.ndarray) -> float:
+    """E_pose of one frame (metrics.pose_error on a one-frame sequence)."""
+    return M.pose_error(q[None], q_gt[None])
 
 
 if __name__ == "__main__":

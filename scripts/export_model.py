@@ -2,6 +2,9 @@
 
     .venv/bin/python scripts/export_model.py runs/estimator models/estimator [--earlier RUN ...]
 
+SRC is a training run (its ``policy/checkpoint``) or a folder this script wrote (a run's checkpoint
+exported mid-run, to keep an iteration that later ones overwrite).
+
 Keeps encoder/, regressor/, model.json and the policy's weights, value, z-filter, config, state and
 training log; leaves out the optimiser moments, TensorBoard events and the training guides.
 """
@@ -21,6 +24,8 @@ def export(src: Path, dst: Path, earlier: list[Path] = ()) -> None:
     """``earlier``: the runs this one was warm-started from, oldest first; their training logs are kept as
     ``policy/history/<n>_<run>.csv``."""
     ck = src / "policy" / "checkpoint"
+    if not ck.is_dir():  # SRC is itself an exported folder (e.g. a run's checkpoint copied out mid-run)
+        ck = src / "policy"
     with atomic_dir(dst) as tmp:
         for sub in ("encoder", "regressor"):
             shutil.copytree(src / sub, tmp / sub)
