@@ -210,3 +210,22 @@ def test_episodes_can_start_in_the_estimate(embedded_dataset, humanoid):
     env0 = ImitationBatch(humanoid, refs, 2, ESTIMATION_ENV, guides=[g])
     env0.reset()
     np.testing.assert_allclose(env0.qpos[0], refs[0].qpos[env0.start[0]])
+
+
+def test_starts_in_the_estimate_need_its_states(embedded_dataset, humanoid):
+    """A guide without state estimates (a file from an older egopose) cannot silently fall back to
+    ground-truth starts when starts in the estimate are asked for."""
+    import dataclasses
+
+    from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate
+    from egopose.sim.env import Guide, ImitationBatch
+
+    refs = _refs(embedded_dataset, humanoid, embedded_dataset.take_names[:1])
+    lay = StateLayout(humanoid.num_hinges)
+    g = guide_from_estimate(refs[0].state.copy(), np.zeros((refs[0].num_frames, 4), np.float32), lay)
+    cfg = dataclasses.replace(ESTIMATION_ENV, init_from_guide=0.5)
+    with pytest.raises(ValueError, match="state estimate"):
+        ImitationBatch(humanoid, refs, 1, cfg, guides=[Guide(g.obs, g.base)])
+    with pytest.raises(ValueError, match="needs guides"):
+        ImitationBatch(humanoid, refs, 1, cfg)
+    ImitationBatch(humanoid, refs, 1, ESTIMATION_ENV, guides=[Guide(g.obs, g.base)])  # no such starts: fine

@@ -86,10 +86,16 @@ class ImitationBatch:
         self._ref = {a: np.concatenate([getattr(r, a) for r in refs]) for a in
                      ("qpos", "state", "local_quats", "ee", "root_height", "root_quat", "root_lin", "root_ang")}
         self.guides = guides
+        if cfg.init_from_guide > 0 and guides is None:
+            raise ValueError("init_from_guide > 0 needs guides (their state estimates are the starts)")
         if guides is not None:
             if len(guides) != len(refs) or any(len(g.obs) != r.num_frames or len(g.base) != r.num_frames
                                                for g, r in zip(guides, refs)):
                 raise ValueError("one guide per reference, with one row per reference frame")
+            if cfg.init_from_guide > 0 and any(g.state is None for g in guides):
+                raise ValueError("init_from_guide > 0 needs a state estimate in every guide (Guide.state); "
+                                 "some have none (a guides file from before egopose stored them: "
+                                 "run 'egopose train regressor' again)")
             self._guide_obs = np.concatenate([g.obs for g in guides]).astype(float)
             self._guide_base = np.concatenate([g.base for g in guides]).astype(float)
         self._head_z_min = np.array([r.head_z_min for r in refs])
@@ -158,8 +164,7 @@ class ImitationBatch:
         q, v = ref.qpos[s0].copy(), ref.qvel[s0]
         g = None if self.guides is None else self.guides[self.take[i]]
         estimated = False
-        if self.cfg.init_from_guide > 0 and g is not None and g.state is not None \
-                and self.rng.random() < self.cfg.init_from_guide:
+        if self.cfg.init_from_guide > 0 and g is not None and self.rng.random() < self.cfg.init_from_guide:
             # the estimate's pose, placed at the ground truth's position and heading
             q, v = pose_from_state(g.state[s0], self.layout, q[:2], heading_angle(q[3:7]))
             estimated = self.cfg.lift_estimate
