@@ -8,7 +8,7 @@ Every visited state's value enters V̄ before the comparison, the ones that trig
 the authors' released evaluation (``value_stat.push(value)`` then ``value < 0.6 * value_stat.mean``). An
 earlier version of this module kept reset states out of V̄; that makes V̄ a ratchet: values below κ·V̄ never
 lower it, so on a take whose values settle below the first frames' (a new subject) it resets every few
-frames (shipped model, cross-subject: 121 resets that way, 97 this way; docs/estimation.md).
+frames (the stage-4 policy, cross-subject: 121 resets that way, 94 this way; docs/estimation.md).
 """
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ from egopose.rl.rollout import RolloutWorker, WorkerSpec
 
 #: One thread per numeric library in a rollout worker process. A worker's matrices are (16, ~360): too
 #: small to split, and with as many workers as cores the libraries' spinning helper threads fight over the
-#: cores (docs/sim.md "Throughput": 2 workers on 2 cores collected ~770 samples/s with the defaults).
+#: cores (docs/sim.md "Threads in the rollout workers": 2 workers on 2 cores, ~600 samples/s with the
+#: libraries' defaults, ~1,450 with one thread each).
 WORKER_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
