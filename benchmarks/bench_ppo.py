@@ -19,9 +19,7 @@ import resource
 import tempfile
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def ours(ds, takes, steps, iterations, workers) -> float:
