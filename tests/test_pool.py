@@ -31,3 +31,18 @@ def test_process_workers_are_single_threaded(embedded_dataset, monkeypatch):
         assert {k: s[k] for k in WORKER_THREAD_ENV} == WORKER_THREAD_ENV
         assert s["torch_threads"] in (None, 1)
     assert "OPENBLAS_NUM_THREADS" not in os.environ  # the learner keeps its own threads
+
+
+def test_inline_workers_collect_with_one_blas_thread(embedded_dataset, monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    from egopose.rl.pool import InlinePool
+    from egopose.rl.rollout import RolloutWorker, WorkerSpec
+    from egopose.rl.tracking import TRACKING_ENV
+
+    seen = []
+    monkeypatch.setattr(RolloutWorker, "collect", lambda self, *a: seen.append(
+        [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]))
+    spec = WorkerSpec(str(embedded_dataset.path), tuple(embedded_dataset.take_names[:1]), TRACKING_ENV, num_envs=1)
+    InlinePool(spec, 1, seed=0).collect(None, 1, 0.95, 0.95)
+    assert seen and seen[0] and all(n == 1 for n in seen[0])

@@ -42,11 +42,18 @@ def _seed(seed: int, i: int) -> int:
 
 
 class InlinePool:
+    """Workers in the learner's process. NumPy's BLAS is already loaded here, so instead of the environment
+    the pool limits its thread pool to one thread while collecting (``threadpoolctl``); the learner's
+    update keeps its threads."""
+
     def __init__(self, spec: WorkerSpec, num_workers: int, seed: int):
         self.workers = [RolloutWorker(spec, _seed(seed, i)) for i in range(num_workers)]
 
     def collect(self, params, steps, gamma, lam):
-        return [w.collect(params, steps, gamma, lam) for w in self.workers]
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return [w.collect(params, steps, gamma, lam) for w in self.workers]
 
     def rng_states(self):
         return [w.get_rng_state() for w in self.workers]
