@@ -9,16 +9,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import sys
 from contextlib import contextmanager
 
-from egopose.rl.rollout import RolloutWorker, WorkerSpec
-
-#: One thread per numeric library in a rollout worker process. A worker's matrices are (16, ~360): too
-#: small to split, and with as many workers as cores the libraries' spinning helper threads fight over the
-#: cores (docs/sim.md "Threads in the rollout workers": 2 workers on 2 cores, ~600 samples/s with the
-#: libraries' defaults, ~1,450 with one thread each).
-WORKER_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+from egopose.rl.rollout import WORKER_THREAD_ENV, RolloutWorker, WorkerSpec
 
 
 @contextmanager
@@ -70,8 +63,6 @@ class InlinePool:
 
 
 def _serve(conn, spec, seed):
-    if "torch" in sys.modules:  # imported on the way here: keep it to one thread too
-        sys.modules["torch"].set_num_threads(1)
     try:
         w = RolloutWorker(spec, seed)
         conn.send(("ok", None))

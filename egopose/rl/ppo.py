@@ -71,16 +71,15 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ret = torch.as_tensor(batch["ret"], dtype=torch.float32)
     smooth = cfg.smooth_temporal > 0 or cfg.smooth_spatial > 0
-    if "obs_next" in batch:
-        obs_next = torch.as_tensor(batch["obs_next"], dtype=torch.float32)
-        has_next = torch.as_tensor(batch["has_next"], dtype=torch.bool)
     n = len(obs)
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "smooth_loss": 0.0}
     count = 0
     action_change = float("nan")  # mean ‖μ(s_t) − μ(s_t+1)‖² of the policy that collected the batch
     if "obs_next" in batch:
-        with torch.no_grad():
-            if bool(has_next.any()):
+        obs_next = torch.as_tensor(batch["obs_next"], dtype=torch.float32)
+        has_next = torch.as_tensor(batch["has_next"], dtype=torch.bool)
+        if bool(has_next.any()):
+            with torch.no_grad():
                 action_change = float((policy(obs[has_next]) - policy(obs_next[has_next])).pow(2).sum(-1).mean())
     for _ in range(cfg.epochs):
         perm = rng.permutation(n)

@@ -12,6 +12,13 @@ import numpy as np
 from egopose.rl.ppo import gae
 
 
+#: One thread per numeric library in a rollout worker process (set by ``pool.py``). A worker's matrices are
+#: (16, ~360): too small to split, and with as many workers as cores the libraries' spinning helper threads
+#: fight over the cores (docs/sim.md "Threads in the rollout workers": 2 workers on 2 cores, ~600 samples/s
+#: with the libraries' defaults, ~1,450 with one thread each).
+WORKER_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 @dataclass(frozen=True)
 class WorkerSpec:
     """Everything a worker needs to build its environments (picklable, sent to processes/Ray)."""
@@ -70,7 +77,7 @@ class RolloutWorker:
         import os
         import sys
 
-        out = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        out = {k: os.environ.get(k) for k in WORKER_THREAD_ENV}
         out["torch_threads"] = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
         return out
 
