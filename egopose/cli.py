@@ -34,6 +34,9 @@ def _add_ppo_args(p) -> None:
                    help="weight of the action-smoothness term ‖μ(s_t) − μ(s_t+1)‖² in the policy loss (default 0)")
     p.add_argument("--smooth-spatial", type=float, default=0.0, metavar="LAMBDA",
                    help="weight of ‖μ(s) − μ(s + ε)‖², ε ~ N(0, 0.05²) on the normalised state (default 0)")
+    p.add_argument("--action-l2", type=float, default=0.0, metavar="LAMBDA",
+                   help="weight of the action-magnitude term ‖μ(s)‖² in the policy loss: shrinks a residual "
+                        "policy's correction (default 0)")
 
 
 def _ppo_kwargs(args) -> dict:
@@ -42,7 +45,8 @@ def _ppo_kwargs(args) -> dict:
 
     from egopose.rl.ppo import PPOConfig
 
-    ppo = dataclasses.replace(PPOConfig(), smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial)
+    ppo = dataclasses.replace(PPOConfig(), smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial,
+                              action_l2=args.action_l2)
     if args.action_std is not None:
         ppo = dataclasses.replace(ppo, action_std=args.action_std)
     return dict(iterations=args.iterations, steps_per_iter=args.steps, num_workers=args.workers,

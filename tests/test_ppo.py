@@ -170,3 +170,29 @@ def test_training_stages_continue_each_others_sample_count(tmp_path):
     assert bounds == [(0.0, "one"), (200.0, "two")]
     png = plot_training_curve([(a, "one"), (b, "two")], tmp_path / "c.png", "t")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_action_magnitude_loss_by_hand_and_it_shrinks_the_mean():
+    import torch
+
+    from egopose.rl.networks import GaussianPolicy, ValueNet
+    from egopose.rl.ppo import PPOConfig, action_magnitude_loss, ppo_update
+
+    got = action_magnitude_loss(torch.tensor([[1.0, 2.0], [0.0, 3.0]]), lam=0.5)
+    assert float(got) == 0.5 * (5.0 + 9.0) / 2
+
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(512, 6)).astype(np.float32)
+    batch = {"obs": obs, "act": rng.normal(size=(512, 3)).astype(np.float32), "logp": np.zeros(512),
+             "adv": rng.normal(size=512), "ret": np.zeros(512)}
+    size = {}
+    for lam in (0.0, 10.0):
+        torch.manual_seed(0)
+        pi, v = GaussianPolicy(6, 3), ValueNet(6)
+        pi.net[-1].bias.data[:] = 1.0  # a mean far from zero
+        stats = ppo_update(pi, v, torch.optim.Adam(pi.parameters(), 1e-3), torch.optim.Adam(v.parameters(), 1e-3),
+                           batch, PPOConfig(epochs=5, minibatch=128, action_l2=lam), np.random.default_rng(0))
+        with torch.no_grad():
+            size[lam] = float(pi(torch.as_tensor(obs)).pow(2).sum(-1).mean())
+        assert stats["action_l2"] > 0  # logged either way
+    assert size[10.0] < 0.5 * size[0.0]

@@ -24,6 +24,7 @@ class PPOConfig:
     smooth_temporal: float = 0.0      # λ_T of policy_smoothness_loss (0: the paper's plain PPO)
     smooth_spatial: float = 0.0       # λ_S of policy_smoothness_loss
     smooth_sigma: float = 0.05        # σ_S: perturbation of the normalised observation for the spatial term
+    action_l2: float = 0.0            # λ_A of action_magnitude_loss (0: the paper's plain PPO)
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -61,6 +62,12 @@ def policy_smoothness_loss(mean: torch.Tensor, mean_next: torch.Tensor, has_next
     return lam_t * t_term + lam_s * s_term
 
 
+def action_magnitude_loss(mean: torch.Tensor, lam: float) -> torch.Tensor:
+    """λ_A · mean_t ‖μ(s_t)‖² on the policy mean (N, A): for a residual policy (PD target = a base pose +
+    action) it pulls the learned correction toward zero where the reward does not pay for it."""
+    return lam * mean.pow(2).sum(-1).mean()
+
+
 def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Optimizer, opt_v: torch.optim.Optimizer,
                batch: dict[str, np.ndarray], cfg: PPOConfig, rng: np.random.Generator) -> dict[str, float]:
     """Clipped-surrogate epochs over a batch (obs (N,S) normalised, act (N,A), logp (N,), adv, ret (N,))."""
@@ -72,7 +79,8 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
     ret = torch.as_tensor(batch["ret"], dtype=torch.float32)
     smooth = cfg.smooth_temporal > 0 or cfg.smooth_spatial > 0
     n = len(obs)
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "smooth_loss": 0.0}
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "smooth_loss": 0.0,
+             "action_l2": 0.0}
     count = 0
     action_change = float("nan")  # mean ‖μ(s_t) − μ(s_t+1)‖² of the policy that collected the batch
     if "obs_next" in batch:
@@ -95,8 +103,9 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
                 loss_s = policy_smoothness_loss(mean, policy(obs_next[idx]), has_next[idx],
                                                 policy(x + cfg.smooth_sigma * torch.randn_like(x)),
                                                 cfg.smooth_temporal, cfg.smooth_spatial)
+            loss_m = action_magnitude_loss(mean, cfg.action_l2) if cfg.action_l2 > 0 else torch.zeros(())
             opt_pi.zero_grad()
-            (loss_pi + loss_s).backward()
+            (loss_pi + loss_s + loss_m).backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
             opt_pi.step()
             loss_v = (value(obs[idx]) - ret[idx]).pow(2).mean()
@@ -107,6 +116,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
             with torch.no_grad():
                 stats["policy_loss"] += float(loss_pi)
                 stats["smooth_loss"] += float(loss_s)
+                stats["action_l2"] += float(mean.pow(2).sum(-1).mean())
                 stats["value_loss"] += float(loss_v)
                 stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
                 stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
