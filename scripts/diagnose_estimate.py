@@ -5,8 +5,10 @@
 For the policy and for PD control on F's pose (no policy), each with and without lifting F's states out of
 the floor: E_pose, E_vel, A_accl and N_reset over all frames, and E_vel and A_accl on the frames more than 2
 away from any fail-safe reset (what the controller does between resets); the policy's pose error by frames
-since the last reset against PoseReg's on the same frames. Also how deep F's poses sit in the floor (the
-deepest geom per frame) against the ground truth's.
+since the last reset against PoseReg's on the same frames; the squared pose error split into F's, the
+controller's departure from F and their cross term; the policy with its correction scaled
+(``--action-scale``). Also how deep F's poses sit in the floor (the deepest geom per frame) against the
+ground truth's.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ def main() -> None:
     ap.add_argument("--model", default="models/estimator")
     ap.add_argument("--data", help="dataset folder (default: the model's)")
     ap.add_argument("--protocol", default="cross-subject", choices=["single-subject", "cross-subject", "wild"])
+    ap.add_argument("--action-scale", default="0.25,0.5,0.75", metavar="S,S,...",
+                    help="also score the policy with its correction multiplied by each of these (lift on)")
     a = ap.parse_args()
     model = EstimationModel.load(a.model)
     ds = Dataset(a.data or model.meta["dataset"])
@@ -68,6 +72,7 @@ def main() -> None:
           "| PoseReg on those frames: E_vel, A_accl |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     by_since = {}  # policy, lift on: frames since the last reset -> (policy's, PoseReg's) per-frame pose error
+    parts = {}  # controller (lift on) -> (p_est − p_F, p_F − p_gt) per frame, pose_angles rows
     for zero in (False, True):
         for lift in (True, False):
             n, ep, ev, aa, resets, ev_away, aa_away, pr_ev, pr_aa = 0, 0.0, [], [], 0, [], [], [], []
@@ -75,7 +80,8 @@ def main() -> None:
                 pr = integrate_states(z_hat, model.layout, start_xy=gt[0, :2],
                                       start_heading=float(heading_angle(gt[0, 3:7])))
                 est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
-                                        start_heading=float(heading_angle(gt[0, 3:7])), zero_action=zero, lift=lift)
+                                        start_heading=float(heading_angle(gt[0, 3:7])), action_scale=0.0 if zero else 1.0,
+                                        lift=lift)
                 ve, acc = _per_frame(est.qpos, gt)
                 pr_ve, pr_acc = _per_frame(pr, gt)
                 near = np.zeros(len(gt), bool)
@@ -90,6 +96,10 @@ def main() -> None:
                 aa_away.append(acc[~near[1:-1]])
                 pr_ev.append(pr_ve[~near[1:]])
                 pr_aa.append(pr_acc[~near[1:-1]])
+                if lift:
+                    d_est = M.pose_angles(est.qpos) - M.pose_angles(pr)
+                    d_f = M.pose_angles(pr) - M.pose_angles(gt)
+                    parts.setdefault(zero, []).append((d_est, d_f))
                 if not zero and lift:
                     for t, k in enumerate(_since_reset(len(gt), est.resets)):
                         by_since.setdefault(min(k, 10), []).append(
@@ -105,6 +115,38 @@ def main() -> None:
     for k in sorted(by_since):
         e = np.array(by_since[k]).mean(0)
         print(f"| {k if k < 10 else '10+'} | {len(by_since[k])} | {e[0]:.3f} | {e[1]:.3f} | {e[0] - e[1]:+.3f} |")
+
+    print("\nsquared pose error per frame, split: ‖est − gt‖² = ‖F − gt‖² + ‖est − F‖² + 2⟨est − F, F − gt⟩ (mean over "
+          "frames, rad²; F = PoseReg; the estimate beats F only if the cross term is below −½‖est − F‖²):")
+    print("| controller (lift on) | ‖est − gt‖² | ‖F − gt‖² | ‖est − F‖² | 2⟨est − F, F − gt⟩ | correlation |")
+    print("|---|---|---|---|---|---|")
+    for zero, rows in parts.items():
+        d_est = np.concatenate([r[0] for r in rows])
+        d_f = np.concatenate([r[1] for r in rows])
+        a, b = (d_est ** 2).sum(1).mean(), (d_f ** 2).sum(1).mean()
+        cross = 2 * (d_est * d_f).sum(1).mean()
+        corr = cross / 2 / np.sqrt(a * b)
+        print(f"| {'PD on F, no policy' if zero else 'policy'} | {((d_est + d_f) ** 2).sum(1).mean():.3f} | {b:.3f} | "
+              f"{a:.3f} | {cross:+.3f} | {corr:+.3f} |")
+
+    scales = [float(x) for x in a.action_scale.split(",") if x.strip()]
+    if scales:
+        print("\nthe policy's correction scaled (PD targets = F's next pose + scale × action; lift on; 0 = PD on F, "
+              "1 = the method):")
+        print("| scale | E_pose | E_vel | A_accl | N_reset |")
+        print("|---|---|---|---|---|")
+    for scale in scales:
+        n, ep, ev, aa, resets = 0, 0.0, 0.0, 0.0, 0
+        for gt, z_hat, phi in inputs:
+            est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
+                                    start_heading=float(heading_angle(gt[0, 3:7])), action_scale=scale)
+            T = len(gt)
+            n += T
+            ep += T * M.pose_error(est.qpos, gt)
+            ev += T * M.velocity_error(est.qpos, gt)
+            aa += T * M.mean_acceleration(est.qpos)
+            resets += est.num_resets
+        print(f"| {scale:g} | {ep / n:.3f} | {ev / n:.3f} | {aa / n:.3f} | {resets} |")
 
 
 def _since_reset(T: int, resets) -> np.ndarray:

@@ -90,3 +90,29 @@ def test_estimate_a_video_file(short_take, tmp_path):
                  "--failsafe", "fallen"]) == 0
     r = np.load(out)
     assert abs(r["qpos"].shape[0] - take.num_frames) <= 1 and str(r["mode"]) == "fallen"
+
+
+def test_action_scale_multiplies_the_policys_correction(short_take):
+    """Scale s on the correction = a policy whose (linear) output layer is multiplied by s; 0 = PD on F."""
+    import copy
+
+    from egopose.infer.estimate import EstimationModel, simulate_estimate
+
+    take_dir, _ = short_take
+    model = EstimationModel.load(MODEL)
+    z_hat, phi = model.regressor.predict(model.psi(np.load(take_dir / "ego.npy")[:40]))
+
+    def with_output_times(s):
+        m = copy.copy(model)
+        m.policy = copy.copy(model.policy)
+        w, b = model.policy.policy[-1]
+        m.policy.policy = model.policy.policy[:-1] + [(w * s, b * s)]
+        return m
+
+    for s in (0.0, 0.5):
+        got = simulate_estimate(model, z_hat, phi, action_scale=s)
+        want = simulate_estimate(with_output_times(s), z_hat, phi)
+        np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-9)
+        assert got.resets == want.resets
+    full = simulate_estimate(model, z_hat, phi)
+    assert np.abs(full.qpos - simulate_estimate(model, z_hat, phi, action_scale=0.5).qpos).max() > 1e-3

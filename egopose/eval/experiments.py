@@ -23,9 +23,9 @@ from egopose.eval import metrics as M
 from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 
-#: method -> (fail-safe mode, zero action); PoseReg has no simulation
-METHODS = {"Ours": ("value", False), "PoseReg": None, "Ours (no fail-safe)": ("none", False),
-           "Ours (naive reset)": ("fallen", False), "PD on F, no policy": ("value", True)}
+#: method -> (fail-safe mode, scale of the policy's correction); PoseReg has no simulation
+METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "Ours (no fail-safe)": ("none", 1.0),
+           "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0)}
 METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset")
 HIP, SHOULDER = 8, 1  # keypoint indices (mid_hip, neck) that normalise E_key
 
@@ -110,7 +110,7 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
         else:
             if mode not in cache:
                 cache[mode] = simulate_estimate(model, z_hat, phi, mode[0], start_xy=start_xy,
-                                                start_heading=start_heading, zero_action=mode[1])
+                                                start_heading=start_heading, action_scale=mode[1])
             est = cache[mode]
             q, resets = est.qpos, est.num_resets
             res.resets[name] = list(est.resets)

@@ -123,9 +123,11 @@ def _norm(p: Params, obs: np.ndarray) -> np.ndarray:
 
 def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
                       kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0,
-                      zero_action: bool = False, lift: bool = True) -> Estimate:
-    """Steps 2–4 above from F's output z_hat (T, S), φ (T, C). ``zero_action``: PD targets are F's
-    next pose itself (the ablation without the learned correction; the value still drives the fail-safe).
+                      action_scale: float = 1.0, lift: bool = True) -> Estimate:
+    """Steps 2–4 above from F's output z_hat (T, S), φ (T, C). ``action_scale``: the policy's correction
+    is multiplied by it (1: the method; 0: PD targets are F's next pose itself, the ablation without the
+    learned correction, where the value still drives the fail-safe; between: a diagnostic of how much of
+    the correction carries over to new video).
     ``lift``: the start and every reset state (F's estimate) is raised until no geom is inside the floor
     (F's poses sink a few cm into it; off: placed as F says)."""
     from egopose.models.regressor import integrate_states
@@ -162,7 +164,8 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     values = np.full(T, np.nan)
     resets = []
     for t in range(T - 1):
-        act = np.zeros((1, h.num_hinges)) if zero_action else mlp_forward(p.policy, _norm(p, env.observe()))
+        act = (np.zeros((1, h.num_hinges)) if action_scale == 0
+               else action_scale * mlp_forward(p.policy, _norm(p, env.observe())))
         env.simulate(env.pd_targets(act))  # now at frame t + 1
         finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
         if finite:
