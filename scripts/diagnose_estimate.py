@@ -117,17 +117,17 @@ def main() -> None:
         print(f"| {k if k < 10 else '10+'} | {len(by_since[k])} | {e[0]:.3f} | {e[1]:.3f} | {e[0] - e[1]:+.3f} |")
 
     print("\nsquared pose error per frame, split: ‖est − gt‖² = ‖F − gt‖² + ‖est − F‖² + 2⟨est − F, F − gt⟩ (mean over "
-          "frames, rad²; F = PoseReg; the estimate beats F only if the cross term is below −½‖est − F‖²):")
+          "frames, rad²; F = PoseReg; the estimate beats F only if 2⟨est − F, F − gt⟩ < −‖est − F‖²):")
     print("| controller (lift on) | ‖est − gt‖² | ‖F − gt‖² | ‖est − F‖² | 2⟨est − F, F − gt⟩ | correlation |")
     print("|---|---|---|---|---|---|")
     for zero, rows in parts.items():
         d_est = np.concatenate([r[0] for r in rows])
         d_f = np.concatenate([r[1] for r in rows])
-        a, b = (d_est ** 2).sum(1).mean(), (d_f ** 2).sum(1).mean()
+        sq_dep, sq_f = (d_est ** 2).sum(1).mean(), (d_f ** 2).sum(1).mean()
         cross = 2 * (d_est * d_f).sum(1).mean()
-        corr = cross / 2 / np.sqrt(a * b)
-        print(f"| {'PD on F, no policy' if zero else 'policy'} | {((d_est + d_f) ** 2).sum(1).mean():.3f} | {b:.3f} | "
-              f"{a:.3f} | {cross:+.3f} | {corr:+.3f} |")
+        corr = cross / 2 / np.sqrt(sq_dep * sq_f)
+        print(f"| {'PD on F, no policy' if zero else 'policy'} | {((d_est + d_f) ** 2).sum(1).mean():.3f} | "
+              f"{sq_f:.3f} | {sq_dep:.3f} | {cross:+.3f} | {corr:+.3f} |")
 
     scales = [float(x) for x in a.action_scale.split(",") if x.strip()]
     if scales:

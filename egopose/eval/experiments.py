@@ -85,7 +85,8 @@ def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, human
 
 
 def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS), frames: int | None = None,
-                  keep_qpos: bool = False) -> TakeResult:
+                  keep_qpos: bool = False, modes: dict | None = None) -> TakeResult:
+    """Score ``methods`` (names in ``modes``, default :data:`METHODS`) on one take (its first ``frames``)."""
     from egopose.infer.estimate import simulate_estimate
     from egopose.models.estimator import take_psi
 
@@ -101,7 +102,7 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
     res = TakeResult(take, len(gt), {})
     cache = {}
     for name in methods:
-        mode = METHODS[name]
+        mode = (modes or METHODS)[name]
         if mode is None:
             from egopose.models.regressor import integrate_states
 
@@ -138,14 +139,15 @@ def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
 
 
 def run_protocol(model, dataset, protocol: str, methods=tuple(METHODS), frames: int | None = None,
-                 takes: list[str] | None = None, progress: bool = False) -> tuple[dict, list[TakeResult]]:
+                 takes: list[str] | None = None, progress: bool = False,
+                 modes: dict | None = None) -> tuple[dict, list[TakeResult]]:
     es = eval_set(dataset, protocol, model.meta.get("held_out_subject"))
     names = list(takes or es.takes)
     results = []
     from tqdm import tqdm
 
     for n in tqdm(names, desc=protocol, unit="take", disable=not progress):
-        results.append(evaluate_take(model, dataset, n, es.family, methods, frames))
+        results.append(evaluate_take(model, dataset, n, es.family, methods, frames, modes=modes))
     return combine(results), results
 
 
