@@ -7,8 +7,8 @@ the floor: E_pose, E_vel, A_accl and N_reset over all frames, and E_vel and A_ac
 away from any fail-safe reset (what the controller does between resets); the policy's pose error by frames
 since the last reset against PoseReg's on the same frames; the squared pose error split into F's, the
 controller's departure from F and their cross term; the policy with its correction scaled
-(``--action-scale``). Also how deep F's poses sit in the floor (the deepest geom per frame) against the
-ground truth's.
+(``--action-scale``); the mean squared size of the correction it applies. Also how deep F's poses sit in
+the floor (the deepest geom per frame) against the ground truth's.
 """
 
 from __future__ import annotations
@@ -72,6 +72,7 @@ def main() -> None:
           "| PoseReg on those frames: E_vel, A_accl |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     by_since = {}  # policy, lift on: frames since the last reset -> (policy's, PoseReg's) per-frame pose error
+    act_sq = []  # policy, lift on: ‖a_t‖² of the applied corrections
     parts = {}  # controller (lift on) -> (p_est − p_F, p_F − p_gt) per frame, pose_angles rows
     for zero in (False, True):
         for lift in (True, False):
@@ -101,6 +102,7 @@ def main() -> None:
                     d_f = M.pose_angles(pr) - M.pose_angles(gt)
                     parts.setdefault(zero, []).append((d_est, d_f))
                 if not zero and lift:
+                    act_sq.append((est.actions ** 2).sum(1))
                     for t, k in enumerate(_since_reset(len(gt), est.resets)):
                         by_since.setdefault(min(k, 10), []).append(
                             (_pose_err(est.qpos[t], gt[t]), _pose_err(pr[t], gt[t])))
@@ -109,6 +111,8 @@ def main() -> None:
                   f"{c(ev).mean():.3f} | {c(aa).mean():.3f} | {resets} | {c(ev_away).mean():.3f} | "
                   f"{c(aa_away).mean():.3f} | {len(c(aa_away))} | {c(pr_ev).mean():.3f}, {c(pr_aa).mean():.3f} |")
 
+    print(f"\npolicy (lift on): mean ‖a_t‖² of the applied corrections {np.concatenate(act_sq).mean():.3f} rad² "
+          f"over {len(np.concatenate(act_sq))} steps")
     print("\npolicy (lift on), E_pose by frames since the last reset (0: the reset frame, F's estimate itself):")
     print("| frames since reset | frames | policy | PoseReg | policy − PoseReg |")
     print("|---|---|---|---|---|")

@@ -113,6 +113,9 @@ def test_action_scale_multiplies_the_policys_correction(short_take):
         got = simulate_estimate(model, z_hat, phi, action_scale=s)
         want = simulate_estimate(with_output_times(s), z_hat, phi)
         np.testing.assert_allclose(got.qpos, want.qpos, atol=1e-9)
+        np.testing.assert_allclose(got.actions, want.actions, atol=1e-12)
+        assert got.actions.shape == (39, model.humanoid.num_hinges)
         assert got.resets == want.resets
+    assert not simulate_estimate(model, z_hat, phi, action_scale=0.0).actions.any()
     full = simulate_estimate(model, z_hat, phi)
     assert np.abs(full.qpos - simulate_estimate(model, z_hat, phi, action_scale=0.5).qpos).max() > 1e-3

@@ -102,7 +102,8 @@ class Estimate:
 
     qpos (T, nq): the simulated humanoid; qpos_regressor (T, nq): PoseReg (F's states, root integrated);
     z_regressor (T, S): F's states; values (T,): V(s_t) (NaN at frame 0); resets: frames where the
-    fail-safe reset the humanoid; mode: the fail-safe mode."""
+    fail-safe reset the humanoid; mode: the fail-safe mode; actions (T − 1, H): the correction applied
+    to F's next joint angles at each step (the policy's mean times the correction scale)."""
 
     qpos: np.ndarray
     qpos_regressor: np.ndarray
@@ -111,6 +112,7 @@ class Estimate:
     resets: list[int]
     mode: str
     warnings: list[str] = field(default_factory=list)
+    actions: np.ndarray | None = None
 
     @property
     def num_resets(self) -> int:
@@ -162,10 +164,12 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     out = np.zeros((T, h.nq))
     out[0] = env.qpos[0]
     values = np.full(T, np.nan)
+    actions = np.zeros((max(T - 1, 0), h.num_hinges))
     resets = []
     for t in range(T - 1):
         act = (np.zeros((1, h.num_hinges)) if action_scale == 0
                else action_scale * mlp_forward(p.policy, _norm(p, env.observe())))
+        actions[t] = act[0]
         env.simulate(env.pd_targets(act))  # now at frame t + 1
         finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
         if finite:
@@ -183,7 +187,7 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     if T < 2 * CONTEXT_PAD + 1:
         warnings.append(f"only {T} frames: less visual context than the {CONTEXT_PAD}-frame padding on both "
                         "sides that training used; the estimate is less reliable")
-    return Estimate(out, posereg, z_hat, values, resets, mode, warnings)
+    return Estimate(out, posereg, z_hat, values, resets, mode, warnings, actions)
 
 
 def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,
