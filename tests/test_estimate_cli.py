@@ -30,6 +30,7 @@ def test_estimate_a_rendered_take_gives_a_pose_for_every_frame(short_take, tmp_p
     T = take.num_frames
     assert r["qpos"].shape == (T, take.qpos.shape[1]) and np.isfinite(r["qpos"]).all()
     assert r["joints"].shape[0] == T and r["joints"].shape[2] == 3 and r["qpos_regressor"].shape == r["qpos"].shape
+    assert r["actions"].shape == (T - 1, take.qpos.shape[1] - 7) and np.isfinite(r["actions"]).all()
     assert read_bvh(bvh).values.shape[0] == T
     # the fail-safe resets exactly where V(s) < 0.6 V̄, every visited value in V̄ (replayed from the recorded values)
     from egopose.infer.failsafe import FailSafe

@@ -244,11 +244,13 @@ def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float 
 
 def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "") -> Path:
     """``result.npz``: qpos (T, nq), joints (T, B, 3) world body positions (m), body_names, qpos_regressor,
-    z_regressor, values, resets, fps, mode, source — written atomically."""
+    z_regressor, values, resets, actions (T − 1, H; where the estimate has them), fps, mode, source —
+    written atomically."""
     from egopose.io import write_npz
 
     joints, names = joint_positions(humanoid, est.qpos)
+    extra = {} if est.actions is None else {"actions": est.actions}
     write_npz(path, qpos=est.qpos, joints=joints, body_names=np.array(names), qpos_regressor=est.qpos_regressor,
               z_regressor=est.z_regressor, values=est.values, resets=np.array(est.resets, dtype=np.int64),
-              fps=np.array(fps), mode=np.array(est.mode), source=np.array(source))
+              fps=np.array(fps), mode=np.array(est.mode), source=np.array(source), **extra)
     return Path(path)
