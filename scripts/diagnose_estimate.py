@@ -20,6 +20,7 @@ import numpy as np
 
 from egopose.data.dataset import Dataset
 from egopose.eval import metrics as M
+from egopose.eval.experiments import run_protocol
 from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle
 from egopose.infer.estimate import EstimationModel, simulate_estimate
@@ -135,23 +136,15 @@ def main() -> None:
 
     scales = [float(x) for x in a.action_scale.split(",") if x.strip()]
     if scales:
+        modes = {f"scale {s:g}": ("value", s) for s in scales}
+        table, _ = run_protocol(model, ds, a.protocol, methods=tuple(modes), modes=modes)
         print("\nthe policy's correction scaled (PD targets = F's next pose + scale × action; lift on; 0 = PD on F, "
               "1 = the method):")
         print("| scale | E_pose | E_vel | A_accl | N_reset |")
         print("|---|---|---|---|---|")
-    for scale in scales:
-        n, ep, ev, aa, resets = 0, 0.0, 0.0, 0.0, 0
-        for gt, z_hat, phi in inputs:
-            est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
-                                    start_heading=float(heading_angle(gt[0, 3:7])), action_scale=scale)
-            T = len(gt)
-            n += T
-            ep += T * M.pose_error(est.qpos, gt)
-            ev += T * M.velocity_error(est.qpos, gt)
-            aa += T * M.mean_acceleration(est.qpos)
-            resets += est.num_resets
-        print(f"| {scale:g} | {ep / n:.3f} | {ev / n:.3f} | {aa / n:.3f} | {resets} |")
-
+        for name, r in table.items():
+            print(f"| {name.split()[1]} | {r['E_pose']:.3f} | {r['E_vel']:.3f} | {r['A_accl']:.3f} | "
+                  f"{r['N_reset']:.0f} |")
 
 def _since_reset(T: int, resets) -> np.ndarray:
     """Frames since the last reset (or since the start) for each of T frames. Shape: (T,)"""

@@ -111,8 +111,8 @@ class Estimate:
     values: np.ndarray
     resets: list[int]
     mode: str
+    actions: np.ndarray
     warnings: list[str] = field(default_factory=list)
-    actions: np.ndarray | None = None
 
     @property
     def num_resets(self) -> int:
@@ -187,7 +187,7 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     if T < 2 * CONTEXT_PAD + 1:
         warnings.append(f"only {T} frames: less visual context than the {CONTEXT_PAD}-frame padding on both "
                         "sides that training used; the estimate is less reliable")
-    return Estimate(out, posereg, z_hat, values, resets, mode, warnings, actions)
+    return Estimate(out, posereg, z_hat, values, resets, mode, actions, warnings)
 
 
 def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,
@@ -244,13 +244,11 @@ def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float 
 
 def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "") -> Path:
     """``result.npz``: qpos (T, nq), joints (T, B, 3) world body positions (m), body_names, qpos_regressor,
-    z_regressor, values, resets, actions (T − 1, H; where the estimate has them), fps, mode, source —
-    written atomically."""
+    z_regressor, values, resets, actions (T − 1, H), fps, mode, source — written atomically."""
     from egopose.io import write_npz
 
     joints, names = joint_positions(humanoid, est.qpos)
-    extra = {} if est.actions is None else {"actions": est.actions}
     write_npz(path, qpos=est.qpos, joints=joints, body_names=np.array(names), qpos_regressor=est.qpos_regressor,
               z_regressor=est.z_regressor, values=est.values, resets=np.array(est.resets, dtype=np.int64),
-              fps=np.array(fps), mode=np.array(est.mode), source=np.array(source), **extra)
+              actions=est.actions, fps=np.array(fps), mode=np.array(est.mode), source=np.array(source))
     return Path(path)

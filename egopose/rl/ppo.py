@@ -103,7 +103,8 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
                 loss_s = policy_smoothness_loss(mean, policy(obs_next[idx]), has_next[idx],
                                                 policy(x + cfg.smooth_sigma * torch.randn_like(x)),
                                                 cfg.smooth_temporal, cfg.smooth_spatial)
-            loss_m = action_magnitude_loss(mean, cfg.action_l2) if cfg.action_l2 > 0 else torch.zeros(())
+            magnitude = action_magnitude_loss(mean, 1.0)  # mean ‖μ(s)‖², logged whether or not it is weighted
+            loss_m = cfg.action_l2 * magnitude if cfg.action_l2 > 0 else torch.zeros(())
             opt_pi.zero_grad()
             (loss_pi + loss_s + loss_m).backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
@@ -116,7 +117,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
             with torch.no_grad():
                 stats["policy_loss"] += float(loss_pi)
                 stats["smooth_loss"] += float(loss_s)
-                stats["action_l2"] += float(mean.pow(2).sum(-1).mean())
+                stats["action_l2"] += float(magnitude)
                 stats["value_loss"] += float(loss_v)
                 stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
                 stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
