@@ -26,12 +26,12 @@ import egopose  # noqa: F401  (sets the headless GL default before MuJoCo loads)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_video import machine  # noqa: E402
 
-from egopose.cli import default_model_dir  # noqa: E402
 from egopose.data.build import build_embedded, default_dataset_dir  # noqa: E402
-from egopose.eval.protocols import eval_set  # noqa: E402
+from egopose.data.protocols import eval_set  # noqa: E402
 from egopose.features.cache import encode  # noqa: E402
 from egopose.features.flow import compute_flow  # noqa: E402
 from egopose.infer.estimate import EstimationModel, simulate_estimate  # noqa: E402
+from egopose.pipelines import default_model_dir  # noqa: E402
 
 
 def timed(fn, repeats=3):
@@ -54,7 +54,7 @@ def main() -> None:
     model = EstimationModel.load(a.model)
     es = eval_set(ds, "cross-subject", model.meta.get("held_out_subject"))
     take = es.takes[0]
-    d = ds.path / "video" / "lab" / take
+    d = ds.video_dir("lab", take)
     if not (d / "ego.npy").exists():
         from egopose.video.render import render_dataset
 

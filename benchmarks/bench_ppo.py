@@ -24,9 +24,9 @@ import numpy as np
 
 def ours(ds, takes, steps, iterations, workers) -> float:
     from egopose.rl.tracking import TRACKING_ENV
-    from egopose.rl.trainer import TrainConfig, Trainer
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
 
-    cfg = TrainConfig(dataset=str(ds.path), takes=tuple(takes), out=tempfile.mkdtemp(), iterations=iterations + 1,
+    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=tempfile.mkdtemp(), iterations=iterations + 1,
                       steps_per_iter=steps, num_workers=workers, envs_per_worker=16, inline=workers == 1,
                       env=TRACKING_ENV, checkpoint_every=10_000)
     tr = Trainer(cfg, progress=False)

@@ -19,23 +19,15 @@ import mujoco
 import numpy as np
 
 from egopose.data.dataset import Dataset
+from egopose.data.protocols import eval_set
 from egopose.eval import metrics as M
 from egopose.eval.experiments import run_protocol
-from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle
 from egopose.infer.estimate import EstimationModel, simulate_estimate
 from egopose.models.estimator import take_psi
 from egopose.models.regressor import integrate_states
 from egopose.sim.env import floor_penetration
 from egopose.sim.features import pose_from_state
-
-
-def _per_frame(qpos: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame terms of E_vel (step t -> t+1, (T-1,)) and A_accl (centred on t+1, (T-2,)), as in metrics."""
-    p, pg = M.pose_angles(qpos), M.pose_angles(gt)
-    ve = np.linalg.norm(np.diff(p, axis=0) * 30 - np.diff(pg, axis=0) * 30, axis=1)
-    acc = np.abs(np.diff(qpos[:, 7:], 2, axis=0)).mean(1) * 900
-    return ve, acc
 
 
 def main() -> None:
@@ -60,7 +52,7 @@ def main() -> None:
     inputs, pen_f, pen_gt = [], [], []
     for take in es.takes:
         gt = ds.take(take).qpos
-        z_hat, phi = model.regressor.predict(take_psi(ds.path, es.family, take, model.encoder))
+        z_hat, phi = model.regressor.predict(take_psi(ds, es.family, take, model.encoder))
         inputs.append((gt, z_hat, phi))
         q_f, _ = pose_from_state(z_hat, model.layout, np.zeros((len(z_hat), 2)), np.zeros(len(z_hat)))
         pen_f += [depth(q) for q in q_f]
@@ -84,8 +76,8 @@ def main() -> None:
                 est = simulate_estimate(model, z_hat, phi, "value", start_xy=gt[0, :2],
                                         start_heading=float(heading_angle(gt[0, 3:7])), action_scale=0.0 if zero else 1.0,
                                         lift=lift)
-                ve, acc = _per_frame(est.qpos, gt)
-                pr_ve, pr_acc = _per_frame(pr, gt)
+                ve, acc = M.velocity_error_per_frame(est.qpos, gt, ds.fps), M.acceleration_per_frame(est.qpos, ds.fps)
+                pr_ve, pr_acc = M.velocity_error_per_frame(pr, gt, ds.fps), M.acceleration_per_frame(pr, ds.fps)
                 near = np.zeros(len(gt), bool)
                 for r in est.resets:
                     near[max(r - 2, 0):r + 3] = True
@@ -104,9 +96,9 @@ def main() -> None:
                     parts.setdefault(zero, []).append((d_est, d_f))
                 if not zero and lift:
                     act_sq.append((est.actions ** 2).sum(1))
+                    e_est, e_pr = M.pose_error_per_frame(est.qpos, gt), M.pose_error_per_frame(pr, gt)
                     for t, k in enumerate(_since_reset(len(gt), est.resets)):
-                        by_since.setdefault(min(k, 10), []).append(
-                            (_pose_err(est.qpos[t], gt[t]), _pose_err(pr[t], gt[t])))
+                        by_since.setdefault(min(k, 10), []).append((e_est[t], e_pr[t]))
             c = np.concatenate
             print(f"| {'PD on F, no policy' if zero else 'policy'} | {'on' if lift else 'off'} | {ep / n:.3f} | "
                   f"{c(ev).mean():.3f} | {c(aa).mean():.3f} | {resets} | {c(ev_away).mean():.3f} | "
@@ -146,6 +138,7 @@ def main() -> None:
             print(f"| {name.split()[1]} | {r['E_pose']:.3f} | {r['E_vel']:.3f} | {r['A_accl']:.3f} | "
                   f"{r['N_reset']:.0f} |")
 
+
 def _since_reset(T: int, resets) -> np.ndarray:
     """Frames since the last reset (or since the start) for each of T frames. Shape: (T,)"""
     last, out, rs = 0, np.zeros(T, int), set(resets)
@@ -153,11 +146,6 @@ def _since_reset(T: int, resets) -> np.ndarray:
         last = t if t in rs else last
         out[t] = t - last
     return out
-
-
-def _pose_err(q: np.ndarray, q_gt: np.ndarray) -> float:
-    """E_pose of one frame (metrics.pose_error on a one-frame sequence)."""
-    return M.pose_error(q[None], q_gt[None])
 
 
 if __name__ == "__main__":

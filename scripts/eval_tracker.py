@@ -11,29 +11,9 @@ the training reward curve (PNG).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
-from safetensors.numpy import load_file
-
-
-def load_policy(run: Path):
-    ck = run / "checkpoint" if (run / "checkpoint").is_dir() else run  # a training run, or models/tracker
-    w = load_file(str(ck / "policy.safetensors"))
-    layers = []
-    k = 0
-    while f"net.{k}.weight" in w:
-        layers.append((w[f"net.{k}.weight"].astype(np.float64), w[f"net.{k}.bias"].astype(np.float64)))
-        k += 2
-    norm = load_file(str(ck / "normalizer.safetensors"))
-    mean, std = norm["mean"], np.sqrt(norm["var"] + 1e-8)
-    from egopose.rl.rollout import mlp_forward
-
-    def policy(obs):
-        return mlp_forward(layers, np.clip((obs - mean) / std, -5.0, 5.0))
-
-    return policy, json.loads((ck / "state.json").read_text())
 
 
 def main() -> None:
@@ -43,16 +23,18 @@ def main() -> None:
     ap.add_argument("--out", default="docs")
     ap.add_argument("--episodes-per-take", type=int, default=6)
     args = ap.parse_args()
-    from egopose.cli import _dataset
     from egopose.humanoid.model import Humanoid
+    from egopose.pipelines import open_dataset
+    from egopose.rl.checkpoint import load_policy
     from egopose.rl.tracking import TRACKING_ENV, evaluate, single_subject_takes
     from egopose.sim.reference import load_references
 
-    ds = _dataset(args.data)
+    ds = open_dataset(args.data)
     h = Humanoid.load()
     refs = load_references(ds, single_subject_takes(ds, "test"), h)
     run = Path(args.run)
-    policy, state = load_policy(run)
+    tracker = load_policy(run)  # a training run, or models/tracker
+    policy, state = tracker.act, tracker.state
     res = {
         "no learning (PD targets = next reference pose)": evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)),
                                                                    TRACKING_ENV, args.episodes_per_take),

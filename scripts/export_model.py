@@ -16,22 +16,19 @@ import shutil
 from pathlib import Path
 
 from egopose.io import atomic_dir
-
-POLICY_FILES = ("policy.safetensors", "value.safetensors", "normalizer.safetensors", "config.json", "state.json")
+from egopose.rl.checkpoint import INFERENCE_FILES, checkpoint_dir
 
 
 def export(src: Path, dst: Path, earlier: list[Path] = ()) -> None:
     """``earlier``: the runs this one was warm-started from, oldest first; their training logs are kept as
     ``policy/history/<n>_<run>.csv``."""
-    ck = src / "policy" / "checkpoint"
-    if not ck.is_dir():  # SRC is itself an exported folder (e.g. a run's checkpoint copied out mid-run)
-        ck = src / "policy"
+    ck = checkpoint_dir(src / "policy")  # a run's policy/checkpoint, or SRC is itself an exported folder
     with atomic_dir(dst) as tmp:
         for sub in ("encoder", "regressor"):
             shutil.copytree(src / sub, tmp / sub)
         shutil.copy2(src / "model.json", tmp / "model.json")
         (tmp / "policy").mkdir()
-        for f in POLICY_FILES:
+        for f in INFERENCE_FILES:
             shutil.copy2(ck / f, tmp / "policy" / f)
         log = src / "policy" / "train_log.csv"
         if log.exists():

@@ -15,7 +15,7 @@ from egopose.humanoid.builder import build_mjcf
 from egopose.humanoid.model import Humanoid
 from egopose.mocap.epmocap import default_mocap_files
 from egopose.mocap.load import load_motions
-from egopose.mocap.retarget import floor_contact, joint_position_error, retarget
+from egopose.humanoid.retarget import floor_contact, joint_position_error, retarget
 
 
 def contact_stats(h: Humanoid, qpos: np.ndarray) -> tuple[float, float]:

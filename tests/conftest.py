@@ -42,7 +42,7 @@ def embedded_motions():
 
 @pytest.fixture(scope="session")
 def embedded_refs(embedded_motions, humanoid):
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     return [(m, retarget(m, r, humanoid)) for m, r in embedded_motions]
 
@@ -50,7 +50,7 @@ def embedded_refs(embedded_motions, humanoid):
 @pytest.fixture(scope="session")
 def bvh_refs(bvh_dir, humanoid):
     from egopose.mocap.load import load_motions
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     out = {}
     for name in BVH_FILES:

@@ -256,7 +256,7 @@ def test_zero_rotations_give_rest_pose(tmp_path):
 def test_cmu_knee_flexion_through_pipeline(tmp_path):
     from egopose.humanoid.model import Humanoid
     from egopose.mocap.load import load_motions
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     n = 9  # 120 Hz -> 3 frames at 30 Hz, the last one exactly at input frame 8
     frames = [{"lfemur": [-30 * k / (n - 1), 0, 0], "ltibia": [60 * k / (n - 1)]} for k in range(n)]

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egopose.cli import default_model_dir, main
+from egopose.cli import main
+from egopose.pipelines import default_model_dir
 
 MODEL = default_model_dir()
 pytestmark = pytest.mark.skipif(not (MODEL / "policy").is_dir(), reason="no shipped estimation model")
@@ -96,6 +97,7 @@ def test_estimate_a_video_file(short_take, tmp_path):
 def test_action_scale_multiplies_the_policys_correction(short_take):
     """Scale s on the correction = a policy whose (linear) output layer is multiplied by s; 0 = PD on F."""
     import copy
+    import dataclasses
 
     from egopose.infer.estimate import EstimationModel, simulate_estimate
 
@@ -105,9 +107,9 @@ def test_action_scale_multiplies_the_policys_correction(short_take):
 
     def with_output_times(s):
         m = copy.copy(model)
-        m.policy = copy.copy(model.policy)
-        w, b = model.policy.policy[-1]
-        m.policy.policy = model.policy.policy[:-1] + [(w * s, b * s)]
+        p = model.policy.params
+        w, b = p.policy[-1]
+        m.policy = dataclasses.replace(model.policy, params=dataclasses.replace(p, policy=p.policy[:-1] + [(w * s, b * s)]))
         return m
 
     for s in (0.0, 0.5):

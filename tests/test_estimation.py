@@ -123,13 +123,14 @@ def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
 
     import torch
 
-    from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate, save_guides
+    from egopose.rl.estimation import ESTIMATION_ENV, guide_from_estimate
+    from egopose.rl.guides import save_guides
     from egopose.rl.ppo import PPOConfig
-    from egopose.rl.trainer import TrainConfig, Trainer
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
     from egopose.rl.tracking import TRACKING_ENV
 
     names = embedded_dataset.take_names[:1]
-    src = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "src"),
+    src = Trainer(PPOTrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "src"),
                               iterations=1, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
                               env=TRACKING_ENV, ppo=PPOConfig(epochs=1, minibatch=64)), progress=False)
     src.train()
@@ -138,7 +139,7 @@ def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
     z_hat = state_vector(embedded_dataset.take(names[0]).qpos, embedded_dataset.take(names[0]).qvel)
     g = guide_from_estimate(z_hat, rng.normal(size=(T, 6)).astype(np.float32), StateLayout(52))
     save_guides(tmp_path / "g.npz", {names[0]: g})
-    dst = Trainer(TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "dst"),
+    dst = Trainer(PPOTrainConfig(dataset=str(embedded_dataset.path), takes=tuple(names), out=str(tmp_path / "dst"),
                               iterations=0, steps_per_iter=64, num_workers=1, envs_per_worker=2, inline=True,
                               env=ESTIMATION_ENV, guides=str(tmp_path / "g.npz"), init_from=str(tmp_path / "src"),
                               ppo=PPOConfig(action_std=0.1)),
@@ -170,13 +171,13 @@ def test_estimate_bvh_reproduces_body_positions(tmp_path, embedded_dataset, huma
     np.testing.assert_allclose(mot.positions, want, atol=1e-3)  # cm; file has 6 decimals
 
 
-def test_align_to_moves_root_and_heading_only(embedded_dataset):
-    from egopose.eval.experiments import align_to
+def test_align_root_to_moves_root_and_heading_only(embedded_dataset):
+    from egopose.eval.experiments import align_root_to
     from egopose.eval.metrics import pose_angles
 
     q = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:40]
     other = embedded_dataset.take(embedded_dataset.take_names[1]).qpos[:40]
-    a = align_to(q, other)
+    a = align_root_to(q, other)
     np.testing.assert_allclose(a[:, :2], other[:, :2])
     np.testing.assert_allclose(heading_angle(a[:, 3:7]), heading_angle(other[:, 3:7]), atol=1e-9)
     np.testing.assert_allclose(pose_angles(a), pose_angles(q), atol=1e-9)

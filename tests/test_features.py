@@ -15,7 +15,7 @@ import torch
 from egopose.errors import InputError
 from egopose.features import cache as feature_cache
 from egopose.features.cache import features_for_take, psi_key
-from egopose.features.cnn import (TARGET_NAMES, EncoderConfig, FlowEncoder, TrainConfig, load_encoder,
+from egopose.features.cnn import (TARGET_NAMES, EncoderConfig, EncoderTrainConfig, FlowEncoder, load_encoder,
                                   motion_targets, save_encoder, train_encoder)
 from egopose.features.flow import (FlowConfig, affine_pair, compute_flow, flow_for_take, flow_path, normalise,
                                    shift_matrix, synthetic_texture)
@@ -108,7 +108,7 @@ TINY = EncoderConfig(width=4)
 
 
 def _train(seed: int):
-    cfg = TrainConfig(epochs=2, batch_size=4, samples_per_epoch=8, seed=seed)
+    cfg = EncoderTrainConfig(epochs=2, batch_size=4, samples_per_epoch=8, seed=seed)
     return train_encoder(_tiny_clips(), FlowConfig(), TINY, cfg)
 
 

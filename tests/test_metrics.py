@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egopose.eval.metrics import (keypoint_error, mean_acceleration, normalize_keypoints, pose_angles, pose_error,
-                                  velocity_error)
+from egopose.eval.metrics import (acceleration_per_frame, keypoint_error, mean_acceleration, normalize_keypoints,
+                                  pose_angles, pose_error, pose_error_per_frame, velocity_error,
+                                  velocity_error_per_frame)
 from egopose.geometry import quat_from_axis_angle, quat_mul
 from egopose.infer.failsafe import FailSafe
 
@@ -35,6 +36,32 @@ def test_pose_velocity_acceleration_by_hand():
     assert velocity_error(pred, gt) == pytest.approx(15.0 / 3)
     # accelerations: (-270, -360), (270, 360) -> mean |.| over 2 frames x 2 hinges = 315
     assert mean_acceleration(pred) == pytest.approx((270 + 360 + 270 + 360) / 4)
+
+
+def test_per_frame_terms_by_hand():
+    gt = traj(np.zeros((4, 2)))
+    pred = traj(np.array([[0.3, 0.4], [0.3, 0.4], [0.0, 0.0], [0.0, 0.0]]))
+    np.testing.assert_allclose(pose_error_per_frame(pred, gt), [0.5, 0.5, 0.0, 0.0], atol=1e-12)
+    # step t -> t + 1 at 30 fps: 0, (-9, -12), 0
+    np.testing.assert_allclose(velocity_error_per_frame(pred, gt), [0.0, 15.0, 0.0], atol=1e-9)
+    # centred on frames 1 and 2: (-270, -360), (270, 360) -> mean |.| over the 2 hinges
+    np.testing.assert_allclose(acceleration_per_frame(pred), [315.0, 315.0], atol=1e-9)
+    # the frame rate is a parameter, not a constant: at 60 fps velocities double, accelerations quadruple
+    np.testing.assert_allclose(velocity_error_per_frame(pred, gt, fps=60.0), [0.0, 30.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(acceleration_per_frame(pred, fps=60.0), [1260.0, 1260.0], atol=1e-9)
+
+
+def test_metrics_are_the_means_of_their_per_frame_terms():
+    rng = np.random.default_rng(0)
+    gt = traj(rng.normal(0, 0.3, (50, 5)), yaw=0.4, pitch=0.1)
+    pred = traj(rng.normal(0, 0.3, (50, 5)), yaw=-0.2, roll=0.05)
+    for fps in (30.0, 24.0):
+        assert pose_error_per_frame(pred, gt).shape == (50,)
+        assert velocity_error_per_frame(pred, gt, fps).shape == (49,)
+        assert acceleration_per_frame(pred, fps).shape == (48,)
+        assert pose_error(pred, gt) == pose_error_per_frame(pred, gt).mean()
+        assert velocity_error(pred, gt, fps) == velocity_error_per_frame(pred, gt, fps).mean()
+        assert mean_acceleration(pred, fps) == pytest.approx(acceleration_per_frame(pred, fps).mean(), rel=1e-12)
 
 
 def test_keypoints_normalised_and_compared_by_hand():
@@ -76,22 +103,3 @@ def test_other_modes():
     assert [fallen.should_reset(10, f) for f in (False, True, False)] == [False, True, False]
     with pytest.raises(ValueError):
         FailSafe("sometimes")
-
-
-def test_diagnose_script_per_frame_terms_average_to_the_metrics(embedded_dataset):
-    import importlib.util
-    from pathlib import Path
-
-    from egopose.eval import metrics as M
-
-    spec = importlib.util.spec_from_file_location(
-        "diagnose_estimate", Path(__file__).resolve().parents[1] / "scripts" / "diagnose_estimate.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    gt = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:60]
-    q = gt.copy()
-    q[:, 7:] += np.random.default_rng(0).normal(0, 0.05, q[:, 7:].shape)
-    ve, acc = mod._per_frame(q, gt)
-    assert ve.shape == (59,) and acc.shape == (58,)
-    assert ve.mean() == pytest.approx(M.velocity_error(q, gt, 30.0))
-    assert acc.mean() == pytest.approx(M.mean_acceleration(q, 30.0))

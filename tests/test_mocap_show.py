@@ -29,7 +29,7 @@ def hum():
 @pytest.fixture(scope="module")
 def gl(hum):
     from egopose.errors import InputError
-    from egopose.viz.mocap_show import OffscreenRenderer
+    from egopose.video.gl import OffscreenRenderer
 
     try:
         OffscreenRenderer(hum.model, 16, 16).close()
@@ -40,7 +40,7 @@ def gl(hum):
 @pytest.fixture(scope="module")
 def ref(hum):
     from egopose.mocap.load import load_motions
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     if not BVH.is_file():
         _skip_or_fail(f"shared mocap not found at {BVH}")
@@ -59,10 +59,10 @@ def ends(hum, ref):
 
 @pytest.fixture(scope="module")
 def shown(hum, ref, ends, gl, tmp_path_factory):
-    from egopose.viz.mocap_show import render_take
+    from egopose.viz.mocap_show import render_beside_source
 
     out = tmp_path_factory.mktemp("show")
-    info = render_take(hum, ref.qpos[:N], ref.source_pos[:N], source_ends=ends[:N], out_mp4=out / "take.mp4",
+    info = render_beside_source(hum, ref.qpos[:N], ref.source_pos[:N], source_ends=ends[:N], out_mp4=out / "take.mp4",
                        out_png=out / "take.png", width=W, height=H, strip_frames=STRIP)
     return out, info
 
@@ -131,10 +131,10 @@ def test_strip_shows_both_figures(shown):
 
 
 def test_creates_missing_folders_and_keeps_going_without_source(hum, ref, gl, tmp_path):
-    from egopose.viz.mocap_show import render_take
+    from egopose.viz.mocap_show import render_beside_source
 
     mp4, png = tmp_path / "a" / "b" / "x.mp4", tmp_path / "c" / "x.png"
-    info = render_take(hum, ref.qpos[:3], out_mp4=mp4, out_png=png, width=W, height=H, strip_frames=8)
+    info = render_beside_source(hum, ref.qpos[:3], out_mp4=mp4, out_png=png, width=W, height=H, strip_frames=8)
     assert mp4.is_file() and png.is_file() and info["frames"] == 3
     s = _strip(png)
     assert s.shape == (H, 3 * W, 3)  # a take shorter than the strip shows every frame
@@ -142,9 +142,10 @@ def test_creates_missing_folders_and_keeps_going_without_source(hum, ref, gl, tm
 
 
 def test_failure_mid_render_leaves_nothing(hum, ref, gl, tmp_path, monkeypatch):
+    from egopose.video.gl import OffscreenRenderer
     from egopose.viz import mocap_show
 
-    real = mocap_show.OffscreenRenderer.render
+    real = OffscreenRenderer.render
     calls = []
 
     def flaky(self):
@@ -153,10 +154,10 @@ def test_failure_mid_render_leaves_nothing(hum, ref, gl, tmp_path, monkeypatch):
             raise RuntimeError("boom")
         return real(self)
 
-    monkeypatch.setattr(mocap_show.OffscreenRenderer, "render", flaky)
+    monkeypatch.setattr(OffscreenRenderer, "render", flaky)
     (tmp_path / "old.png").write_bytes(b"old")
     with pytest.raises(RuntimeError, match="boom"):
-        mocap_show.render_take(hum, ref.qpos[:10], ref.source_pos[:10], out_mp4=tmp_path / "new" / "x.mp4",
+        mocap_show.render_beside_source(hum, ref.qpos[:10], ref.source_pos[:10], out_mp4=tmp_path / "new" / "x.mp4",
                                out_png=tmp_path / "old.png", width=W, height=H)
     assert len(calls) == 4
     assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == ["old.png"]
@@ -186,39 +187,40 @@ def test_source_leaf_ends(hum, ref, ends):
 
 def test_bad_input(hum, ref, tmp_path):
     from egopose.errors import InputError
-    from egopose.viz.mocap_show import render_take
+    from egopose.viz.mocap_show import render_beside_source
 
     with pytest.raises(InputError, match="nothing to render"):
-        render_take(hum, np.zeros((0, hum.nq)), out_png=tmp_path / "x.png")
+        render_beside_source(hum, np.zeros((0, hum.nq)), out_png=tmp_path / "x.png")
     with pytest.raises(InputError, match="nq"):
-        render_take(hum, np.zeros((3, hum.nq - 1)), out_png=tmp_path / "x.png")
+        render_beside_source(hum, np.zeros((3, hum.nq - 1)), out_png=tmp_path / "x.png")
     with pytest.raises(InputError, match="source_pos"):
-        render_take(hum, ref.qpos[:3], ref.source_pos[:2], out_png=tmp_path / "x.png")
+        render_beside_source(hum, ref.qpos[:3], ref.source_pos[:2], out_png=tmp_path / "x.png")
     with pytest.raises(InputError, match="source_parents"):
-        render_take(hum, ref.qpos[:3], ref.source_pos[:3, :5], out_png=tmp_path / "x.png")
+        render_beside_source(hum, ref.qpos[:3], ref.source_pos[:3, :5], out_png=tmp_path / "x.png")
     with pytest.raises(InputError, match="source_ends"):
-        render_take(hum, ref.qpos[:3], ref.source_pos[:3], source_ends=np.zeros((3, 2, 3)), out_png=tmp_path / "x.png")
+        render_beside_source(hum, ref.qpos[:3], ref.source_pos[:3], source_ends=np.zeros((3, 2, 3)), out_png=tmp_path / "x.png")
     with pytest.raises(InputError, match="even"):
-        render_take(hum, ref.qpos[:3], out_png=tmp_path / "x.png", width=161)
+        render_beside_source(hum, ref.qpos[:3], out_png=tmp_path / "x.png", width=161)
     assert not any(tmp_path.iterdir())
 
 
 def test_context_failure_is_an_input_error(hum, ref, tmp_path, monkeypatch):
     from egopose.errors import InputError
+    from egopose.video import gl
     from egopose.viz import mocap_show
 
     def no_gl(name):
         raise ImportError(f"no {name} here")
 
-    monkeypatch.setattr(mocap_show, "_import_backend", no_gl)
+    monkeypatch.setattr(gl, "_import_backend", no_gl)
     with pytest.raises(InputError, match="headless rendering failed") as e:
-        mocap_show.render_take(hum, ref.qpos[:3], out_mp4=tmp_path / "x.mp4", out_png=tmp_path / "x.png")
+        mocap_show.render_beside_source(hum, ref.qpos[:3], out_mp4=tmp_path / "x.mp4", out_png=tmp_path / "x.png")
     assert "libegl1" in str(e.value) and "egl: ImportError" in str(e.value) and "osmesa" in str(e.value)
     assert not any(tmp_path.iterdir())
 
 
 def test_progress_bar(hum, ref, gl, tmp_path, capsys):
-    from egopose.viz.mocap_show import render_take
+    from egopose.viz.mocap_show import render_beside_source
 
-    render_take(hum, ref.qpos[:2], out_png=tmp_path / "x.png", width=32, height=32, progress=True)
+    render_beside_source(hum, ref.qpos[:2], out_png=tmp_path / "x.png", width=32, height=32, progress=True)
     assert "frame" in capsys.readouterr().err

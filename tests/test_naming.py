@@ -59,7 +59,7 @@ def _renamed(bvh_dir, tmp_path, fn, name):
 
 @pytest.mark.parametrize("style", ["mixamo", "blender", "smpl"])
 def test_other_conventions_map_like_cmu(bvh_dir, tmp_path, humanoid, style):
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     fn = {"mixamo": lambda n: f"mixamorig:{n}", "blender": _blender, "smpl": _smpl}[style]
     ref_file = _renamed(bvh_dir, tmp_path, lambda n: n, "orig.bvh")
@@ -96,7 +96,7 @@ def test_unmappable_rig_lists_what_is_missing(bvh_dir, tmp_path):
 
 
 def test_mapping_file_fixes_it(bvh_dir, tmp_path, humanoid):
-    from egopose.mocap.retarget import retarget
+    from egopose.humanoid.retarget import retarget
 
     p = _renamed(bvh_dir, tmp_path, lambda n: {"LeftLeg": "J7", "RightLeg": "J12"}.get(n, n), "odd.bvh")
     mp = tmp_path / "map.json"

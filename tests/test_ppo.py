@@ -101,9 +101,9 @@ def test_policy_smoothness_loss_by_hand():
 
 def test_rollout_next_observation_is_the_same_envs_next_step(embedded_dataset):
     from egopose.rl.rollout import RolloutWorker, WorkerSpec
-    from egopose.rl.trainer import TrainConfig, Trainer
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
 
-    cfg = TrainConfig(dataset=str(embedded_dataset.path), takes=tuple(embedded_dataset.take_names[:2]), out="unused",
+    cfg = PPOTrainConfig(dataset=str(embedded_dataset.path), takes=tuple(embedded_dataset.take_names[:2]), out="unused",
                       num_workers=1, envs_per_worker=3, inline=True)
     w = RolloutWorker(WorkerSpec(cfg.dataset, cfg.takes, cfg.env, 3), seed=0)
     b = w.collect(Trainer(cfg, progress=False).params(), 60, 0.95, 0.95)

@@ -10,13 +10,13 @@ ray = pytest.importorskip("ray", reason="install the ray extra: pip install -e '
 
 def test_one_iteration_on_ray(tmp_path, embedded_dataset):
     from egopose.rl.tracking import TRACKING_ENV
-    from egopose.rl.trainer import TrainConfig, Trainer
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
 
     takes = tuple(embedded_dataset.take_names[:3])
     common = dict(dataset=str(embedded_dataset.path), takes=takes, iterations=1, steps_per_iter=200, num_workers=2,
                   envs_per_worker=2, seed=11, env=TRACKING_ENV)
     try:
-        tr = Trainer(TrainConfig(out=str(tmp_path / "ray"), ray_address="local", **common), progress=False)
+        tr = Trainer(PPOTrainConfig(out=str(tmp_path / "ray"), ray_address="local", **common), progress=False)
         rows = tr.train()
         from egopose.rl.pool import WORKER_THREAD_ENV, RayPool
         from egopose.rl.rollout import WorkerSpec
@@ -29,6 +29,6 @@ def test_one_iteration_on_ray(tmp_path, embedded_dataset):
     assert rows[0]["samples"] == 200 and np.isfinite(rows[0]["reward"])
     assert {k: settings[0][k] for k in WORKER_THREAD_ENV} == WORKER_THREAD_ENV  # actors single-threaded too
     # the same seed through local processes gives the same iteration: workers are seeded by index
-    local = Trainer(TrainConfig(out=str(tmp_path / "local"), **common), progress=False).train()
+    local = Trainer(PPOTrainConfig(out=str(tmp_path / "local"), **common), progress=False).train()
     assert local[0]["reward"] == pytest.approx(rows[0]["reward"], rel=1e-12)
     assert (tmp_path / "ray" / "checkpoint" / "policy.safetensors").exists()

@@ -11,7 +11,7 @@ from egopose.humanoid.builder import build_mjcf
 from egopose.humanoid.model import Humanoid
 from egopose.mocap.bvh import bvh_to_motion, read_bvh, write_bvh
 from egopose.mocap.load import load_motions
-from egopose.mocap.retarget import floor_contact, joint_position_error, retarget
+from egopose.humanoid.retarget import floor_contact, joint_position_error, retarget
 
 # Tolerances (metres), documented in docs/mocap.md with the measured values.
 SAME_RIG_MEAN, SAME_RIG_MAX = 0.005, 0.02      # source retargeted onto a humanoid built from its own skeleton

@@ -9,14 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from egopose.cli import default_model_dir, main
+from egopose.cli import main
+from egopose.pipelines import default_model_dir
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.skipif(not (default_model_dir() / "encoder").is_dir(), reason="no shipped encoder")
 def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path):
-    from egopose.eval.protocols import training_takes
+    from egopose.data.protocols import training_takes
     from egopose.video.render import RenderConfig, render_dataset
 
     ds = embedded_dataset
@@ -36,5 +37,5 @@ def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path
     rows = (model / "policy" / "train_log.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[0].startswith("iteration,samples,reward")
     out = tmp_path / "r.npz"
-    assert main(["estimate", str(ds.path / "video" / "lab" / takes[0]), "--model", str(model), "--out", str(out)]) == 0
+    assert main(["estimate", str(ds.video_dir("lab", takes[0])), "--model", str(model), "--out", str(out)]) == 0
     assert np.load(out)["qpos"].shape[0] == ds.entry(takes[0])["num_frames"]

@@ -377,7 +377,7 @@ def test_import_rejects_unknown_frame_rate_unless_given(tmp_path):
 
 # ---- contact sheet ----------------------------------------------------------------------------------------
 def test_contact_sheet(humanoid, qpos, tmp_path):
-    from egopose.video.show import contact_sheet
+    from egopose.viz.contact_sheet import contact_sheet
 
     cfg = RenderConfig(mp4=True)
     a = render_take(humanoid, qpos[:8], "lab", 1, out_dir=tmp_path / "lab", config=cfg)

@@ -17,9 +17,9 @@ from egopose.data.dataset import FORMAT, VERSION, Dataset, make_splits
 from egopose.data.stitch import stitch
 from egopose.errors import InputError
 from egopose.humanoid.model import Humanoid
+from egopose.humanoid.retarget import FPS, finite_difference_qvel, floor_offsets, retarget
 from egopose.io import atomic_dir, write_json, write_npz
 from egopose.mocap.load import load_motions
-from egopose.mocap.retarget import FPS, finite_difference_qvel, floor_offsets, retarget
 
 #: The CMU subjects whose clips envpool-assets 0.4.1 carries.
 EMBEDDED_SUBJECTS = ("16", "47", "56", "69", "77")

@@ -8,6 +8,9 @@
                            source_pos (T, B, 3) float32: the source joints matched to the B humanoid
                            bodies, relative to the root, in world axes (for checking and viewing)
 
+Egocentric video of the takes lives in ``DATASET/video/<family>/<take>/`` (:meth:`Dataset.video_dir`;
+written by :mod:`egopose.video.render`, read by :mod:`egopose.features`).
+
 Take entries in the manifest: ``name``, ``subject``, ``file``, ``num_frames``, ``segments`` (which
 source clip fills which frames, transitions included). Splits (the paper's protocols, Sec. 5):
 ``single_subject[subject] = {"train": [...], "test": [...]}`` (80/20 by frames, per subject) and
@@ -26,6 +29,13 @@ from egopose.errors import InputError
 
 FORMAT = "egopose-dataset"
 VERSION = 1
+#: the folder of a dataset that holds its rendered video, one ``<family>/<take>/`` folder per take
+VIDEO_DIR = "video"
+
+
+def video_root(dataset_path: str | Path) -> Path:
+    """``DATASET/video``, also for a folder that has video but no manifest (yet)."""
+    return Path(dataset_path) / VIDEO_DIR
 
 
 @dataclass
@@ -63,6 +73,15 @@ class Dataset:
     @property
     def fps(self) -> float:
         return float(self.manifest["fps"])
+
+    @property
+    def video_root(self) -> Path:
+        """``DATASET/video``: one folder per video family (``lab``, ``wild``)."""
+        return video_root(self.path)
+
+    def video_dir(self, family: str, take: str) -> Path:
+        """``DATASET/video/<family>/<take>``: the take's rendered (or imported) egocentric video."""
+        return self.video_root / family / take
 
     @property
     def take_names(self) -> list[str]:

@@ -19,8 +19,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from egopose.data.protocols import eval_set
 from egopose.eval import metrics as M
-from egopose.eval.protocols import eval_set
 from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 
 #: method -> (fail-safe mode, scale of the policy's correction); PoseReg has no simulation
@@ -40,7 +40,7 @@ class TakeResult:
     resets: dict[str, list[int]] = field(default_factory=dict)      # method -> frames reset
 
 
-def align_to(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
+def align_root_to(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
     """Each frame moved rigidly so its root's xy and heading equal the ground truth's. (T, nq) -> (T, nq)"""
     out = qpos.copy()
     dyaw = heading_angle(qpos_gt[:, 3:7]) - heading_angle(qpos[:, 3:7])
@@ -79,7 +79,7 @@ def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, human
            "A_accl": M.mean_acceleration(qpos, fps), "N_reset": float("nan") if resets is None else float(resets)}
     out["E_key"] = float("nan")
     if kp_gt is not None and take_dir is not None:
-        kp = side_keypoints(humanoid, align_to(qpos, qpos_gt), take_dir)
+        kp = side_keypoints(humanoid, align_root_to(qpos, qpos_gt), take_dir)
         out["E_key"] = M.keypoint_error(kp, kp_gt, HIP, SHOULDER)
     return out
 
@@ -91,8 +91,8 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
     from egopose.models.estimator import take_psi
 
     t = dataset.take(take)
-    take_dir = dataset.path / "video" / family / take
-    psi = take_psi(dataset.path, family, take, model.encoder)
+    take_dir = dataset.video_dir(family, take)
+    psi = take_psi(dataset, family, take, model.encoder)
     gt = t.qpos
     if frames is not None:
         psi, gt = psi[:frames], gt[:frames]

@@ -30,22 +30,44 @@ def finite_difference(x: np.ndarray, fps: float) -> np.ndarray:
     return np.diff(x, axis=0) * fps
 
 
+def pose_error_per_frame(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
+    """‖p_t − p̂_t‖₂ per frame (radians). (T, nq), (T, nq) -> (T,)"""
+    return np.linalg.norm(pose_angles(qpos) - pose_angles(qpos_gt), axis=1)
+
+
 def pose_error(qpos: np.ndarray, qpos_gt: np.ndarray) -> float:
-    """E_pose (radians)."""
-    return float(np.mean(np.linalg.norm(pose_angles(qpos) - pose_angles(qpos_gt), axis=1)))
+    """E_pose (radians): the mean of :func:`pose_error_per_frame`."""
+    return float(np.mean(pose_error_per_frame(qpos, qpos_gt)))
+
+
+def velocity_error_per_frame(qpos: np.ndarray, qpos_gt: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """‖v_t − v̂_t‖₂ per step t -> t + 1 (radians / s). (T, nq), (T, nq) -> (T − 1,)"""
+    v = finite_difference(pose_angles(qpos), fps)
+    v_gt = finite_difference(pose_angles(qpos_gt), fps)
+    return np.linalg.norm(v - v_gt, axis=1)
 
 
 def velocity_error(qpos: np.ndarray, qpos_gt: np.ndarray, fps: float = 30.0) -> float:
-    """E_vel (radians / s)."""
-    v = finite_difference(pose_angles(qpos), fps)
-    v_gt = finite_difference(pose_angles(qpos_gt), fps)
-    return float(np.mean(np.linalg.norm(v - v_gt, axis=1)))
+    """E_vel (radians / s): the mean of :func:`velocity_error_per_frame`."""
+    return float(np.mean(velocity_error_per_frame(qpos, qpos_gt, fps)))
+
+
+def hinge_acceleration(qpos: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """Second finite difference of the hinge angles (radians / s²), centred on frames 1..T − 2.
+    (T, nq) -> (T − 2, H)"""
+    return finite_difference(finite_difference(qpos[:, 7:], fps), fps)
+
+
+def acceleration_per_frame(qpos: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """‖v̇_t‖₁ / G per frame, centred on t + 1 (radians / s²). (T, nq) -> (T − 2,)"""
+    return np.abs(hinge_acceleration(qpos, fps)).mean(1)
 
 
 def mean_acceleration(qpos: np.ndarray, fps: float = 30.0) -> float:
-    """A_accl over the actuated DoFs (hinges) of the prediction (radians / s²)."""
-    acc = finite_difference(finite_difference(qpos[:, 7:], fps), fps)
-    return float(np.mean(np.abs(acc)))
+    """A_accl over the actuated DoFs (hinges) of the prediction (radians / s²): the mean of |
+    :func:`hinge_acceleration`| over frames and hinges (equal to the mean of :func:`acceleration_per_frame`
+    up to rounding)."""
+    return float(np.mean(np.abs(hinge_acceleration(qpos, fps))))
 
 
 def normalize_keypoints(kp: np.ndarray, hip: int, shoulder: int) -> np.ndarray:

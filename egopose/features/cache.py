@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from egopose.data.dataset import video_root
 from egopose.errors import InputError
-from egopose.features.cnn import (EncoderConfig, TrainConfig, TrainedEncoder, evaluate, flow_to_tensor,
+from egopose.features.cnn import (EncoderConfig, EncoderTrainConfig, TrainedEncoder, evaluate, flow_to_tensor,
                                   load_encoder, motion_targets, save_encoder, train_encoder)
 from egopose.features.flow import (FRAMES_FILE, FlowConfig, cached_array, compute_flow, file_sha256, flow_for_take,
                                    load_frames)
@@ -94,7 +95,7 @@ def features_for_take(take_dir: str | Path, encoder: str | Path | TrainedEncoder
 # ---- datasets ----------------------------------------------------------------------------------------
 def take_dirs(dataset: str | Path, family: str | None = None) -> list[Path]:
     """Take folders with an ``ego.npy`` under ``DATASET/video/<family>/`` (all families when ``None``)."""
-    root = Path(dataset) / "video"
+    root = video_root(dataset)
     if family is not None and family not in FAMILIES:
         raise InputError(None, f"family must be one of {', '.join(FAMILIES)}, not {family!r}")
     fams = [family] if family else list(FAMILIES)
@@ -126,7 +127,7 @@ def _split_names(dataset) -> tuple[set[str], set[str]]:
 
 
 def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str | None = "lab",
-                              enc_cfg: EncoderConfig = EncoderConfig(), cfg: TrainConfig = TrainConfig(),
+                              enc_cfg: EncoderConfig = EncoderConfig(), cfg: EncoderTrainConfig = EncoderTrainConfig(),
                               flow_cfg: FlowConfig = FlowConfig(), humanoid=None,
                               callback: Callable[[dict], None] | None = None, progress: bool = False,
                               train_takes: list[str] | None = None) -> TrainedEncoder:
@@ -159,7 +160,7 @@ def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str 
             raise InputError(d / FRAMES_FILE, f"{len(flow)} frames but the take has {take.num_frames} poses")
         clips[part].append((flow, motion_targets(humanoid, take.qpos, ds.fps)))
     if not clips["train"]:
-        raise InputError(Path(dataset) / "video", "no rendered train takes with reference motion to train on")
+        raise InputError(ds.video_root, "no rendered train takes with reference motion to train on")
     trained = train_encoder(clips["train"], flow_cfg, enc_cfg, cfg, clips["test"], callback, progress)
     extra = {"dataset": str(Path(dataset).resolve()), "family": family,
              "takes": {"train": len(clips["train"]), "test": len(clips["test"])}}

@@ -80,7 +80,7 @@ class EncoderConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class EncoderTrainConfig:
     """Pretext training. One epoch draws ``samples_per_epoch`` frames (t >= 1) at random."""
 
     epochs: int = 10
@@ -201,7 +201,7 @@ class TrainedEncoder:
     encoder: FlowEncoder
     head: nn.Linear
     flow: FlowConfig
-    train: TrainConfig | None = None
+    train: EncoderTrainConfig | None = None
     target_mean: np.ndarray = field(default_factory=lambda: np.zeros(len(TARGET_NAMES), np.float32))
     target_std: np.ndarray = field(default_factory=lambda: np.ones(len(TARGET_NAMES), np.float32))
     history: list[dict] = field(default_factory=list)
@@ -251,7 +251,7 @@ def evaluate(trained: TrainedEncoder, clips: Sequence[Clip], batch: int = 64) ->
 
 
 def train_encoder(clips: Sequence[Clip], flow_cfg: FlowConfig, enc_cfg: EncoderConfig = EncoderConfig(),
-                  cfg: TrainConfig = TrainConfig(), val_clips: Sequence[Clip] = (),
+                  cfg: EncoderTrainConfig = EncoderTrainConfig(), val_clips: Sequence[Clip] = (),
                   callback: Callable[[dict], None] | None = None, progress: bool = False) -> TrainedEncoder:
     """Train a fresh encoder and linear head on the pretext task (standardised MSE, Adam), seeded.
 
@@ -361,7 +361,7 @@ def load_encoder(directory: str | Path) -> TrainedEncoder:
     except RuntimeError as e:
         raise InputError(directory / WEIGHTS_FILE, f"weights do not fit the config: {e}") from None
     enc.eval()
-    train = TrainConfig(**meta["train"]) if meta.get("train") else None
+    train = EncoderTrainConfig(**meta["train"]) if meta.get("train") else None
     return TrainedEncoder(enc, head, FlowConfig.from_dict(meta["flow"]), train,
                           np.array(meta["targets"]["mean"], np.float32), np.array(meta["targets"]["std"], np.float32),
                           meta.get("history", []), meta["weights_sha256"])

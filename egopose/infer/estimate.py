@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,39 +19,13 @@ import numpy as np
 from egopose.errors import InputError
 from egopose.geometry import heading_angle, quat_mul
 from egopose.infer.failsafe import FailSafe
-from egopose.rl.rollout import Params, mlp_forward
+from egopose.rl.checkpoint import InferencePolicy, load_policy
 from egopose.sim.env import EnvConfig, ImitationBatch
 from egopose.sim.features import StateLayout, pose_from_state
 
 #: at take borders the BiLSTM context of the paper is padded with 10 frames; shorter videos still get an
 #: estimate for every frame, with a warning that they have less context than training had
 CONTEXT_PAD = 10
-
-
-def load_policy_params(directory: str | Path) -> tuple[Params, dict]:
-    """Policy, value and z-filter of a PPO run (``DIR/checkpoint``) or of a model folder (``DIR``)."""
-    from safetensors.numpy import load_file
-
-    d = Path(directory)
-    ck = d / "checkpoint" if (d / "checkpoint").is_dir() else d
-    for f in ("policy.safetensors", "value.safetensors", "normalizer.safetensors"):
-        if not (ck / f).exists():
-            raise InputError(ck / f, "missing: not a trained policy folder")
-
-    def layers(w):
-        out, k = [], 0
-        while f"net.{k}.weight" in w:
-            out.append((w[f"net.{k}.weight"].astype(np.float64), w[f"net.{k}.bias"].astype(np.float64)))
-            k += 2
-        return out
-
-    pw = load_file(str(ck / "policy.safetensors"))
-    vw = load_file(str(ck / "value.safetensors"))
-    norm = load_file(str(ck / "normalizer.safetensors"))
-    cfg = json.loads((ck / "config.json").read_text()) if (ck / "config.json").exists() else {}
-    return Params(policy=layers(pw), value=layers(vw), log_std=pw["log_std"].astype(np.float64),
-                  obs_mean=norm["mean"].astype(np.float64), obs_std=np.sqrt(norm["var"].astype(np.float64) + 1e-8),
-                  deterministic=True), cfg
 
 
 @dataclass
@@ -62,7 +35,7 @@ class EstimationModel:
     path: Path
     encoder: object
     regressor: object
-    policy: Params | None
+    policy: InferencePolicy | None
     humanoid: object
     meta: dict = field(default_factory=dict)
 
@@ -70,6 +43,7 @@ class EstimationModel:
     def load(cls, directory: str | Path, require_policy: bool = True) -> "EstimationModel":
         from egopose.features.cnn import load_encoder
         from egopose.humanoid.model import Humanoid
+        from egopose.models.estimator import read_model_meta
         from egopose.models.regressor import load_regressor
 
         d = Path(directory)
@@ -77,11 +51,11 @@ class EstimationModel:
             raise InputError(d, "missing: no estimation model folder here")
         policy = None
         if (d / "policy").is_dir():
-            policy, _ = load_policy_params(d / "policy")
+            policy = load_policy(d / "policy")
         elif require_policy:
             raise InputError(d / "policy", "missing: train it with 'egopose train estimator --model DIR'")
-        meta = json.loads((d / "model.json").read_text()) if (d / "model.json").exists() else {}
-        return cls(d, load_encoder(d / "encoder"), load_regressor(d / "regressor"), policy, Humanoid.load(), meta)
+        return cls(d, load_encoder(d / "encoder"), load_regressor(d / "regressor"), policy, Humanoid.load(),
+                   read_model_meta(d))
 
     @property
     def layout(self) -> StateLayout:
@@ -119,10 +93,6 @@ class Estimate:
         return len(self.resets)
 
 
-def _norm(p: Params, obs: np.ndarray) -> np.ndarray:
-    return np.clip((obs - p.obs_mean) / p.obs_std, -p.clip, p.clip)
-
-
 def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
                       kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0,
                       action_scale: float = 1.0, lift: bool = True) -> Estimate:
@@ -146,8 +116,8 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     ref = reference_features(h, "estimate", posereg, qvel_hat)
     guide = guide_from_estimate(z_hat, phi, lay)
     env = ImitationBatch(h, [ref], 1, EnvConfig(horizon=T, obs_reference=False, residual_action=True), guides=[guide])
-    if env.obs_dim != p.obs_mean.size:
-        raise InputError(model.path / "policy", f"policy expects {p.obs_mean.size} inputs, this model gives "
+    if env.obs_dim != p.obs_dim:
+        raise InputError(model.path / "policy", f"policy expects {p.obs_dim} inputs, this model gives "
                          f"{env.obs_dim}")
 
     def reset_to(t: int, xy, heading):
@@ -168,12 +138,12 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     resets = []
     for t in range(T - 1):
         act = (np.zeros((1, h.num_hinges)) if action_scale == 0
-               else action_scale * mlp_forward(p.policy, _norm(p, env.observe())))
+               else action_scale * p.act(env.observe()))
         actions[t] = act[0]
         env.simulate(env.pd_targets(act))  # now at frame t + 1
         finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
         if finite:
-            values[t + 1] = float(mlp_forward(p.value, _norm(p, env.observe()))[0, 0])
+            values[t + 1] = float(p.value(env.observe())[0])
         if not finite or fs.should_reset(values[t + 1], bool(env.fallen()[0])):
             if not finite:
                 fs.resets += 1

@@ -26,10 +26,24 @@ from egopose.io import atomic_dir, write_json
 MODEL_FILE = "model.json"
 
 
-def take_psi(dataset_path: Path, family: str, take: str, encoder) -> np.ndarray:
+def read_model_meta(model_dir: str | Path, required: bool = False) -> dict:
+    """``MODEL/model.json`` (dataset, held-out subject, training takes, regressor record). A folder without
+    one gives ``{}``, or, with ``required``, an :class:`InputError` saying to train the regressor first."""
+    import json
+
+    f = Path(model_dir) / MODEL_FILE
+    if not f.exists():
+        if required:
+            raise InputError(f, "missing: train the regressor first ('egopose train regressor --model DIR')")
+        return {}
+    return json.loads(f.read_text())
+
+
+def take_psi(dataset, family: str, take: str, encoder) -> np.ndarray:
+    """ψ (T, 128) of a dataset's take from its ``family`` video (cached beside it; InputError if not rendered)."""
     from egopose.features.cache import features_for_take
 
-    d = Path(dataset_path) / "video" / family / take
+    d = dataset.video_dir(family, take)
     if not (d / "ego.npy").exists():
         raise InputError(d, f"no rendered {family} video for take {take}; run 'egopose video render' first")
     return features_for_take(d, encoder)
@@ -38,15 +52,16 @@ def take_psi(dataset_path: Path, family: str, take: str, encoder) -> np.ndarray:
 def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: str | None = None,
                                 encoder_dir: str | Path | None = None, cfg=None, folds: int = 3,
                                 callback: Callable[[dict], None] | None = None) -> dict:
-    """Train F on the lab video of :func:`~egopose.eval.protocols.training_takes`, save it with its encoder,
+    """Train F on the lab video of :func:`~egopose.data.protocols.training_takes`, save it with its encoder,
     and write the cross-fitted training guides. Returns the model.json record."""
     from egopose.data.dataset import Dataset
-    from egopose.eval.protocols import held_out_subject, training_takes
+    from egopose.data.protocols import held_out_subject, training_takes
     from egopose.features.cache import default_encoder_dir
     from egopose.features.cnn import load_encoder
     from egopose.models.regressor import (RegressorTrainConfig, crossfit_predictions, save_regressor,
                                           train_regressor)
-    from egopose.rl.estimation import guide_from_estimate, save_guides
+    from egopose.rl.estimation import guide_from_estimate
+    from egopose.rl.guides import save_guides
     from egopose.sim.features import StateLayout, state_vector
 
     ds = Dataset(dataset)
@@ -59,9 +74,9 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
     seqs = []
     for n in takes:
         t = ds.take(n)
-        psi = take_psi(ds.path, "lab", n, enc)
+        psi = take_psi(ds, "lab", n, enc)
         if len(psi) != t.num_frames:
-            raise InputError(ds.path / "video" / "lab" / n, f"{len(psi)} video frames but {t.num_frames} poses")
+            raise InputError(ds.video_dir("lab", n), f"{len(psi)} video frames but {t.num_frames} poses")
         seqs.append((psi, state_vector(t.qpos, t.qvel)))
     guides, val_curve = crossfit_predictions(seqs, folds, cfg, callback)
     best_steps = min(val_curve, key=val_curve.get)

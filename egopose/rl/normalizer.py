@@ -1,14 +1,30 @@
-"""Online z-filter for states (running mean and variance, mergeable across workers)."""
+"""Online z-filter for states (running mean and variance, mergeable across workers), and the one
+normalisation every policy input goes through (:func:`normalize`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+#: added to the variance before its square root (no division by zero for a constant input)
+VAR_EPS = 1e-8
+#: normalised observations are clipped to ±this
+DEFAULT_CLIP = 5.0
+
+
+def std_from_var(var: np.ndarray) -> np.ndarray:
+    """The z-filter's standard deviation: sqrt(var + :data:`VAR_EPS`). Shape: like ``var``."""
+    return np.sqrt(var + VAR_EPS)
+
+
+def normalize(x: np.ndarray, mean: np.ndarray, std: np.ndarray, clip: float) -> np.ndarray:
+    """(x − mean) / std, clipped to ±clip. x: (N, S) (or (S,)); mean, std: (S,)."""
+    return np.clip((x - mean) / std, -clip, clip)
+
 
 class RunningNorm:
     """Running mean/variance of vectors (Chan et al. parallel update). ``normalize`` clips to ±clip."""
 
-    def __init__(self, dim: int, clip: float = 5.0):
+    def __init__(self, dim: int, clip: float = DEFAULT_CLIP):
         self.mean = np.zeros(dim)
         self.var = np.ones(dim)
         self.count = 1e-4
@@ -28,8 +44,12 @@ class RunningNorm:
         self.var = m2 / total
         self.count = total
 
+    @property
+    def std(self) -> np.ndarray:
+        return std_from_var(self.var)
+
     def normalize(self, x: np.ndarray) -> np.ndarray:
-        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -self.clip, self.clip)
+        return normalize(x, self.mean, self.std, self.clip)
 
     def state(self) -> dict[str, np.ndarray]:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": np.array([self.count])}

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from egopose.rl.normalizer import DEFAULT_CLIP, normalize
 from egopose.rl.ppo import gae
 
 
@@ -28,7 +29,7 @@ class WorkerSpec:
     env_cfg: object                 # egopose.sim.env.EnvConfig
     num_envs: int = 16
     humanoid: str | None = None     # MJCF path (default humanoid if None)
-    guides: str | None = None       # .npz of per-take video guides (egopose.rl.estimation.save_guides)
+    guides: str | None = None       # .npz of per-take video guides (egopose.rl.guides.save_guides)
 
 
 def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
@@ -42,15 +43,21 @@ def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> n
 
 @dataclass
 class Params:
-    """Policy/value weights and normaliser statistics for one collection round."""
+    """Policy/value weights and normaliser statistics for one collection round (built by
+    :func:`egopose.rl.checkpoint.params_from`)."""
 
     policy: list[tuple[np.ndarray, np.ndarray]]
     value: list[tuple[np.ndarray, np.ndarray]]
     log_std: np.ndarray
     obs_mean: np.ndarray
     obs_std: np.ndarray
-    clip: float = 5.0
+    clip: float = DEFAULT_CLIP
     deterministic: bool = False
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's and value's input: obs (N, S) through the z-filter
+        (:func:`~egopose.rl.normalizer.normalize`). Shape: (N, S)"""
+        return normalize(obs, self.obs_mean, self.obs_std, self.clip)
 
 
 class RolloutWorker:
@@ -64,7 +71,7 @@ class RolloutWorker:
         refs = load_references(Dataset(spec.dataset), list(spec.takes), h)
         guides = None
         if spec.guides is not None:
-            from egopose.rl.estimation import load_guides
+            from egopose.rl.guides import load_guides
 
             guides = load_guides(spec.guides, list(spec.takes))
         self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides)
@@ -88,9 +95,6 @@ class RolloutWorker:
         self.env.rng.bit_generator.state = s["env"]
         self.rng.bit_generator.state = s["act"]
 
-    def _norm(self, p: Params, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - p.obs_mean) / p.obs_std, -p.clip, p.clip)
-
     def collect(self, p: Params, num_steps: int, gamma: float, lam: float) -> dict:
         """Run fresh episodes for ``num_steps`` samples (rounded up to whole env steps); GAE per env."""
         env = self.env
@@ -103,7 +107,7 @@ class RolloutWorker:
         ep_len, ep_ret, falls = [], [], 0
         ret_acc = np.zeros(n)
         for t in range(T):
-            x = self._norm(p, obs)
+            x = p.normalize(obs)
             mean = mlp_forward(p.policy, x)
             noise = np.zeros_like(mean) if p.deterministic else self.rng.standard_normal(mean.shape)
             act = mean + std * noise
@@ -117,7 +121,7 @@ class RolloutWorker:
                 end = np.ones(n, dtype=bool)
             final = np.where(end[:, None], info["final_obs"], nobs)
             final = np.nan_to_num(final)
-            next_val = mlp_forward(p.value, self._norm(p, final))[:, 0]
+            next_val = mlp_forward(p.value, p.normalize(final))[:, 0]
             for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
                          ("term", term), ("end", end), ("next_val", next_val)):
                 buf[k].append(v)

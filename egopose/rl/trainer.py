@@ -1,16 +1,14 @@
 """The PPO training loop: collect with a worker pool, update, log to TensorBoard, checkpoint, resume.
 
-Checkpoints (``OUT/checkpoint/``, replaced atomically): ``policy.safetensors``, ``value.safetensors``,
-``optim.safetensors`` (Adam moments), ``normalizer.safetensors``, ``state.json`` (iteration, samples,
-RNG states of the learner and every worker), ``config.json``. ``OUT/train_log.csv`` and TensorBoard
-events in ``OUT/tb`` hold the curves.
+Checkpoints: ``OUT/checkpoint/``, replaced atomically, in the format of :mod:`egopose.rl.checkpoint`
+(weights, Adam moments, z-filter, iteration, samples, RNG states of the learner and every worker, config).
+``OUT/train_log.csv`` and TensorBoard events in ``OUT/tb`` hold the curves.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -18,11 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.numpy import load_file as np_load
-from safetensors.numpy import save_file as np_save
-from safetensors.torch import load_file, save_file
 
-from egopose.io import atomic_dir, write_json, write_text
+from egopose.io import write_text
+from egopose.rl.checkpoint import CHECKPOINT_SUBDIR, STATE_FILE, load_checkpoint, params_from, save_checkpoint
 from egopose.rl.networks import GaussianPolicy, ValueNet
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.pool import make_pool
@@ -33,7 +29,9 @@ from egopose.sim.rewards import TERMS
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class PPOTrainConfig:
+    """One PPO run: what it trains on, how long, where it writes (``out``), and the PPO settings."""
+
     dataset: str
     takes: tuple[str, ...]
     out: str
@@ -52,12 +50,7 @@ class TrainConfig:
     init_from: str | None = None          # warm start: a run or model folder whose obs is a prefix of ours
 
 
-def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
-    return [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
-            for m in seq if isinstance(m, torch.nn.Linear)]
-
-
-def config_to_json(cfg: TrainConfig) -> dict:
+def config_to_json(cfg: PPOTrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
@@ -90,7 +83,7 @@ def append_log_row(path: Path, row: dict) -> None:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, progress: bool = True, callback=None):
+    def __init__(self, cfg: PPOTrainConfig, progress: bool = True, callback=None):
         self.cfg = cfg
         self.out = Path(cfg.out)
         self.progress = progress
@@ -105,7 +98,7 @@ class Trainer:
         h = Humanoid.load()
         obs_dim = StateLayout(h.num_hinges).size * (2 if cfg.env.obs_reference else 1)
         if cfg.guides is not None:
-            from egopose.rl.estimation import guide_dim
+            from egopose.rl.guides import guide_dim
 
             obs_dim += guide_dim(cfg.guides)
         self.policy = GaussianPolicy(obs_dim, h.num_hinges, action_var=cfg.ppo.action_std ** 2)
@@ -116,7 +109,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.iteration = 0
         self.samples = 0
-        if (self.out / "checkpoint" / "state.json").exists():
+        if (self.out / CHECKPOINT_SUBDIR / STATE_FILE).exists():
             self.load()
         elif cfg.init_from is not None:
             from egopose.rl.estimation import warm_start
@@ -124,51 +117,19 @@ class Trainer:
             warm_start(self, cfg.init_from)
 
     # ---- checkpoints ------------------------------------------------------------------------------------
-    def _optim_tensors(self, opt: torch.optim.Optimizer, prefix: str) -> dict[str, torch.Tensor]:
-        out = {}
-        for i, st in opt.state_dict()["state"].items():
-            for k, v in st.items():
-                out[f"{prefix}.{i}.{k}"] = v.detach().clone().reshape(-1) if torch.is_tensor(v) else torch.tensor([v])
-        return out
-
-    def _load_optim(self, opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor]) -> None:
-        sd = opt.state_dict()
-        params = [p for g in opt.param_groups for p in g["params"]]
-        state = {}
-        for i, p in enumerate(params):
-            key = f"{prefix}.{i}."
-            if key + "exp_avg" not in tensors:
-                continue
-            state[i] = {"step": tensors[key + "step"].reshape(()).clone(),
-                        "exp_avg": tensors[key + "exp_avg"].reshape(p.shape).clone(),
-                        "exp_avg_sq": tensors[key + "exp_avg_sq"].reshape(p.shape).clone()}
-        sd["state"] = state
-        opt.load_state_dict(sd)
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"pi": self.opt_pi, "v": self.opt_v}
 
     def save(self) -> None:
-        with atomic_dir(self.out / "checkpoint") as tmp:
-            save_file({k: v.contiguous() for k, v in self.policy.state_dict().items()}, str(tmp / "policy.safetensors"))
-            save_file({k: v.contiguous() for k, v in self.value.state_dict().items()}, str(tmp / "value.safetensors"))
-            save_file({**self._optim_tensors(self.opt_pi, "pi"), **self._optim_tensors(self.opt_v, "v")},
-                      str(tmp / "optim.safetensors"))
-            np_save({k: np.asarray(v, dtype=np.float64) for k, v in self.norm.state().items()},
-                    str(tmp / "normalizer.safetensors"))
-            write_json(tmp / "state.json", {"iteration": self.iteration, "samples": self.samples,
-                                            "learner_rng": self.rng.bit_generator.state,
-                                            "worker_rng": self.pool.rng_states(),
-                                            "torch_rng": torch.get_rng_state().tolist()})
-            write_json(tmp / "config.json", config_to_json(self.cfg))
+        save_checkpoint(self.out, self.policy, self.value, self._optimizers(), self.norm,
+                        {"iteration": self.iteration, "samples": self.samples,
+                         "learner_rng": self.rng.bit_generator.state, "worker_rng": self.pool.rng_states(),
+                         "torch_rng": torch.get_rng_state().tolist()},
+                        config_to_json(self.cfg))
 
     def load(self) -> None:
-        ck = self.out / "checkpoint"
-        self.policy.load_state_dict(load_file(str(ck / "policy.safetensors")))
-        self.value.load_state_dict(load_file(str(ck / "value.safetensors")))
-        opt = load_file(str(ck / "optim.safetensors"))
-        self._load_optim(self.opt_pi, "pi", opt)
-        self._load_optim(self.opt_v, "v", opt)
-        self.norm.load(np_load(str(ck / "normalizer.safetensors")))
+        st = load_checkpoint(self.out / CHECKPOINT_SUBDIR, self.policy, self.value, self._optimizers(), self.norm)
         self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))  # the run's config sets σ, also on resume
-        st = json.loads((ck / "state.json").read_text())
         self.iteration, self.samples = st["iteration"], st["samples"]
         self.rng.bit_generator.state = st["learner_rng"]
         self.pool.set_rng_states(st["worker_rng"])
@@ -176,9 +137,8 @@ class Trainer:
 
     # ---- training ----------------------------------------------------------------------------------------
     def params(self, deterministic: bool = False) -> Params:
-        return Params(policy=_layers(self.policy.net), value=_layers(self.value.net),
-                      log_std=self.policy.log_std.numpy().astype(np.float64), obs_mean=self.norm.mean.copy(),
-                      obs_std=np.sqrt(self.norm.var + 1e-8), clip=self.norm.clip, deterministic=deterministic)
+        return params_from(self.policy.state_dict(), self.value.state_dict(), self.norm.mean, self.norm.var,
+                           self.norm.clip, deterministic)
 
     def iterate(self) -> dict:
         cfg = self.cfg

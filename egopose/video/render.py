@@ -12,7 +12,7 @@ Per take, in ``OUT/`` (written as one folder, atomically: it appears whole or no
                          parameters, fps, scene summary, augmentation draws, timings
 
 Playback sets ``qpos``, runs ``mj_kinematics`` + ``mj_camlight`` and renders offscreen (MuJoCo's own
-renderer on an EGL/OSMesa context, :class:`egopose.viz.mocap_show.OffscreenRenderer`: no shadows, no
+renderer on an EGL/OSMesa context, :class:`egopose.video.gl.OffscreenRenderer`: no shadows, no
 reflections, no multisampling). The wild family adds the camera effects of
 :class:`egopose.video.camera.AugmentConfig` (mounting wobble, motion blur, exposure/colour shift, noise);
 the lab family renders clean frames. :func:`render_dataset` renders every take of a dataset into
@@ -37,8 +37,8 @@ from egopose.io import atomic_dir, write_json
 from egopose.video.camera import (EGO_CAMERA, KEYPOINT_NAMES, KEYPOINT_SOURCES, SIDE_CAMERA, AugmentConfig,
                                   Augmenter, Pinhole, jitter_quats, keypoint_sources, keypoints_world, project,
                                   visible)
+from egopose.video.gl import OffscreenRenderer, write_mp4  # picks the headless GL backend itself (EGL, then OSMesa)
 from egopose.video.scene import SceneConfig, derive_seed, make_scene
-from egopose.viz.mocap_show import OffscreenRenderer  # picks the headless GL backend itself (EGL, then OSMesa)
 
 PIXEL_CONVENTION = "OpenCV: (u, v) = (column, row), centre of the top-left pixel at (0, 0)"
 
@@ -80,15 +80,6 @@ def _check(h: Humanoid, qpos: np.ndarray, cfg: RenderConfig) -> np.ndarray:
         if w < 16 or hh < 16 or w % 2 or hh % 2:
             raise InputError(None, f"{name} size {w}x{hh}: width and height must be even and at least 16")
     return qpos
-
-
-def _write_mp4(path: Path, frames, fps: float) -> None:
-    import imageio.v2 as imageio
-
-    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=7,
-                            pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error") as w:
-        for f in frames:
-            w.append_data(f)
 
 
 def scene_for_take(humanoid: Humanoid, qpos: np.ndarray, family: str, seed: int,
@@ -216,11 +207,11 @@ def write_take(out_dir: str | Path, res: dict, cfg: RenderConfig) -> Path:
         np.savez(tmp / "side_camera.npz", pos=res["side_pos"], xmat=res["side_xmat"])
         files = ["ego.npy", "keypoints.npy", "keypoints_visible.npy", "side_camera.npz"]
         if cfg.mp4:
-            _write_mp4(tmp / "ego.mp4", res["ego"], fps)
+            write_mp4(tmp / "ego.mp4", res["ego"], fps)
             files.append("ego.mp4")
         if res["side"] is not None:
             if cfg.mp4:
-                _write_mp4(tmp / "side.mp4", res["side"], fps)
+                write_mp4(tmp / "side.mp4", res["side"], fps)
                 files.append("side.mp4")
             if cfg.side_npy:
                 np.save(tmp / "side.npy", res["side"])
@@ -247,7 +238,7 @@ def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: 
     if abs(ds.fps - (config or RenderConfig()).fps) > 1e-6:
         raise InputError(ds.path, f"dataset is at {ds.fps} fps but rendering is at {(config or RenderConfig()).fps}")
     h = humanoid or Humanoid.load()
-    root = Path(out_root) if out_root is not None else ds.path / "video"
+    root = Path(out_root) if out_root is not None else ds.video_root
     total = sum(ds.entry(n)["num_frames"] for n in names)
     out = []
     bar = None

@@ -16,7 +16,8 @@ import numpy as np
 
 from egopose.errors import InputError
 from egopose.io import atomic_path
-from egopose.viz.mocap_show import OffscreenRenderer, _label
+from egopose.video.gl import OffscreenRenderer, write_mp4
+from egopose.viz.mocap_show import draw_labels
 
 
 def _panel(r: OffscreenRenderer, d: mujoco.MjData, qpos: np.ndarray, root_z: float) -> np.ndarray:
@@ -32,8 +33,6 @@ def render_estimate_video(humanoid, qpos_est: np.ndarray, qpos_gt: np.ndarray | 
                           resets: Sequence[int] = (), title: str = "") -> Path:
     """Write ``out_mp4``: [egocentric frame | estimate | ground truth] per frame (panels that are ``None`` are
     left out). qpos_*: (T, nq); ego: (T, h, w, 3) uint8."""
-    from egopose.video.render import _write_mp4
-
     qpos_est = np.asarray(qpos_est, float)
     T = len(qpos_est)
     if T == 0 or not np.isfinite(qpos_est).all():
@@ -51,14 +50,14 @@ def render_estimate_video(humanoid, qpos_est: np.ndarray, qpos_gt: np.ndarray | 
             row = []
             if ego is not None:
                 e = cv2.resize(np.ascontiguousarray(ego[min(t, len(ego) - 1)]), (h, h), interpolation=cv2.INTER_NEAREST)
-                _label(e, ["egocentric input"])
+                draw_labels(e, ["egocentric input"])
                 row.append(e)
             est = _panel(r, d, qpos_est[t], z)
-            _label(est, [f"estimate {title}".strip(), f"frame {t}" + ("  RESET" if t in reset_set else "")])
+            draw_labels(est, [f"estimate {title}".strip(), f"frame {t}" + ("  RESET" if t in reset_set else "")])
             row.append(est)
             if qpos_gt is not None:
                 gt = _panel(r, d, qpos_gt[min(t, len(qpos_gt) - 1)], z)
-                _label(gt, ["ground truth"])
+                draw_labels(gt, ["ground truth"])
                 row.append(gt)
             frames.append(np.concatenate(row, axis=1))
     finally:
@@ -66,5 +65,5 @@ def render_estimate_video(humanoid, qpos_est: np.ndarray, qpos_gt: np.ndarray | 
     out = Path(out_mp4)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".mp4") as tmp:
-        _write_mp4(tmp, frames, fps)
+        write_mp4(tmp, frames, fps)
     return out

@@ -6,167 +6,31 @@ and beside it the source skeleton it was retargeted from: joints as spheres and 
 stand side by side in the same pose when the retargeting is right. Outputs: an mp4 and a PNG strip of
 evenly spaced frames, each labelled with its frame index.
 
-Rendering is headless. The OpenGL backend is chosen here rather than through ``mujoco.Renderer``,
-because that one fixes its backend when ``mujoco`` is first imported (often before this module, with
-no ``MUJOCO_GL`` set yet): ``MUJOCO_GL`` (``egl`` by default, or ``osmesa``) is tried first and the
-other one after it. That fallback only helps when the first backend failed before its library was
-loaded; otherwise the error says to start again with ``MUJOCO_GL=osmesa``.
+Rendering is headless, through :class:`egopose.video.gl.OffscreenRenderer` (which picks the GL backend).
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
-import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from egopose.errors import InputError  # noqa: E402
-from egopose.humanoid.model import Humanoid  # noqa: E402
-from egopose.io import atomic_path  # noqa: E402
+from egopose.errors import InputError
+from egopose.humanoid.model import Humanoid
+from egopose.io import atomic_path
+from egopose.video.gl import OffscreenRenderer, open_mp4_writer
 
 #: Colour of the source skeleton: green, far from the humanoid's orange and the blue-grey floor.
 SOURCE_RGBA = (0.15, 0.85, 0.3, 1.0)
 #: Sphere radius of a source joint and capsule radius of a source bone (m).
 SOURCE_JOINT_RADIUS = 0.035
 SOURCE_BONE_RADIUS = 0.015
-#: Headlight of the render (the model's own is dim for a third-person view).
-HEADLIGHT_AMBIENT = 0.35
-HEADLIGHT_DIFFUSE = 0.55
-#: (multisamples, slices, stacks) of a fast render: on a software rasteriser (llvmpipe) 4x multisampling and
-#: finely tessellated capsules cost more than half of each frame.
-FAST_QUALITY = (0, 12, 8)
 #: Renders over this many frames show a progress bar.
 PROGRESS_MIN_FRAMES = 100
-
-_INSTALL_HINT = ("install libegl1 libgl1-mesa-dri (or libosmesa6, and set MUJOCO_GL=osmesa before starting "
-                 "Python: once EGL is loaded, MuJoCo cannot switch to OSMesa in the same process) and PyOpenGL")
-
-
-# ---- headless OpenGL -------------------------------------------------------------------------------
-def _backend_order() -> list[str]:
-    want = os.environ.get("MUJOCO_GL", "egl").strip().lower()
-    order = ["egl", "osmesa"]
-    return [want] + [b for b in order if b != want] if want in order else order
-
-
-def _import_backend(name: str):
-    """The ``GLContext`` class of backend ``name``. PyOpenGL binds one platform per process (through
-    ``PYOPENGL_PLATFORM``); one that MuJoCo's own backend module chose (not the user) is unbound first."""
-    plat = os.environ.get("PYOPENGL_PLATFORM", "").lower()
-    if plat and plat != name:
-        chooser = sys.modules.get(f"mujoco.{plat}")
-        if chooser is None or getattr(chooser, "PYOPENGL_PLATFORM", "") is not None:
-            raise ImportError(f"PYOPENGL_PLATFORM is {plat!r}, so the {name!r} backend cannot be used")
-        for mod in [m for m in sys.modules if m == "OpenGL" or m.startswith("OpenGL.")
-                    or m == f"mujoco.{plat}" or m.startswith(f"mujoco.{plat}.")]:
-            del sys.modules[mod]
-        del os.environ["PYOPENGL_PLATFORM"]
-    if name == "egl":
-        from mujoco.egl import GLContext
-    else:
-        from mujoco.osmesa import GLContext
-    return GLContext
-
-
-def _make_contexts(model: mujoco.MjModel, width: int, height: int, fast: bool):
-    """``(backend, GL context, MjrContext)`` of the first backend that works, both current and offscreen;
-    raises :class:`InputError` naming every backend's failure if none does."""
-    errors = []
-    vis, q = model.vis.global_, model.vis.quality
-    for name in _backend_order():
-        ctx = con = None
-        old = (vis.offwidth, vis.offheight, q.offsamples, q.numslices, q.numstacks)
-        try:
-            ctx = _import_backend(name)(width, height)
-            ctx.make_current()
-            # buffer size, multisampling and tessellation are read from the model when the context is made
-            vis.offwidth, vis.offheight = max(old[0], width), max(old[1], height)
-            if fast:
-                q.offsamples, q.numslices, q.numstacks = FAST_QUALITY
-            con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
-            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
-            if con.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
-                raise RuntimeError("the offscreen framebuffer is not available")
-            return name, ctx, con
-        except Exception as e:  # noqa: BLE001 - any failure here means "this backend does not work"
-            errors.append(f"{name}: {type(e).__name__}: {str(e).strip()}")
-            for obj in (con, ctx):
-                if obj is not None:
-                    with contextlib.suppress(Exception):
-                        obj.free()
-        finally:
-            vis.offwidth, vis.offheight, q.offsamples, q.numslices, q.numstacks = old
-    raise InputError(None, "headless rendering failed (" + "; ".join(errors) + f"): {_INSTALL_HINT}")
-
-
-class OffscreenRenderer:
-    """A minimal offscreen renderer: ``scene`` to add geoms to after :meth:`update_scene`, then :meth:`render`."""
-
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, extra_geoms: int = 0,
-                 fast: bool = True):
-        self.model, self.width, self.height = model, width, height
-        self.backend, self._ctx, self._con = _make_contexts(model, width, height, fast)
-        self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + extra_geoms + 100)
-        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
-        self.option = mujoco.MjvOption()
-        self.option.sitegroup[:] = 0  # hide the marker sites (end points, camera mount)
-        self.camera = mujoco.MjvCamera()
-        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        self._rect = mujoco.MjrRect(0, 0, width, height)
-        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
-
-    def update_scene(self, data: mujoco.MjData) -> None:
-        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL,
-                               self.scene)
-        for i in range(self.scene.nlight):  # a brighter headlight than the model's, without shadows
-            light = self.scene.lights[i]
-            if light.headlight:
-                light.ambient[:] = HEADLIGHT_AMBIENT
-                light.diffuse[:] = HEADLIGHT_DIFFUSE
-
-    def add_sphere(self, pos: np.ndarray, radius: float, rgba) -> None:
-        g = self._next_geom()
-        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([radius, 0, 0]), np.asarray(pos, float),
-                            np.eye(3).ravel(), np.asarray(rgba, np.float32))
-
-    def add_capsule(self, a: np.ndarray, b: np.ndarray, radius: float, rgba) -> None:
-        g = self._next_geom()
-        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                            np.asarray(rgba, np.float32))
-        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, np.asarray(a, float), np.asarray(b, float))
-
-    def _next_geom(self) -> mujoco.MjvGeom:
-        s = self.scene
-        if s.ngeom >= s.maxgeom:
-            raise RuntimeError(f"scene full ({s.maxgeom} geoms)")
-        s.ngeom += 1
-        return s.geoms[s.ngeom - 1]
-
-    def render(self) -> np.ndarray:
-        """The current scene as RGB. Shape: (height, width, 3), uint8 (a fresh array)."""
-        self._ctx.make_current()
-        mujoco.mjr_render(self._rect, self.scene, self._con)
-        mujoco.mjr_readPixels(self._pixels, None, self._rect, self._con)
-        return np.flipud(self._pixels).copy()
-
-    def close(self) -> None:
-        con, self._con = getattr(self, "_con", None), None
-        if con is not None:
-            with contextlib.suppress(Exception):
-                con.free()
-        ctx, self._ctx = getattr(self, "_ctx", None), None
-        if ctx is not None:
-            with contextlib.suppress(Exception):
-                ctx.free()
 
 
 # ---- the take ----------------------------------------------------------------------------------
@@ -190,7 +54,7 @@ def source_leaf_ends(motion, roles, humanoid: Humanoid, scale: float, fps: float
         Shape: (T, B, 3), T frames at ``fps`` like the reference.
     """
     from egopose.geometry import quat_rotate
-    from egopose.mocap.retarget import source_joint_for
+    from egopose.humanoid.retarget import source_joint_for
 
     h = humanoid
     m = motion.resampled(fps)
@@ -215,7 +79,7 @@ def _camera_right(azimuth_deg: float) -> np.ndarray:
     return np.array([np.sin(a), -np.cos(a), 0.0])
 
 
-def _label(img: np.ndarray, lines: Sequence[str]) -> None:
+def draw_labels(img: np.ndarray, lines: Sequence[str]) -> None:
     import cv2
 
     h = img.shape[0]
@@ -231,13 +95,13 @@ def _label(img: np.ndarray, lines: Sequence[str]) -> None:
         cv2.putText(img, text, (4, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick, cv2.LINE_AA)
 
 
-def render_take(humanoid: Humanoid, qpos: np.ndarray, source_pos: np.ndarray | None = None,
-                source_parents: Sequence[int] | None = None, *, source_ends: np.ndarray | None = None,
-                out_mp4: str | Path | None = None,
-                out_png: str | Path | None = None, width: int = 480, height: int = 360, fps: float = 30,
-                strip_frames: int = 8, title: str = "", source_offset: float = 1.0, distance: float = 3.5,
-                elevation: float = -15.0, azimuth: float = 135.0, progress: bool | None = None,
-                fast: bool = True) -> dict:
+def render_beside_source(humanoid: Humanoid, qpos: np.ndarray, source_pos: np.ndarray | None = None,
+                         source_parents: Sequence[int] | None = None, *, source_ends: np.ndarray | None = None,
+                         out_mp4: str | Path | None = None,
+                         out_png: str | Path | None = None, width: int = 480, height: int = 360, fps: float = 30,
+                         strip_frames: int = 8, title: str = "", source_offset: float = 1.0, distance: float = 3.5,
+                         elevation: float = -15.0, azimuth: float = 135.0, progress: bool | None = None,
+                         fast: bool = True) -> dict:
     """Render ``qpos`` on ``humanoid`` with the source skeleton beside it; write an mp4 and/or a PNG strip.
 
     Args:
@@ -326,12 +190,8 @@ def render_take(humanoid: Humanoid, qpos: np.ndarray, source_pos: np.ndarray | N
             tmp_png = stack.enter_context(atomic_path(out_png)) if out_png is not None else None
             writer = None
             if out_mp4 is not None:
-                import imageio.v2 as imageio
-
                 tmp_mp4 = stack.enter_context(atomic_path(out_mp4))
-                writer = stack.enter_context(imageio.get_writer(
-                    tmp_mp4, format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=7,
-                    pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error"))
+                writer = stack.enter_context(open_mp4_writer(tmp_mp4, fps))
             bar = None
             if show_bar:
                 from tqdm import tqdm
@@ -362,7 +222,7 @@ def render_take(humanoid: Humanoid, qpos: np.ndarray, source_pos: np.ndarray | N
                             renderer.add_sphere(ends[j], 0.6 * SOURCE_JOINT_RADIUS, SOURCE_RGBA)
                 img = renderer.render()
                 t_render += time.perf_counter() - a
-                _label(img, [title, f"frame {t}", legend])
+                draw_labels(img, [title, f"frame {t}", legend])
                 if writer is not None:
                     writer.append_data(img)
                 if t in strip_idx:
@@ -384,11 +244,11 @@ def render_take(humanoid: Humanoid, qpos: np.ndarray, source_pos: np.ndarray | N
 
 
 def render_reference(humanoid: Humanoid, ref, motion=None, roles=None, **kwargs) -> dict:
-    """:func:`render_take` for a retargeted :class:`~egopose.mocap.retarget.Reference`: its qpos, source
+    """:func:`render_beside_source` for a retargeted :class:`~egopose.humanoid.retarget.Reference`: its qpos, source
     skeleton and frame rate, titled with its source unless ``title`` is given. With the ``motion`` and
     ``roles`` it was retargeted from, the source's feet, hands and head get their end bones too."""
     kwargs.setdefault("fps", ref.fps)
     kwargs.setdefault("title", Path(str(ref.source)).name)
     if motion is not None and roles is not None and ref.source_pos is not None and "source_ends" not in kwargs:
         kwargs["source_ends"] = source_leaf_ends(motion, roles, humanoid, ref.meta["scale"], ref.fps)
-    return render_take(humanoid, ref.qpos, ref.source_pos, **kwargs)
+    return render_beside_source(humanoid, ref.qpos, ref.source_pos, **kwargs)

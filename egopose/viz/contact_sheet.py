@@ -9,8 +9,7 @@ For each take folder (a lab take and a wild take), three rows over ``frames`` ev
 3. the side view with the 15 keypoints and their limbs drawn (right side red, left side blue, centre green;
    keypoints outside the image are skipped).
 
-The flow is :func:`egopose.features.flow.compute_flow` (in pixels) when that module exists, else OpenCV's
-DIS flow (``DISOPTICAL_FLOW_PRESET_MEDIUM``) on grayscale frames. The PNG is palette-quantised to stay small.
+The flow is :func:`egopose.features.flow.compute_flow` in pixels. The PNG is palette-quantised to stay small.
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import cv2
 import numpy as np
 
 from egopose.errors import InputError
+from egopose.features.flow import compute_flow
 from egopose.io import atomic_path
 
 #: limbs of the 15 keypoints (BODY_25 order) and their colour side
@@ -34,19 +34,8 @@ CELL = 128  # width of every cell (pixels)
 
 def compute_flow_pairs(frames: np.ndarray) -> np.ndarray:
     """Optical flow between consecutive frames. frames: (T, H, W, 3) uint8 -> (T-1, H, W, 2) float32 (dx, dy)."""
-    try:
-        from egopose.features.flow import compute_flow
-    except (ImportError, AttributeError):
-        compute_flow = None
-    if compute_flow is not None:  # the project's flow: (T, H, W, 2) with a zero flow[0], pixels on request
-        try:
-            flow = np.asarray(compute_flow(frames, normalised=False), np.float32)
-        except TypeError:
-            flow = np.asarray(compute_flow(frames), np.float32)
-        return flow[1:] if len(flow) == len(frames) else flow
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
-    return np.stack([dis.calc(a, b, None) for a, b in zip(gray[:-1], gray[1:])]).astype(np.float32)
+    flow = np.asarray(compute_flow(frames, normalised=False), np.float32)  # (T, H, W, 2), flow[0] is zero
+    return flow[1:]
 
 
 def flow_to_rgb(flow: np.ndarray, scale: float) -> np.ndarray:

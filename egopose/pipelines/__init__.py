@@ -1,0 +1,39 @@
+"""The jobs behind the ``egopose`` commands: one public function per command, usable from Python and scripts.
+
+:mod:`egopose.cli` only parses arguments and calls one of these. Each job checks its inputs, does the work
+(progress bars on stderr for long work), reports what it wrote through ``echo`` (stdout by default) and
+returns its main result. Bad input raises :class:`~egopose.errors.InputError`.
+
+=========================  ===============================================================================
+command                    job
+=========================  ===============================================================================
+``demo``                   :func:`demo`
+``estimate``               :func:`estimate_video`
+``eval``                   :func:`evaluate`
+``humanoid build / info``  :func:`build_humanoid`, :func:`humanoid_info`
+``mocap import / show``    :func:`import_mocap`, :func:`show_mocap` (:func:`render_mocap_take` without output)
+``data build / info``      :func:`build_data`, :func:`data_info`
+``video render / import``  :func:`render_video`, :func:`import_videos`
+``video show``             :func:`show_video`
+``features compute``       :func:`compute_features`
+``features train-encoder`` :func:`train_encoder`
+``train tracker``          :func:`train_tracker`
+``train regressor``        :func:`train_regressor`
+``train estimator``        :func:`train_estimator`
+=========================  ===============================================================================
+
+Shared helpers (:mod:`egopose.pipelines.common`): :func:`default_model_dir`, :func:`open_dataset`,
+:func:`read_frames`, :func:`ensure_video`.
+"""
+
+from egopose.pipelines.common import default_model_dir, ensure_video, open_dataset, read_frames
+from egopose.pipelines.data import (build_data, build_humanoid, compute_features, data_info, humanoid_info,
+                                    import_mocap, import_videos, render_mocap_take, render_video, show_mocap,
+                                    show_video)
+from egopose.pipelines.estimate import demo, estimate_video, evaluate
+from egopose.pipelines.train import PPORun, train_encoder, train_estimator, train_regressor, train_tracker
+
+__all__ = ["PPORun", "build_data", "build_humanoid", "compute_features", "data_info", "default_model_dir", "demo",
+           "ensure_video", "estimate_video", "evaluate", "humanoid_info", "import_mocap", "import_videos",
+           "open_dataset", "read_frames", "render_mocap_take", "render_video", "show_mocap", "show_video",
+           "train_encoder", "train_estimator", "train_regressor", "train_tracker"]

@@ -1,0 +1,118 @@
+"""Jobs of ``egopose estimate``, ``egopose eval`` and ``egopose demo``: the estimation model on video."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from egopose.pipelines.common import Echo, default_model_dir, ensure_video, open_dataset, read_frames, stderr
+from egopose.pipelines.data import render_mocap_take
+
+PROTOCOLS = ("single-subject", "cross-subject", "wild")
+
+
+def estimate_video(video: str | Path, out: str | Path, model: str | Path | None = None, bvh: str | Path | None = None,
+                   failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, echo: Echo = print,
+                   note: Echo = stderr):
+    """``egopose estimate``: the wearer's motion from a video file, a take folder or an ``ego.npy``; writes the
+    result ``.npz`` (and a BVH). Returns the :class:`~egopose.infer.estimate.Estimate`."""
+    from egopose.infer.estimate import EstimationModel, estimate, save_estimate, write_estimate_bvh
+
+    t0 = time.time()
+    m = EstimationModel.load(model or default_model_dir())
+    src = Path(video)
+    frames = read_frames(src, fps)
+    est = estimate(m, frames, mode=failsafe, kappa=kappa, path=src)
+    for w in est.warnings:
+        note(f"egopose: warning: {w}")
+    save_estimate(out, est, m.humanoid, source=str(src))
+    msg = f"wrote {out} ({len(est.qpos)} frames, {est.num_resets} fail-safe resets, {time.time() - t0:.1f} s)"
+    if bvh:
+        write_estimate_bvh(bvh, m.humanoid, est.qpos)
+        msg += f" and {bvh}"
+    echo(msg)
+    return est
+
+
+def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str | Path | None = None,
+             data: str | Path | None = None, frames: int | None = None, ablation: bool = True,
+             command: str | None = None, echo: Echo = print) -> list[Path]:
+    """``egopose eval``: Table 1 (estimation) on each protocol — ``estimation.md``, ``.csv``, per-take CSV and a
+    per-joint plot per protocol in ``out``. ``command`` is recorded in the tables (default: this process's)."""
+    from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
+    from egopose.infer.estimate import EstimationModel
+
+    m = EstimationModel.load(model or default_model_dir())
+    ds = open_dataset(data)
+    ensure_video(ds, protocols, m.meta.get("held_out_subject"))
+    methods = tuple(METHODS) if ablation else ("Ours", "PoseReg")
+    out = Path(out)
+    tables, per_take = {}, {}
+    for proto in protocols:
+        tables[proto], per_take[proto] = run_protocol(m, ds, proto, methods, frames, progress=True)
+        echo(table_markdown(tables[proto], proto))
+        plot_per_joint(out / f"per_joint_{proto}.png", per_take[proto], m.humanoid,
+                       f"Per-joint error, {proto} protocol")
+    if command is None:
+        command = "egopose eval " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "egopose eval"
+    info = {"model": str(m.path), "dataset": str(ds.path), "held-out subject": m.meta.get("held_out_subject"),
+            "frames per take": frames or "all", "command": command}
+    paths = write_tables(out, tables, per_take, info)
+    echo("wrote " + ", ".join(str(p) for p in paths) + f" and {out}/per_joint_<protocol>.png")
+    return paths
+
+
+def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frames: int | None = None,
+         model: str | Path | None = None, echo: Echo = print) -> Path:
+    """``egopose demo``: the main job end to end on the embedded data (see ``egopose demo --help``)."""
+    import numpy as np
+
+    from egopose.data.build import build_embedded, default_dataset_dir
+    from egopose.data.protocols import eval_set
+    from egopose.eval.experiments import combine, evaluate_take, plot_per_joint, table_markdown, write_tables
+    from egopose.infer.estimate import EstimationModel
+    from egopose.video.render import render_dataset
+    from egopose.viz.contact_sheet import contact_sheet
+    from egopose.viz.estimate_video import render_estimate_video
+
+    t0 = time.time()
+    out = Path(out)
+    ds = build_embedded(data or default_dataset_dir())
+    echo(ds.summary())
+    echo(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
+    m = EstimationModel.load(model or default_model_dir())
+    held = m.meta.get("held_out_subject")
+    train = [n for s in ds.subjects for n in ds.split("single-subject", s)["train"]]
+    take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick look at the data
+    res = render_mocap_take(take, out / f"{take}", str(ds.path), min(frames or 150, 150), (480, 360))
+    echo(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take} beside its source skeleton)")
+    dirs = [render_dataset(ds.path, fam, seed=0, takes=[take], progress=True)[0] for fam in ("lab", "wild")]
+    sheet = contact_sheet(dirs[0], dirs[1], out / f"{take}_video.png", frames=6)
+    echo(f"wrote {dirs[0]} and {dirs[1]} (egocentric video, side view, keypoints) and the contact sheet {sheet}")
+
+    es = eval_set(ds, "cross-subject", held)
+    ensure_video(ds, ["cross-subject"], held)
+    echo(f"\nestimating the held-out subject {held}'s takes ({', '.join(es.takes)}) from lab video with "
+         f"{m.path} ...")
+    t1 = time.time()
+    results = [evaluate_take(m, ds, n, es.family, frames=frames, keep_qpos=True) for n in es.takes]
+    n_frames = sum(r.frames for r in results)
+    t_est = time.time() - t1
+    table = combine(results)
+    echo(table_markdown(table, f"cross-subject (subject {held}, {n_frames} frames; estimated in {t_est:.1f} s, all "
+                               f"{len(table)} methods)"))
+    write_tables(out, {"cross-subject": table}, {"cross-subject": results},
+                 {"model": str(m.path), "dataset": str(ds.path), "held-out subject": held,
+                  "frames per take": frames or "all", "command": "egopose demo"})
+    plot_per_joint(out / "per_joint_cross-subject.png", results, m.humanoid,
+                   f"Per-joint error, held-out subject {held}")
+    first = results[0]
+    ego = np.load(ds.video_dir(es.family, first.take) / "ego.npy", mmap_mode="r")
+    mp4 = render_estimate_video(m.humanoid, first.qpos["Ours"], ds.take(first.take).qpos[:first.frames], ego,
+                                out / f"{first.take}_estimate.mp4", title="(Ours)", resets=first.resets["Ours"])
+    echo(f"wrote {out}/estimation.md, {out}/estimation.csv, {out}/per_joint_cross-subject.png and {mp4} "
+         "(egocentric input | estimate | ground truth)")
+    echo(f"demo done in {time.time() - t0:.1f} s")
+    return out

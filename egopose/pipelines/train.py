@@ -1,0 +1,126 @@
+"""Jobs of ``egopose train`` (tracker, regressor, estimator) and ``egopose features train-encoder``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from egopose.pipelines.common import Echo, open_dataset
+
+
+def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", width: int = 16, epochs: int = 10,
+                  samples: int = 4096, seed: int = 0, held_out: str | None = None, echo: Echo = print):
+    """``egopose features train-encoder``: the flow CNN from scratch on the motion pretext task."""
+    from tqdm import tqdm
+
+    from egopose.features.cache import train_encoder_for_dataset
+    from egopose.features.cnn import EncoderConfig, EncoderTrainConfig
+
+    def report(rec: dict) -> None:
+        val = f", val {rec['val_mse']:.3f}" if "val_mse" in rec else ""
+        tqdm.write(f"epoch {rec['epoch']}: loss {rec['loss']:.3f}{val}")
+
+    takes = None
+    if held_out is not None:
+        from egopose.data.protocols import training_takes
+
+        takes = training_takes(open_dataset(dataset), held_out)
+    trained = train_encoder_for_dataset(
+        dataset, out, family, EncoderConfig(width=width),
+        EncoderTrainConfig(epochs=epochs, samples_per_epoch=samples, seed=seed), callback=report, progress=True,
+        train_takes=takes)
+    echo(f"wrote {Path(out) / 'encoder.safetensors'} and {Path(out) / 'encoder.json'} "
+         f"(sha256 {trained.weights_sha256[:12]})")
+    return trained
+
+
+# ---- training ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PPORun:
+    """The PPO run options shared by ``train tracker`` and ``train estimator`` (see their ``--help``)."""
+
+    iterations: int = 1000
+    steps: int = 50_000
+    workers: int = 2
+    envs: int = 16
+    seed: int = 0
+    minutes: float | None = None
+    ray_address: str | None = None
+    action_std: float | None = None
+    smooth_temporal: float = 0.0
+    smooth_spatial: float = 0.0
+    action_l2: float = 0.0
+
+    def trainer_fields(self) -> dict:
+        """:class:`~egopose.rl.trainer.PPOTrainConfig` fields of these options."""
+        import dataclasses
+
+        from egopose.rl.ppo import PPOConfig
+
+        ppo = dataclasses.replace(PPOConfig(), smooth_temporal=self.smooth_temporal,
+                                  smooth_spatial=self.smooth_spatial, action_l2=self.action_l2)
+        if self.action_std is not None:
+            ppo = dataclasses.replace(ppo, action_std=self.action_std)
+        return dict(iterations=self.iterations, steps_per_iter=self.steps, num_workers=self.workers,
+                    envs_per_worker=self.envs, seed=self.seed, ppo=ppo,
+                    time_limit_s=None if self.minutes is None else 60 * self.minutes, ray_address=self.ray_address)
+
+
+def _trained(rows: list[dict], where: str, echo: Echo) -> None:
+    last = rows[-1] if rows else {}
+    echo(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); wrote {where}")
+
+
+def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(),
+                  echo: Echo = print) -> list[dict]:
+    """``egopose train tracker``: PPO tracking policy on the single-subject train takes; resumes."""
+    from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
+
+    ds = open_dataset(data)
+    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(single_subject_takes(ds, "train")), out=str(out),
+                         env=TRACKING_ENV, **run.trainer_fields())
+    rows = Trainer(cfg).train()
+    _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)
+    return rows
+
+
+def train_regressor(model: str | Path, data: str | Path | None = None, held_out: str | None = None,
+                    encoder: str | Path | None = None, steps: int = 1000, seed: int = 0, echo: Echo = print) -> dict:
+    """``egopose train regressor``: the state regressor F (+ cross-fitted guides) of an estimation model."""
+    from tqdm import tqdm
+
+    from egopose.models.estimator import train_regressor_for_dataset
+    from egopose.models.regressor import RegressorTrainConfig
+
+    def report(r: dict) -> None:
+        if r["step"] % 500 == 0 or r["step"] == steps:
+            who = r.get("model") or f"fold {r.get('fold')}"
+            tqdm.write(f"{who}: step {r['step']} loss {r['loss']:.2f}")
+
+    ds = open_dataset(data)
+    rec = train_regressor_for_dataset(ds.path, model, held_out, encoder,
+                                      RegressorTrainConfig(steps=steps, seed=seed), callback=report)
+    echo(f"trained F on {', '.join(rec['training_takes'])} (held out: subject {rec['held_out_subject']}); "
+         f"wrote {model}/regressor, {model}/encoder, {model}/guides_train.npz")
+    return rec
+
+
+def train_estimator(model: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
+                    run: PPORun = PPORun(), echo: Echo = print) -> list[dict]:
+    """``egopose train estimator``: PPO estimation policy of a model written by :func:`train_regressor`."""
+    import dataclasses
+
+    from egopose.models.estimator import read_model_meta
+    from egopose.rl.estimation import ESTIMATION_ENV
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
+
+    model = Path(model)
+    meta = read_model_meta(model, required=True)
+    cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
+                         guides=str(model / "guides_train.npz"),
+                         env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate),
+                         **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
+    rows = Trainer(cfg).train()
+    _trained(rows, f"{model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
+    return rows
