@@ -70,7 +70,19 @@ def test_build_from_bvh(bvh_dir, tmp_path, capsys):
     assert "LeftUpLeg" in printed and "kp" in printed and str(out) in printed
 
 
-def test_info_command(capsys):
+def test_info_command(humanoid, capsys):
     assert main(["humanoid", "info"]) == 0
-    out = capsys.readouterr().out
-    assert "DoF 58" in out and "lfemur" in out and "62." in out or "mass" in out
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"humanoid {default_model_path()}"
+    head = lines[1].split()
+    assert head[:2] == ["bodies", "21"] and head[2:4] == ["DoF", "58"] and "(root 6 + 52 hinges)" in lines[1]
+    assert f"mass {humanoid.total_mass:.1f} kg" in lines[1] and f"height {humanoid.height:.2f} m" in lines[1]
+    assert lines[3].split() == ["body", "role", "parent", "mass", "kg", "DoF", "kp", "kd", "tau", "max"]
+    rows = {r.split()[0]: r.split() for r in lines[4:4 + len(humanoid.body_names)]}
+    assert list(rows) == humanoid.body_names  # one row per body, in the model's order
+    assert rows["root"] == ["root", "pelvis", "-", f"{humanoid.model.body_mass[1]:.2f}", "6", "-", "-", "-"]
+    lfemur = humanoid.hinges_of("lfemur")[0]
+    assert rows["lfemur"][:3] == ["lfemur", "thigh_l", "root"] and rows["lfemur"][4] == "3"
+    assert rows["lfemur"][5:] == [f"{lfemur.kp:g}", f"{lfemur.kd:g}", f"{lfemur.torque_limit:g}"]
+    assert rows["ltibia"][4] == "1"  # knees have one hinge
+    assert lines[-1].startswith("end effectors: foot_l=lfoot, foot_r=rfoot, hand_l=lwrist, hand_r=rwrist, head=head")

@@ -164,3 +164,32 @@ def test_any_spelling_of_an_upward_import_is_caught(tmp_path, line):
     (root / "eval" / "experiments.py").write_text("")
     (root / "rl" / "trainer.py").write_text(line + "\n")
     assert against_the_flow(graph(root)), line
+
+
+def undocumented(path: Path) -> list[str]:
+    """Public functions, classes and methods (properties included) of a module without a docstring."""
+    missing = []
+
+    def walk(nodes, prefix=""):
+        for n in nodes:
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and not n.name.startswith("_"):
+                if ast.get_docstring(n) is None:
+                    missing.append(prefix + n.name)
+                if isinstance(n, ast.ClassDef):
+                    walk(n.body, f"{prefix}{n.name}.")
+
+    walk(ast.parse(path.read_text()).body)
+    return missing
+
+
+@pytest.mark.parametrize("module", ["humanoid/model.py", "rl/pool.py", "rl/checkpoint.py", "pipelines/common.py",
+                                    "pipelines/data.py", "pipelines/train.py", "pipelines/estimate.py"])
+def test_public_api_has_docstrings(module):
+    assert undocumented(PACKAGE / module) == []
+
+
+def test_undocumented_finds_a_missing_docstring(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text('"""Module."""\n\n\ndef f():\n    """Doc."""\n\n\nclass C:\n    """Doc."""\n\n'
+                 "    @property\n    def p(self):\n        return 1\n\n    def _private(self):\n        pass\n")
+    assert undocumented(f) == ["C.p"]

@@ -2,30 +2,16 @@
 
 Architecture: ResNet-18's — 7×7/2 stem, 3×3/2 max-pool, four stages of two BasicBlocks with widths
 ``w·(1, 2, 4, 8)`` (ResNet-18: w = 64), global average pool, linear to 128 — with 2 input channels
-(normalised u, v flow) and a width multiplier so it runs on a CPU. Measured at 128×128 by
-``benchmarks/bench_video.py`` on this machine (Xeon, 1 torch thread, best rounds; 2 threads are slower
-at batch 1 while other work shares the cores):
-
-=============  ========  ==========  ===============  ================
-width          params    MMAC/frame  ms/frame, b=1    ms/frame, b=32
-=============  ========  ==========  ===============  ================
-**16**         0.72 M    41          2.6              1.7
-32             2.83 M    151         6.0              4.1
-64 (ResNet-18) 11.2 M    579         17.5             12.5
-=============  ========  ==========  ===============  ================
-
-Default ``width=16``: with DIS-medium flow (≈ 2.3 ms) the per-frame streaming path stays under 5 ms,
-half the 10 ms budget, leaving room for the LSTMs and the simulation.
+(normalised u, v flow) and a width multiplier so it runs on a CPU. Default ``width=16``: with DIS-medium
+flow the per-frame streaming path stays under half the 10 ms budget (sizes and times per width:
+docs/video.md, "CNN features ψ").
 
 Training from scratch, as a supervised pretext task. The paper starts from ImageNet weights, which
 cannot be fetched here. Instead :func:`train_encoder` trains the CNN with a linear head to regress,
 from the flow of frame t, the wearer's motion that flow determines (:func:`motion_targets`): the head
 camera's angular and linear velocity in head axes and the root's velocity and yaw rate in the heading
 frame. That is the information ψ must carry for the policy; the state regressor of a later issue
-fine-tunes the encoder end to end. Check run (10 embedded takes rendered in lab scenes, trained on the 5
-single-subject train takes for 4 epochs of 2048 frames, ~5 min on 2 shared cores): held-out R² 0.93 for
-head yaw rate, 0.75 / 0.52 for the other head rates, 0.66 for forward root speed, 0.63 for the camera's
-forward speed; sideways and vertical root speed are not learnt at that budget (R² ≈ 0).
+fine-tunes the encoder end to end. A check run's held-out R² per target is in docs/video.md.
 
 Checkpoints (:func:`save_encoder`, :func:`load_encoder`): ``encoder.safetensors`` (encoder and head
 tensors) and ``encoder.json`` (configs, target statistics, metrics, the weights' sha256), each

@@ -1,30 +1,9 @@
 """Dense optical flow of egocentric video, one flow field per frame, on the CPU (paper Sec. 3.1).
 
 The paper uses PWC-Net; no pretrained flow network can be fetched here, so egopose uses OpenCV's
-classical methods. They were compared on synthetic motion with known flow (a 128×128 texture of
-multi-scale smooth noise, warped by ``cv2.warpAffine`` with bilinear interpolation, reflected borders;
-mean end-point error in px over the interior, 16 px border left out, 3 textures) and timed per frame
-pair on this machine (Intel Xeon, 2 shared cores, OpenCV threads 2, best of 7 rounds; EPE columns are
-exact, times vary ±30 % with the other work on the cores). ``benchmarks/bench_video.py --flow-only``
-reproduces it:
-
-=====================  ===========  ===========  ===========  ===========  ========
-method                 shift        shift        rot 2°       rot 5°       ms per
-                       (1.3, -0.7)  (9.5, -6.2)  zoom 2 %     zoom 5 %     frame
-=====================  ===========  ===========  ===========  ===========  ========
-DIS ultrafast          0.085        0.164        0.237        0.598        0.12
-DIS fast               0.072        0.099        0.124        0.279        0.27
-**DIS medium**         0.029        0.032        0.048        0.098        2.3
-DIS fast, scale 1      0.031        0.033        0.054        0.117        1.8
-DIS medium, scale 0    0.023        0.025        0.033        0.061        10.5
-Farnebäck              0.014        0.020        0.065        0.164        3.9
-=====================  ===========  ===========  ===========  ===========  ========
-
-Default: **DIS, preset MEDIUM**. Head motion is mostly rotation, where it has the lowest error of the
-affordable settings (0.10 px at 5°/5 %, against Farnebäck's 0.16 and DIS fast's 0.28); Farnebäck is
-better only on pure translation and 1.7× slower; full-resolution DIS (scale 0) is a third better again
-but alone costs the whole 10 ms per frame streaming budget. ULTRAFAST is there for when flow must be
-nearly free (0.12 ms) and 0.1–0.6 px errors are acceptable.
+classical methods. Default: **DIS, preset MEDIUM** — head motion is mostly rotation, where it has the
+lowest error of the affordable settings. The methods' measured end-point errors and times are in
+docs/video.md ("Optical flow"; ``benchmarks/bench_video.py --flow-only`` reproduces them).
 
 Conventions:
 

@@ -22,11 +22,15 @@ END_EFFECTOR_ROLES = ("foot_l", "foot_r", "hand_l", "hand_r", "head")
 
 
 def default_model_path() -> Path:
+    """The shipped default humanoid's MJCF file (``egopose/humanoid/assets/humanoid_cmu.xml``)."""
     return Path(str(resources.files("egopose.humanoid") / "assets" / DEFAULT_MODEL))
 
 
 @dataclass(frozen=True)
 class Hinge:
+    """One actuated hinge joint: its name and body, its addresses in ``qpos`` and ``qvel``, its axis in the
+    body frame, and the PD gains and torque limit of its position actuator (0 when it has none)."""
+
     name: str
     body: str
     qpos_addr: int
@@ -61,6 +65,8 @@ class Humanoid:
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Humanoid":
+        """Load an MJCF humanoid (default: :func:`default_model_path`); :class:`InputError` naming the file
+        when it is missing, MuJoCo rejects it, or it is not an egopose humanoid."""
         path = default_model_path() if path is None else Path(path)
         if not path.exists():
             raise InputError(path, "humanoid model not found")
@@ -73,52 +79,67 @@ class Humanoid:
     # ---- sizes and slices -------------------------------------------------------------------
     @property
     def nq(self) -> int:
+        """Size of ``qpos``: 7 (root position + w-first quaternion) + H hinge angles."""
         return self.model.nq
 
     @property
     def nv(self) -> int:
+        """Size of ``qvel``: 6 (root linear + angular velocity) + H hinge velocities."""
         return self.model.nv
 
     @property
     def num_hinges(self) -> int:
+        """H: the number of hinge joints (each has a PD actuator)."""
         return self.model.nq - 7
 
+    #: root position (world, m) in ``qpos``
     root_pos_slice = slice(0, 3)
+    #: root orientation (w-first quaternion) in ``qpos``
     root_quat_slice = slice(3, 7)
+    #: root linear velocity (world, m/s) in ``qvel``
     root_linvel_slice = slice(0, 3)
+    #: root angular velocity (body frame, rad/s) in ``qvel``
     root_angvel_slice = slice(3, 6)
 
     @property
     def hinge_qpos_slice(self) -> slice:
+        """The hinge angles in ``qpos`` (H entries)."""
         return slice(7, self.model.nq)
 
     @property
     def hinge_dof_slice(self) -> slice:
+        """The hinge velocities in ``qvel`` (H entries)."""
         return slice(6, self.model.nv)
 
     # ---- bodies ----------------------------------------------------------------------------------
     @cached_property
     def body_names(self) -> list[str]:
+        """The humanoid's bodies in model order (the world body left out; the root first)."""
         return [self.model.body(i).name for i in range(1, self.model.nbody)]
 
     def body_id(self, name: str) -> int:
+        """MuJoCo id of body ``name``; KeyError listing the bodies when there is none."""
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
         if i < 0:
             raise KeyError(f"no body {name!r}; bodies: {', '.join(self.body_names)}")
         return i
 
     def role(self, body: str) -> str:
+        """The anatomical role of ``body`` (``pelvis``, ``thigh_l``, ``head``, ...; see :mod:`egopose.mocap.naming`)."""
         return self._roles[body]
 
     @cached_property
     def body_by_role(self) -> dict[str, str]:
+        """Role -> body name (the inverse of :meth:`role`)."""
         return {r: b for b, r in self._roles.items()}
 
     @property
     def root_body(self) -> str:
+        """The body of the free root joint (role ``pelvis``)."""
         return self.body_by_role["pelvis"]
 
     def parent(self, body: str) -> str | None:
+        """Parent body of ``body``; ``None`` for the root."""
         p = self.model.body_parentid[self.body_id(body)]
         return None if p == 0 else self.model.body(p).name
 
@@ -135,14 +156,17 @@ class Humanoid:
 
     @cached_property
     def head_camera(self) -> int:
+        """MuJoCo id of the head-mounted camera ``egocentric`` (-1 if the model has none)."""
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "egocentric")
 
     @cached_property
     def head_camera_mount(self) -> int:
+        """MuJoCo id of the site the head camera is mounted at (-1 if the model has none)."""
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "head_camera_mount")
 
     @cached_property
     def foot_geoms(self) -> list[int]:
+        """Geom ids of the two feet's first geoms (their boxes): left, right."""
         return [int(self.model.body_geomadr[self.body_id(self.body_by_role[r])]) for r in ("foot_l", "foot_r")]
 
     @cached_property
@@ -152,15 +176,18 @@ class Humanoid:
 
     @property
     def total_mass(self) -> float:
+        """Mass of the whole humanoid (kg)."""
         return float(self.model.body_subtreemass[1])
 
     @property
     def height(self) -> float:
+        """Standing height of the rest pose (m), as the builder recorded it."""
         return float(self._texts["egopose:height"])
 
     # ---- hinges -----------------------------------------------------------------------------------
     @cached_property
     def hinges(self) -> list[Hinge]:
+        """Every hinge joint in model order (the order of ``qpos[7:]``, actions and gains)."""
         m = self.model
         act = {m.actuator(i).name: i for i in range(m.nu)}
         out = []
@@ -175,23 +202,27 @@ class Humanoid:
         return out
 
     def hinges_of(self, body: str) -> list[Hinge]:
+        """The hinges of one body (3, or 1 at knees and elbows; none for the root)."""
         return [h for h in self.hinges if h.body == body]
 
     @cached_property
     def kp(self) -> np.ndarray:
-        """Shape: (H,)"""
+        """Proportional PD gain per hinge (N·m/rad). Shape: (H,)"""
         return np.array([h.kp for h in self.hinges])
 
     @cached_property
     def kd(self) -> np.ndarray:
+        """Derivative PD gain per hinge (N·m·s/rad). Shape: (H,)"""
         return np.array([h.kd for h in self.hinges])
 
     @cached_property
     def torque_limit(self) -> np.ndarray:
+        """Actuator torque limit per hinge (N·m). Shape: (H,)"""
         return np.array([h.torque_limit for h in self.hinges])
 
     # ---- kinematics ------------------------------------------------------------------------------
     def make_data(self) -> mujoco.MjData:
+        """A fresh ``MjData`` of this model."""
         return mujoco.MjData(self.model)
 
     def body_positions(self, qpos: np.ndarray, bodies: list[str] | None = None) -> np.ndarray:
@@ -207,7 +238,7 @@ class Humanoid:
 
     def lowest_points(self, qpos: np.ndarray, geoms: np.ndarray | None = None) -> np.ndarray:
         """Lowest world z over ``geoms`` (default: all body geoms) per pose, geometry exact for
-        spheres, capsules and boxes. Shape: (T,) or (T, G) with ``per_geom``."""
+        spheres, capsules and boxes. qpos: (T, nq) -> (T,)"""
         return self.geom_bottoms(qpos, geoms).min(axis=1)
 
     def geom_bottoms(self, qpos: np.ndarray, geoms: np.ndarray | None = None) -> np.ndarray:

@@ -181,16 +181,20 @@ class InferencePolicy:
 
     @property
     def obs_dim(self) -> int:
+        """S: the size of the observation the policy reads."""
         return int(self.params.obs_mean.size)
 
     @property
     def act_dim(self) -> int:
+        """A: the size of its action (one entry per hinge)."""
         return int(self.params.log_std.size)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's mean action (no exploration noise). obs (N, S) -> (N, A)"""
         return mlp_forward(self.params.policy, self.params.normalize(obs))
 
     def value(self, obs: np.ndarray) -> np.ndarray:
+        """V(s) of each observation. obs (N, S) -> (N,)"""
         return mlp_forward(self.params.value, self.params.normalize(obs))[:, 0]
 
 

@@ -1,8 +1,8 @@
 """Where rollout workers run: in this process, in local processes, or on a Ray cluster.
 
-All pools share one interface: ``collect(params, steps_per_worker, gamma, lam) -> list[batch]``,
-``rng_states()``, ``set_rng_states(states)``, ``close()``. Worker ``i`` is seeded ``seed + 1000 i`` wherever
-it runs, so a run is the same on every pool.
+All pools share one interface (:class:`WorkerPool`): ``collect(params, steps_per_worker, gamma, lam) ->
+list[batch]``, ``rng_states()``, ``set_rng_states(states)``, ``thread_settings()``, ``close()``. Worker ``i`` is
+seeded ``seed + 1000 i`` wherever it runs, so a run is the same on every pool.
 """
 
 from __future__ import annotations
@@ -10,8 +10,30 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from contextlib import contextmanager
+from typing import Protocol
 
-from egopose.rl.rollout import WORKER_THREAD_ENV, RolloutWorker, WorkerSpec
+from egopose.rl.rollout import WORKER_THREAD_ENV, Params, RolloutWorker, WorkerSpec
+
+
+class WorkerPool(Protocol):
+    """What the trainer asks of a pool of rollout workers (:class:`~egopose.rl.rollout.RolloutWorker`)."""
+
+    def collect(self, params: Params, steps: int, gamma: float, lam: float) -> list[dict]:
+        """Every worker runs fresh episodes with ``params`` for ``steps`` samples (rounded up to whole env
+        steps) and computes GAE(γ = ``gamma``, λ = ``lam``); one batch per worker, in worker order
+        (:meth:`RolloutWorker.collect`)."""
+
+    def rng_states(self) -> list[dict]:
+        """Each worker's RNG states, in worker order (what a checkpoint stores to resume exactly)."""
+
+    def set_rng_states(self, states: list[dict]) -> None:
+        """Restore the workers' RNG states from :meth:`rng_states`' list."""
+
+    def thread_settings(self) -> list[dict]:
+        """Each worker's thread settings (:meth:`RolloutWorker.thread_settings`), in worker order."""
+
+    def close(self) -> None:
+        """Stop the workers; the pool is unusable afterwards."""
 
 
 @contextmanager
@@ -43,23 +65,27 @@ class InlinePool:
         self.workers = [RolloutWorker(spec, _seed(seed, i)) for i in range(num_workers)]
 
     def collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.collect`, one worker after the other, BLAS limited to one thread."""
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=1, user_api="blas"):
             return [w.collect(params, steps, gamma, lam) for w in self.workers]
 
     def rng_states(self):
+        """:meth:`WorkerPool.rng_states`."""
         return [w.get_rng_state() for w in self.workers]
 
     def set_rng_states(self, states):
+        """:meth:`WorkerPool.set_rng_states`."""
         for w, s in zip(self.workers, states):
             w.set_rng_state(s)
 
-    def thread_settings(self):  # in-process workers share the learner's settings
+    def thread_settings(self):
+        """:meth:`WorkerPool.thread_settings`: in-process workers share the learner's settings."""
         return [w.thread_settings() for w in self.workers]
 
     def close(self):
-        pass
+        """Nothing to stop: the workers live in this process."""
 
 
 def _serve(conn, spec, seed):
@@ -109,18 +135,23 @@ class ProcessPool:
         return [self._check(c.recv()) for c in self.conns]
 
     def collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.collect`, the workers' processes in parallel."""
         return self._all("collect", [(params, steps, gamma, lam)] * len(self.conns))
 
     def rng_states(self):
+        """:meth:`WorkerPool.rng_states`."""
         return self._all("get_rng_state", [()] * len(self.conns))
 
     def set_rng_states(self, states):
+        """:meth:`WorkerPool.set_rng_states`."""
         self._all("set_rng_state", [(s,) for s in states])
 
     def thread_settings(self):
+        """:meth:`WorkerPool.thread_settings`: one thread per numeric library (``WORKER_THREAD_ENV``)."""
         return self._all("thread_settings", [()] * len(self.conns))
 
     def close(self):
+        """Ask every worker process to stop; one that has not after 5 s is terminated."""
         for c in self.conns:
             try:
                 c.send(("close", None))
@@ -148,24 +179,32 @@ class RayPool:
         self.workers = [actor.remote(spec, _seed(seed, i)) for i in range(num_workers)]
 
     def collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.collect`, the actors in parallel (``params`` sent to the object store once)."""
         ref = self.ray.put(params)
         return self.ray.get([w.collect.remote(ref, steps, gamma, lam) for w in self.workers])
 
     def rng_states(self):
+        """:meth:`WorkerPool.rng_states`."""
         return self.ray.get([w.get_rng_state.remote() for w in self.workers])
 
     def set_rng_states(self, states):
+        """:meth:`WorkerPool.set_rng_states`."""
         self.ray.get([w.set_rng_state.remote(s) for w, s in zip(self.workers, states)])
 
     def thread_settings(self):
+        """:meth:`WorkerPool.thread_settings`: one thread per numeric library (``WORKER_THREAD_ENV``)."""
         return self.ray.get([w.thread_settings.remote() for w in self.workers])
 
     def close(self):
+        """Kill the actors (a cluster started with ``"local"`` keeps running until the process ends)."""
         for w in self.workers:
             self.ray.kill(w)
 
 
-def make_pool(spec: WorkerSpec, num_workers: int, seed: int, ray_address: str | None = None, inline: bool = False):
+def make_pool(spec: WorkerSpec, num_workers: int, seed: int, ray_address: str | None = None,
+              inline: bool = False) -> WorkerPool:
+    """The pool a run asks for: Ray actors with ``ray_address``; in-process workers with ``inline`` or one
+    worker; else one local process per worker."""
     if ray_address:
         return RayPool(spec, num_workers, seed, ray_address)
     if inline or num_workers == 1:
