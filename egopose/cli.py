@@ -25,6 +25,39 @@ def _size(s: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"--size must look like 480x360, got {s!r}") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser that also enforces the options that are required but have a deprecated alias
+    (argparse's ``required`` cannot see the alias)."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        ns, rest = super().parse_known_args(args, namespace)
+        for a in self._actions:
+            if getattr(a, "required_with_alias", False) and getattr(ns, a.dest, None) is None:
+                self.error(f"the following arguments are required: {a.option_strings[0]}")
+        return ns, rest
+
+
+class _DeprecatedAlias(argparse.Action):
+    """A hidden old name of an option: it still works, with a warning naming the new one."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kwargs):
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"egopose: warning: {option_string} is deprecated here, use {self.new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _add_out(p, help: str, deprecated: str | None = None) -> None:
+    """The command's main output, ``--out DIR`` (required); ``deprecated``: its old name, hidden."""
+    out = p.add_argument("--out", metavar="DIR", required=deprecated is None, help=help)
+    if deprecated:
+        out.required_with_alias = True
+        p.add_argument(deprecated, dest="out", metavar="DIR", action=_DeprecatedAlias, new="--out",
+                       help=argparse.SUPPRESS)
+
+
 def _add_mapping(p):
     p.add_argument("--mapping", metavar="FILE", help="YAML/JSON joint mapping for rigs the name conventions "
                    "do not cover (keys: joints {source joint: role}, unit, up); see docs/mocap.md")
@@ -62,7 +95,7 @@ def _ppo_run(args):
 def cmd_demo(args) -> None:
     from egopose.pipelines import demo
 
-    demo(args.out, args.data, args.frames, args.model)
+    demo(args.out, args.data, args.frames, args.model, progress=args.progress)
 
 
 def cmd_humanoid_build(args) -> None:
@@ -80,87 +113,89 @@ def cmd_humanoid_info(args) -> None:
 def cmd_mocap_import(args) -> None:
     from egopose.pipelines import import_mocap
 
-    import_mocap(args.files, args.out, args.humanoid, args.mapping)
+    import_mocap(args.files, args.out, args.humanoid, args.mapping, progress=args.progress)
 
 
 def cmd_mocap_show(args) -> None:
     from egopose.pipelines import show_mocap
 
-    show_mocap(args.take, args.out, args.data, args.frames, args.size, args.mapping)
+    show_mocap(args.take, args.out, args.data, args.frames, args.size, args.mapping, progress=args.progress)
 
 
 def cmd_train_tracker(args) -> None:
     from egopose.pipelines import train_tracker
 
-    train_tracker(args.out, args.data, _ppo_run(args))
+    train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress)
 
 
 def cmd_train_regressor(args) -> None:
     from egopose.pipelines import train_regressor
 
-    train_regressor(args.model, args.data, args.held_out, args.encoder, args.steps, args.seed)
+    train_regressor(args.out, args.data, args.held_out, args.encoder, args.steps, args.seed, progress=args.progress)
 
 
 def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
-    train_estimator(args.model, args.init_from, args.start_from_estimate, _ppo_run(args))
+    train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress)
 
 
 def cmd_estimate(args) -> None:
     from egopose.pipelines import estimate_video
 
-    estimate_video(args.video, args.out, args.model, args.bvh, args.failsafe, args.kappa, args.fps)
+    estimate_video(args.video, args.out, args.model, args.bvh, args.failsafe, args.kappa, args.fps,
+                   progress=args.progress)
 
 
 def cmd_eval(args) -> None:
     from egopose.pipelines import evaluate
 
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
-             command=args.command_line)
+             command=args.command_line, progress=args.progress)
 
 
 def cmd_video_render(args) -> None:
     from egopose.pipelines import render_video
 
-    render_video(args.dataset, args.family, args.seed, args.size, args.side_size, args.takes, args.out)
+    render_video(args.dataset, args.family, args.seed, args.size, args.side_size, args.takes, args.out,
+                 progress=args.progress)
 
 
 def cmd_video_import(args) -> None:
     from egopose.pipelines import import_videos
 
-    import_videos(args.videos, args.out, args.size, args.fps)
+    import_videos(args.videos, args.out, args.size, args.fps, progress=args.progress)
 
 
 def cmd_video_show(args) -> None:
     from egopose.pipelines import show_video
 
-    show_video(args.take, args.out, args.data, args.frames, args.seed)
+    show_video(args.take, args.out, args.data, args.frames, args.seed, progress=args.progress)
 
 
 def cmd_features_compute(args) -> None:
     from egopose.pipelines import compute_features
 
-    compute_features(args.dataset, args.family, args.encoder)
+    compute_features(args.dataset, args.family, args.encoder, progress=args.progress)
 
 
 def cmd_features_train_encoder(args) -> None:
     from egopose.pipelines import train_encoder
 
     train_encoder(args.dataset, args.out, args.family, args.width, args.epochs, args.samples, args.seed,
-                  args.held_out)
+                  args.held_out, progress=args.progress)
 
 
 def cmd_data_build(args) -> None:
     from egopose.pipelines import build_data
 
-    build_data(args.bvh, args.out, args.stitch, args.mapping)
+    build_data(args.bvh, args.out, args.stitch, args.mapping, progress=args.progress)
 
 
 def cmd_data_info(args) -> None:
     from egopose.pipelines import data_info
 
-    data_info(args.dir)
+    data_info(args.dir, progress=args.progress)
 
 
 # ---- the parser: one function per command group ---------------------------------------------------------
@@ -205,7 +240,8 @@ def _mocap_parser(sub) -> None:
     p = moc.add_parser("import", help="retarget mocap files onto the humanoid",
                        description="Read BVH, CMU ASF/AMC or EPMOCAP1 files, retarget every take onto the humanoid "
                        "(30 Hz qpos, feet on the floor, qvel by finite differences) and write a dataset folder.")
-    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="mocap files: .bvh, .amc (beside its .asf) or EPMOCAP1 .bin")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--humanoid", metavar="FILE", help="target MJCF (default: the shipped CMU humanoid)")
     _add_mapping(p)
@@ -213,7 +249,7 @@ def _mocap_parser(sub) -> None:
     p = moc.add_parser("show", help="render a take beside its source skeleton (mp4 + PNG strip)",
                        description="Render the humanoid playing TAKE (a take name in the dataset, or a mocap file) "
                        "with the source skeleton's joints beside it: FILE.mp4 and FILE.png (a strip of frames).")
-    p.add_argument("take", metavar="TAKE")
+    p.add_argument("take", metavar="TAKE", help="a take name of the dataset, or a mocap file (.bvh, .amc, .bin)")
     p.add_argument("--out", required=True, metavar="FILE", help="output path; .mp4 and .png are written")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--frames", type=int, help="render only the first N frames")
@@ -226,7 +262,7 @@ def _train_parser(sub) -> None:
     tr = _group(sub, "train", "train policies")
     p = tr.add_parser("tracker", help="PPO tracking policy on reference motion (state + next reference frame)",
                       description="Train the motion-imitation tracking policy with PPO on the dataset's training takes "
-                      "(single-subject 80 %% parts), locally with worker processes or on a Ray cluster. Resumes "
+                      "(single-subject 80 % parts), locally with worker processes or on a Ray cluster. Resumes "
                       "from OUT/checkpoint when it exists.")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -234,24 +270,25 @@ def _train_parser(sub) -> None:
     p.set_defaults(func=cmd_train_tracker)
     p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",
                       description="Train the state regressor F (paper Sec. 3.1) on the lab video of the training takes "
-                      "(every subject's first 80 %%, the --held-out subject left out), with MSE; also trains 3 "
+                      "(every subject's first 80 %, the --held-out subject left out), with MSE; also trains 3 "
                       "cross-fitted copies whose outputs on the training takes become the estimation policy's "
-                      "training guides. Writes MODEL/encoder, MODEL/regressor, MODEL/guides_train.npz, "
-                      "MODEL/model.json. Needs rendered video and a flow encoder (egopose video render; "
+                      "training guides. Writes OUT/encoder, OUT/regressor, OUT/guides_train.npz, "
+                      "OUT/model.json. Needs rendered video and a flow encoder (egopose video render; "
                       "egopose features train-encoder).")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
-    p.add_argument("--model", required=True, metavar="DIR", help="estimation model folder to write")
+    _add_out(p, "estimation model folder to write", deprecated="--model")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
     p.add_argument("--encoder", metavar="DIR", help="flow encoder (default: DATASET/features/encoder)")
     p.add_argument("--steps", type=int, default=1000, help="Adam steps at most per regressor (default 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train_regressor)
     p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
-                      description="Train the estimation policy with PPO on the training takes of MODEL (written by "
-                      "'egopose train regressor'): 200-frame episodes from the ground-truth state, observation z_t + "
-                      "the regressor's estimate and visual context for the next frame, reward Eq. 2-6 against the "
-                      "ground truth. Resumes from MODEL/policy/checkpoint when it exists.")
-    p.add_argument("--model", required=True, metavar="DIR")
+                      description="Train the estimation policy with PPO on the training takes of the estimation model "
+                      "OUT (written by 'egopose train regressor --out OUT'): 200-frame episodes from the ground-truth "
+                      "state, observation z_t + the regressor's estimate and visual context for the next frame, "
+                      "reward Eq. 2-6 against the ground truth. Writes OUT/policy; resumes from "
+                      "OUT/policy/checkpoint when it exists.")
+    _add_out(p, "estimation model folder (from 'train regressor'); the policy is written into it", deprecated="--model")
     p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. models/tracker)")
     p.add_argument("--start-from-estimate", type=float, default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
@@ -267,7 +304,7 @@ def _estimate_parser(sub) -> None:
                        "fail-safe (paper Sec. 3.3). VIDEO is a video file (mp4/avi/mov/..., resampled to 30 fps), a "
                        "rendered or imported take folder (with ego.npy), or an ego.npy. Writes OUT (.npz: qpos, "
                        "joint positions, the regressor's estimate, values, resets) and optionally a BVH.")
-    p.add_argument("video", metavar="VIDEO")
+    p.add_argument("video", metavar="VIDEO", help="a video file, a rendered or imported take folder, or an ego.npy")
     p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
     p.add_argument("--out", required=True, metavar="FILE", help="result .npz")
     p.add_argument("--bvh", metavar="FILE", help="also write the estimate as BVH (cm, Y up)")
@@ -283,7 +320,7 @@ def _eval_parser(sub) -> None:
                        description="Run the estimation model on a protocol's test takes and write OUT/estimation.md, "
                        "OUT/estimation.csv, OUT/estimation_per_take.csv and a per-joint error plot per protocol: Ours, "
                        "PoseReg, and the fail-safe ablations (no fail-safe, naive reset). Protocols "
-                       "(egopose/data/protocols.py): single-subject (training subjects' last 20 %%), cross-subject "
+                       "(egopose/data/protocols.py): single-subject (training subjects' last 20 %), cross-subject "
                        "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects).")
     p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],
                    default=["single-subject", "cross-subject", "wild"])
@@ -316,7 +353,7 @@ def _video_parser(sub) -> None:
                        "(nearest frame in time), centre-crop to the target aspect and resize; write "
                        "DIR/<file stem>/ego.npy + meta.json. Every file is checked before anything is written. "
                        "A video whose frame rate is missing or cannot be trusted is refused unless --fps is given.")
-    p.add_argument("videos", nargs="+", metavar="VIDEO")
+    p.add_argument("videos", nargs="+", metavar="VIDEO", help="video files (any container and codec FFmpeg reads)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--size", default="128x128", type=_size, help="output WIDTHxHEIGHT (default 128x128)")
     p.add_argument("--fps", type=float, metavar="F", help="the input's true frame rate (overrides its metadata)")
@@ -326,7 +363,7 @@ def _video_parser(sub) -> None:
                        "optical flow (hue = direction, brightness = magnitude) and the side view with its 2D "
                        "keypoints. Renders the take first if it has not been. TAKE may also be a rendered or "
                        "imported take folder (then only that one is shown).")
-    p.add_argument("take", metavar="TAKE")
+    p.add_argument("take", metavar="TAKE", help="a take name of the dataset, or a rendered or imported take folder")
     p.add_argument("--out", required=True, metavar="FILE", help="PNG to write")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--frames", type=int, default=6, help="columns (default 6)")
@@ -382,20 +419,29 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``egopose`` parser; each command's arguments come from its group's ``_<group>_parser``."""
     from egopose import __version__
 
-    ap = argparse.ArgumentParser(prog="egopose", description=DESCRIPTION,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = _Parser(prog="egopose", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", version=f"egopose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_demo_parser, _humanoid_parser, _mocap_parser, _train_parser, _estimate_parser, _eval_parser,
                 _video_parser, _features_parser, _data_parser):
         add(sub)
+    for p in _leaf_parsers(ap):
+        p.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress bars (they are off anyway when stderr is not a terminal)")
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+def _leaf_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return [parser]
+    return [leaf for a in subs for p in a.choices.values() for leaf in _leaf_parsers(p)]
+
+
+def _run(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     args.command_line = "egopose " + " ".join(argv)
+    args.progress = not args.quiet and sys.stderr.isatty()
     try:
         args.func(args)
     except InputError as e:
@@ -405,6 +451,31 @@ def main(argv: list[str] | None = None) -> int:
         print("egopose: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _discard_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush does not fail on a closed pipe again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout is no real file (captured): nothing to redirect
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``egopose ARGV``; returns the exit code (0, 2 for bad input, 130 when interrupted). A reader that
+    goes away (``egopose humanoid info | head -1``) ends the command quietly, with 0."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        try:
+            return _run(argv)
+        finally:
+            sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at interpreter exit
+    except BrokenPipeError:
+        _discard_stdout()
+        return 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Atomic writes: every output appears whole or not at all (temp file in the same folder + rename)."""
+"""Writing outputs: every output appears whole or not at all (temp file in the same folder + rename), and
+:func:`check_output_path` refuses a path that cannot be written before any work starts."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from egopose.errors import InputError
 
 
 def _umask() -> int:
@@ -78,3 +81,28 @@ def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
     """Write an uncompressed ``.npz`` atomically (uncompressed so identical inputs give identical bytes)."""
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez(tmp, **arrays)
+
+
+def check_output_path(path: str | Path, kind: str = "file", what: str = "the output") -> Path:
+    """Refuse, before any work, an output path that cannot be written; returns it as a Path.
+
+    ``kind="file"``: ``path`` must not be a folder, and the folder it goes in must exist and be writable.
+    ``kind="dir"``: ``path`` must not be a file; it must be a writable folder, or its parent one (the folder is
+    then created). ``what`` names the path's option (``--out``) in the message. Raises :class:`InputError`
+    naming ``path``.
+    """
+    if kind not in ("file", "dir"):
+        raise ValueError(f"kind must be 'file' or 'dir', not {kind!r}")
+    p = Path(path)
+    if kind == "file" and p.is_dir():
+        raise InputError(p, f"is a folder; {what} must name a file")
+    if kind == "dir" and p.exists() and not p.is_dir():
+        raise InputError(p, f"is a file; {what} must name a folder")
+    folder = p if p.is_dir() else p.parent
+    if not folder.exists():
+        raise InputError(p, f"cannot write {what} here: the folder {folder} does not exist")
+    if not folder.is_dir():
+        raise InputError(p, f"cannot write {what} here: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(p, f"cannot write {what} here: the folder {folder} is not writable")
+    return p

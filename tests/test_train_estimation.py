@@ -25,14 +25,14 @@ def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path
     assert "16" not in {ds.entry(n)["subject"] for n in takes}
     render_dataset(ds.path, "lab", seed=0, takes=takes, config=RenderConfig(side=False, mp4=False))
     model = tmp_path / "model"
-    assert main(["train", "regressor", "--data", str(ds.path), "--model", str(model), "--steps", "20",
+    assert main(["train", "regressor", "--data", str(ds.path), "--out", str(model), "--steps", "20",
                  "--encoder", str(default_model_dir() / "encoder")]) == 0
     meta = json.loads((model / "model.json").read_text())
     assert meta["held_out_subject"] == "16" and meta["training_takes"] == takes
     with np.load(model / "guides_train.npz") as g:
         assert {f"obs/{n}" for n in takes} <= set(g.files)
         assert g[f"obs/{takes[0]}"].shape == (ds.entry(takes[0])["num_frames"], 115 + 128)
-    assert main(["train", "estimator", "--model", str(model), "--init-from", str(REPO / "models" / "tracker"),
+    assert main(["train", "estimator", "--out", str(model), "--init-from", str(REPO / "models" / "tracker"),
                  "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2"]) == 0
     rows = (model / "policy" / "train_log.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[0].startswith("iteration,samples,reward")

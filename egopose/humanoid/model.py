@@ -76,6 +76,16 @@ class Humanoid:
             raise InputError(path, f"MuJoCo cannot load it: {e}") from None
         return cls(model, str(path))
 
+    @classmethod
+    def from_xml_string(cls, xml: str, path: str | Path) -> "Humanoid":
+        """A humanoid from MJCF text (self-contained: no files it refers to), e.g. to check a model before it
+        is written; ``path`` (where it will be) names it in errors and in :attr:`path`."""
+        try:
+            model = mujoco.MjModel.from_xml_string(xml)
+        except ValueError as e:
+            raise InputError(path, f"MuJoCo cannot load it: {e}") from None
+        return cls(model, str(path))
+
     # ---- sizes and slices -------------------------------------------------------------------
     @property
     def nq(self) -> int:

@@ -53,7 +53,7 @@ class EstimationModel:
         if (d / "policy").is_dir():
             policy = load_policy(d / "policy")
         elif require_policy:
-            raise InputError(d / "policy", "missing: train it with 'egopose train estimator --model DIR'")
+            raise InputError(d / "policy", "missing: train it with 'egopose train estimator --out DIR'")
         return cls(d, load_encoder(d / "encoder"), load_regressor(d / "regressor"), policy, Humanoid.load(),
                    read_model_meta(d))
 
@@ -61,13 +61,14 @@ class EstimationModel:
     def layout(self) -> StateLayout:
         return StateLayout(self.humanoid.num_hinges)
 
-    def psi(self, frames: np.ndarray, path=None) -> np.ndarray:
-        """ψ (T, 128) of egocentric frames (T, H, W, 3) uint8 (T ≥ 2)."""
+    def psi(self, frames: np.ndarray, path=None, progress: bool = False) -> np.ndarray:
+        """ψ (T, 128) of egocentric frames (T, H, W, 3) uint8 (T ≥ 2); ``progress``: a bar over the flow."""
         from egopose.features.cache import encode
         from egopose.features.flow import check_frames, compute_flow
 
         check_frames(frames, path)
-        return encode(self.encoder.encoder, compute_flow(np.asarray(frames), self.encoder.flow, path=path))
+        flow = compute_flow(np.asarray(frames), self.encoder.flow, path=path, progress=progress)
+        return encode(self.encoder.encoder, flow)
 
 
 @dataclass
@@ -95,13 +96,15 @@ class Estimate:
 
 def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray, mode: str = "value",
                       kappa: float = 0.6, start_xy=(0.0, 0.0), start_heading: float = 0.0,
-                      action_scale: float = 1.0, lift: bool = True) -> Estimate:
+                      action_scale: float = 1.0, lift: bool = True, progress: bool = False) -> Estimate:
     """Steps 2–4 above from F's output z_hat (T, S), φ (T, C). ``action_scale``: the policy's correction
     is multiplied by it (1: the method; 0: PD targets are F's next pose itself, the ablation without the
     learned correction, where the value still drives the fail-safe; between: a diagnostic of how much of
     the correction carries over to new video).
     ``lift``: the start and every reset state (F's estimate) is raised until no geom is inside the floor
-    (F's poses sink a few cm into it; off: placed as F says)."""
+    (F's poses sink a few cm into it; off: placed as F says). ``progress``: a bar over the steps."""
+    from tqdm import tqdm
+
     from egopose.models.regressor import integrate_states
     from egopose.rl.estimation import guide_from_estimate
     from egopose.sim.reference import reference_features
@@ -136,7 +139,7 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     values = np.full(T, np.nan)
     actions = np.zeros((max(T - 1, 0), h.num_hinges))
     resets = []
-    for t in range(T - 1):
+    for t in tqdm(range(T - 1), desc="estimate", unit="frame", disable=not progress):
         act = (np.zeros((1, h.num_hinges)) if action_scale == 0
                else action_scale * p.act(env.observe()))
         actions[t] = act[0]
@@ -161,12 +164,13 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
 
 
 def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,
-             mode: str = "value", kappa: float = 0.6, path=None) -> Estimate:
-    """Estimate the wearer's motion from egocentric frames (T, H, W, 3) uint8 or precomputed ψ (T, 128)."""
+             mode: str = "value", kappa: float = 0.6, path=None, progress: bool = False) -> Estimate:
+    """Estimate the wearer's motion from egocentric frames (T, H, W, 3) uint8 or precomputed ψ (T, 128);
+    ``progress``: bars over the optical flow and the simulation (stderr)."""
     if psi is None:
-        psi = model.psi(frames, path)
+        psi = model.psi(frames, path, progress)
     z_hat, phi = model.regressor.predict(psi)
-    return simulate_estimate(model, z_hat, phi, mode, kappa)
+    return simulate_estimate(model, z_hat, phi, mode, kappa, progress=progress)
 
 
 def joint_positions(humanoid, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:

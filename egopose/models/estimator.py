@@ -34,7 +34,7 @@ def read_model_meta(model_dir: str | Path, required: bool = False) -> dict:
     f = Path(model_dir) / MODEL_FILE
     if not f.exists():
         if required:
-            raise InputError(f, "missing: train the regressor first ('egopose train regressor --model DIR')")
+            raise InputError(f, "missing: train the regressor first ('egopose train regressor --out DIR')")
         return {}
     return json.loads(f.read_text())
 

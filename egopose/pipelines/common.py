@@ -25,7 +25,7 @@ def default_model_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "models" / "estimator"
 
 
-def open_dataset(path: str | Path | None = None, note: Echo = stderr):
+def open_dataset(path: str | Path | None = None, note: Echo = stderr, progress: bool = True):
     """The dataset at ``path``; with ``None``, the embedded dataset (built first if it is not there yet)."""
     from egopose.data.build import build_embedded, default_dataset_dir
     from egopose.data.dataset import Dataset
@@ -35,7 +35,7 @@ def open_dataset(path: str | Path | None = None, note: Echo = stderr):
     d = default_dataset_dir()
     if not (d / "manifest.json").exists():
         note(f"building the embedded dataset in {d} ...")
-        return build_embedded(d)
+        return build_embedded(d, progress=progress)
     return Dataset(d)
 
 
@@ -62,7 +62,8 @@ def read_frames(path: str | Path, fps: float | None = None):
     return import_video(path, input_fps=fps)
 
 
-def ensure_video(ds, protocols: Sequence[str], held_out: str | None = None, note: Echo = stderr) -> None:
+def ensure_video(ds, protocols: Sequence[str], held_out: str | None = None, note: Echo = stderr,
+                 progress: bool = True) -> None:
     """Render the protocol takes' video (and nothing else) if it is missing."""
     from egopose.data.protocols import eval_set
     from egopose.video.render import render_dataset
@@ -72,4 +73,4 @@ def ensure_video(ds, protocols: Sequence[str], held_out: str | None = None, note
         missing = [n for n in es.takes if not (ds.video_dir(es.family, n) / "meta.json").exists()]
         if missing:
             note(f"rendering {es.family} video of {', '.join(missing)} ...")
-            render_dataset(ds.path, es.family, seed=0, takes=missing, progress=True)
+            render_dataset(ds.path, es.family, seed=0, takes=missing, progress=progress)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from egopose.errors import InputError
+from egopose.io import check_output_path
 from egopose.pipelines.common import Echo, open_dataset, stderr
 
 
@@ -15,14 +16,14 @@ def build_humanoid(bvh: str | Path, out: str | Path, mapping: str | Path | None 
     """``egopose humanoid build``: an MJCF humanoid from a skeleton, checked by MuJoCo before it is written."""
     from egopose.humanoid.builder import build_mjcf
     from egopose.humanoid.model import Humanoid
-    from egopose.io import atomic_path
+    from egopose.io import write_text
     from egopose.mocap.load import load_motions
 
+    out = check_output_path(out, "file", "--out")
     motion, roles = load_motions(bvh, mapping)[0]
-    xml = build_mjcf(motion, roles, model_name=Path(out).stem, source_note=f"source skeleton: {bvh}")
-    with atomic_path(out) as tmp:
-        tmp.write_text(xml)
-        Humanoid.load(tmp)  # refuse to publish a model MuJoCo cannot load
+    xml = build_mjcf(motion, roles, model_name=out.stem, source_note=f"source skeleton: {bvh}")
+    Humanoid.from_xml_string(xml, out)  # refuse to publish a model MuJoCo cannot load (named as the output)
+    write_text(out, xml)
     h = Humanoid.load(out)
     echo(h.info())
     echo(f"\nwrote {out}")
@@ -39,27 +40,32 @@ def humanoid_info(model: str | Path | None = None, echo: Echo = print) -> str:
 
 
 def import_mocap(files: Sequence[str | Path], out: str | Path, humanoid: str | Path | None = None,
-                 mapping: str | Path | None = None, echo: Echo = print):
+                 mapping: str | Path | None = None, progress: bool = True, echo: Echo = print):
     """``egopose mocap import``: retarget mocap files into a dataset folder (no stitching)."""
     from egopose.data.build import build_dataset
     from egopose.humanoid.model import Humanoid
 
+    check_output_path(out, "dir", "--out")
     h = Humanoid.load(humanoid)
     ds = build_dataset(out, [Path(f) for f in files], humanoid=h, mapping=mapping, stitch_clips=False,
-                       source_label="egopose mocap import")
+                       source_label="egopose mocap import", progress=progress)
     echo(ds.summary())
     echo(f"\nwrote {ds.path}")
     return ds
 
 
 def render_mocap_take(take: str, out: str | Path, data: str | Path | None = None, frames: int | None = None,
-                      size: tuple[int, int] = (480, 360), mapping: str | Path | None = None) -> dict:
+                      size: tuple[int, int] = (480, 360), mapping: str | Path | None = None,
+                      progress: bool = True) -> dict:
     """Render ``take`` (a take of the dataset ``data`` or a mocap file) beside its source skeleton:
-    ``OUT.mp4`` and ``OUT.png``. Returns :func:`~egopose.viz.mocap_show.render_beside_source`'s record."""
+    ``OUT.mp4`` and ``OUT.png``. Returns :func:`~egopose.viz.mocap_show.render_beside_source`'s record.
+    ``progress``: a bar for long takes (off: never)."""
     from egopose.humanoid.model import Humanoid
     from egopose.viz.mocap_show import render_beside_source
 
     out = Path(out)
+    for f in (out.with_suffix(".mp4"), out.with_suffix(".png")):
+        check_output_path(f, "file", "--out")
     h = Humanoid.load()
     p = Path(take)
     if p.suffix.lower() in (".bvh", ".amc", ".bin") or p.exists():
@@ -70,7 +76,7 @@ def render_mocap_take(take: str, out: str | Path, data: str | Path | None = None
         ref = retarget(motion, roles, h)
         qpos, src, title = ref.qpos, ref.source_pos, p.name
     else:
-        ds = open_dataset(data)
+        ds = open_dataset(data, progress=progress)
         if take not in ds.take_names:
             raise InputError(ds.path, f"no take {take!r}; takes: {', '.join(ds.take_names)}")
         t = ds.take(take)
@@ -79,37 +85,40 @@ def render_mocap_take(take: str, out: str | Path, data: str | Path | None = None
         qpos, src = qpos[:frames], (None if src is None else src[:frames])
     w, hh = size
     return render_beside_source(h, qpos, source_pos=src, out_mp4=out.with_suffix(".mp4"),
-                                out_png=out.with_suffix(".png"), width=w, height=hh, title=title)
+                                out_png=out.with_suffix(".png"), width=w, height=hh, title=title,
+                                progress=None if progress else False)
 
 
 def show_mocap(take: str, out: str | Path, data=None, frames: int | None = None, size=(480, 360), mapping=None,
-               echo: Echo = print) -> dict:
+               progress: bool = True, echo: Echo = print) -> dict:
     """``egopose mocap show``: :func:`render_mocap_take` and where it wrote."""
-    res = render_mocap_take(take, out, data, frames, size, mapping)
+    res = render_mocap_take(take, out, data, frames, size, mapping, progress)
     echo(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames)")
     return res
 
 
 def build_data(bvh: str | Path | None = None, out: str | Path | None = None, stitch: bool = False,
-               mapping: str | Path | None = None, echo: Echo = print):
+               mapping: str | Path | None = None, progress: bool = True, echo: Echo = print):
     """``egopose data build``: the embedded dataset, or one from a folder of mocap files (``bvh``)."""
     from egopose.data.build import build_dataset, build_embedded, default_dataset_dir, mocap_files_in
 
+    if bvh and not out:
+        raise InputError(None, "--out is required with --bvh")
+    if out:
+        check_output_path(out, "dir", "--out")
     if bvh:
-        if not out:
-            raise InputError(None, "--out is required with --bvh")
         ds = build_dataset(out, mocap_files_in(bvh), mapping=mapping, stitch_clips=stitch,
-                           source_label=f"egopose data build --bvh {bvh}")
+                           source_label=f"egopose data build --bvh {bvh}", progress=progress)
     else:
-        ds = build_embedded(out or default_dataset_dir())
+        ds = build_embedded(out or default_dataset_dir(), progress=progress)
     echo(ds.summary())
     echo(f"\nwrote {ds.path}")
     return ds
 
 
-def data_info(path: str | Path | None = None, echo: Echo = print) -> str:
+def data_info(path: str | Path | None = None, progress: bool = True, echo: Echo = print) -> str:
     """``egopose data info``: a dataset's subjects, takes and splits."""
-    text = open_dataset(path).summary()
+    text = open_dataset(path, progress=progress).summary()
     echo(text)
     return text
 
@@ -117,19 +126,22 @@ def data_info(path: str | Path | None = None, echo: Echo = print) -> str:
 # ---- video and features --------------------------------------------------------------------------------
 def render_video(dataset: str | Path | None = None, family: str = "both", seed: int = 0,
                  size: tuple[int, int] = (128, 128), side_size: tuple[int, int] = (160, 120),
-                 takes: Sequence[str] | None = None, out: str | Path | None = None, echo: Echo = print) -> list[Path]:
+                 takes: Sequence[str] | None = None, out: str | Path | None = None, progress: bool = True,
+                 echo: Echo = print) -> list[Path]:
     """``egopose video render``: egocentric frames, side view and keypoints of every take (or ``takes``)."""
     import json
 
     from egopose.video.render import RenderConfig, render_dataset
 
-    ds = open_dataset(dataset)
+    if out is not None:
+        check_output_path(out, "dir", "--out")
+    ds = open_dataset(dataset, progress=progress)
     cfg = RenderConfig(ego_size=tuple(size), side_size=tuple(side_size))
     families = ["lab", "wild"] if family == "both" else [family]
     t0 = time.time()
     written = []
     for fam in families:
-        outs = render_dataset(ds.path, fam, seed=seed, takes=takes, config=cfg, out_root=out)
+        outs = render_dataset(ds.path, fam, seed=seed, takes=takes, config=cfg, out_root=out, progress=progress)
         for o in outs:
             m = json.loads((o / "meta.json").read_text())
             ms = m["ms_per_frame"]
@@ -140,13 +152,14 @@ def render_video(dataset: str | Path | None = None, family: str = "both", seed: 
 
 
 def import_videos(videos: Sequence[str | Path], out: str | Path, size: tuple[int, int] = (128, 128),
-                  fps: float | None = None, echo: Echo = print) -> list[Path]:
+                  fps: float | None = None, progress: bool = True, echo: Echo = print) -> list[Path]:
     """``egopose video import``: real head-camera videos as take folders (30 fps)."""
     import json
 
     from egopose.video.io import import_videos as _import
 
-    outs = _import(videos, out, size=tuple(size), input_fps=fps)
+    check_output_path(out, "dir", "--out")
+    outs = _import(videos, out, size=tuple(size), input_fps=fps, progress=progress)
     for src, o in zip(videos, outs):
         m = json.loads((o / "meta.json").read_text())
         echo(f"wrote {o} ({m['num_frames']} frames at 30 fps from {m['source_frames']} at {m['source_fps']:g} fps "
@@ -155,17 +168,18 @@ def import_videos(videos: Sequence[str | Path], out: str | Path, size: tuple[int
 
 
 def show_video(take: str, out: str | Path, data: str | Path | None = None, frames: int = 6, seed: int = 0,
-               echo: Echo = print, note: Echo = stderr) -> Path:
+               progress: bool = True, echo: Echo = print, note: Echo = stderr) -> Path:
     """``egopose video show``: a contact sheet of a take's lab and wild video (rendered first if missing),
     or of one rendered or imported take folder."""
     from egopose.video.render import render_dataset
     from egopose.viz.contact_sheet import contact_sheet
 
+    check_output_path(out, "file", "--out")
     p = Path(take)
     if p.is_dir() and (p / "meta.json").exists():
         sheet = contact_sheet(p, None, out, frames=frames)
     else:
-        ds = open_dataset(data)
+        ds = open_dataset(data, progress=progress)
         if take not in ds.take_names:
             raise InputError(ds.path, f"no take {take!r}; takes: {', '.join(ds.take_names)}")
         dirs = []
@@ -173,7 +187,7 @@ def show_video(take: str, out: str | Path, data: str | Path | None = None, frame
             d = ds.video_dir(fam, take)
             if not (d / "meta.json").exists():
                 note(f"rendering {take} ({fam}) first ...")
-                render_dataset(ds.path, fam, seed=seed, takes=[take])
+                render_dataset(ds.path, fam, seed=seed, takes=[take], progress=progress)
             dirs.append(d)
         sheet = contact_sheet(dirs[0], dirs[1], out, frames=frames)
     echo(f"wrote {sheet}")
@@ -181,13 +195,13 @@ def show_video(take: str, out: str | Path, data: str | Path | None = None, frame
 
 
 def compute_features(dataset: str | Path, family: str | None = None, encoder: str | Path | None = None,
-                     echo: Echo = print) -> dict:
+                     progress: bool = True, echo: Echo = print) -> dict:
     """``egopose features compute``: flow and ψ of every rendered take, cached beside its frames."""
     from egopose.data.dataset import video_root
     from egopose.features.cache import default_encoder_dir, features_for_dataset
 
     enc = encoder or default_encoder_dir(dataset)
-    out = features_for_dataset(dataset, enc, family, progress=True)
+    out = features_for_dataset(dataset, enc, family, progress=progress)
     echo(f"wrote psi for {len(out)} take videos with encoder {enc}: "
          f"{video_root(dataset)}/<family>/<take>/{next(iter(out.values())).name}")
     return out

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from egopose.io import check_output_path
 from egopose.pipelines.common import Echo, default_model_dir, ensure_video, open_dataset, read_frames, stderr
 from egopose.pipelines.data import render_mocap_take
 
@@ -14,17 +15,20 @@ PROTOCOLS = ("single-subject", "cross-subject", "wild")
 
 
 def estimate_video(video: str | Path, out: str | Path, model: str | Path | None = None, bvh: str | Path | None = None,
-                   failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, echo: Echo = print,
-                   note: Echo = stderr):
+                   failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, progress: bool = True,
+                   echo: Echo = print, note: Echo = stderr):
     """``egopose estimate``: the wearer's motion from a video file, a take folder or an ``ego.npy``; writes the
     result ``.npz`` (and a BVH). Returns the :class:`~egopose.infer.estimate.Estimate`."""
     from egopose.infer.estimate import EstimationModel, estimate, save_estimate, write_estimate_bvh
 
+    check_output_path(out, "file", "--out")
+    if bvh:
+        check_output_path(bvh, "file", "--bvh")
     t0 = time.time()
     m = EstimationModel.load(model or default_model_dir())
     src = Path(video)
     frames = read_frames(src, fps)
-    est = estimate(m, frames, mode=failsafe, kappa=kappa, path=src)
+    est = estimate(m, frames, mode=failsafe, kappa=kappa, path=src, progress=progress)
     for w in est.warnings:
         note(f"egopose: warning: {w}")
     save_estimate(out, est, m.humanoid, source=str(src))
@@ -38,20 +42,21 @@ def estimate_video(video: str | Path, out: str | Path, model: str | Path | None 
 
 def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str | Path | None = None,
              data: str | Path | None = None, frames: int | None = None, ablation: bool = True,
-             command: str | None = None, echo: Echo = print) -> list[Path]:
+             command: str | None = None, progress: bool = True, echo: Echo = print) -> list[Path]:
     """``egopose eval``: Table 1 (estimation) on each protocol — ``estimation.md``, ``.csv``, per-take CSV and a
     per-joint plot per protocol in ``out``. ``command`` is recorded in the tables (default: this process's)."""
     from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
     from egopose.infer.estimate import EstimationModel
 
+    check_output_path(out, "dir", "--out")
     m = EstimationModel.load(model or default_model_dir())
-    ds = open_dataset(data)
-    ensure_video(ds, protocols, m.meta.get("held_out_subject"))
+    ds = open_dataset(data, progress=progress)
+    ensure_video(ds, protocols, m.meta.get("held_out_subject"), progress=progress)
     methods = tuple(METHODS) if ablation else ("Ours", "PoseReg")
     out = Path(out)
     tables, per_take = {}, {}
     for proto in protocols:
-        tables[proto], per_take[proto] = run_protocol(m, ds, proto, methods, frames, progress=True)
+        tables[proto], per_take[proto] = run_protocol(m, ds, proto, methods, frames, progress=progress)
         echo(table_markdown(tables[proto], proto))
         plot_per_joint(out / f"per_joint_{proto}.png", per_take[proto], m.humanoid,
                        f"Per-joint error, {proto} protocol")
@@ -65,9 +70,10 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
 
 
 def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frames: int | None = None,
-         model: str | Path | None = None, echo: Echo = print) -> Path:
+         model: str | Path | None = None, progress: bool = True, echo: Echo = print) -> Path:
     """``egopose demo``: the main job end to end on the embedded data (see ``egopose demo --help``)."""
     import numpy as np
+    from tqdm import tqdm
 
     from egopose.data.build import build_embedded, default_dataset_dir
     from egopose.data.protocols import eval_set
@@ -77,27 +83,30 @@ def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frame
     from egopose.viz.contact_sheet import contact_sheet
     from egopose.viz.estimate_video import render_estimate_video
 
+    out = check_output_path(out, "dir", "--out")
     t0 = time.time()
-    out = Path(out)
-    ds = build_embedded(data or default_dataset_dir())
+    ds = build_embedded(data or default_dataset_dir(), progress=progress)
     echo(ds.summary())
     echo(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
     m = EstimationModel.load(model or default_model_dir())
     held = m.meta.get("held_out_subject")
     train = [n for s in ds.subjects for n in ds.split("single-subject", s)["train"]]
     take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick look at the data
-    res = render_mocap_take(take, out / f"{take}", str(ds.path), min(frames or 150, 150), (480, 360))
+    out.mkdir(exist_ok=True)
+    res = render_mocap_take(take, out / f"{take}", str(ds.path), min(frames or 150, 150), (480, 360),
+                            progress=progress)
     echo(f"wrote {res['mp4']} and {res['png']} ({res['frames']} frames of take {take} beside its source skeleton)")
-    dirs = [render_dataset(ds.path, fam, seed=0, takes=[take], progress=True)[0] for fam in ("lab", "wild")]
+    dirs = [render_dataset(ds.path, fam, seed=0, takes=[take], progress=progress)[0] for fam in ("lab", "wild")]
     sheet = contact_sheet(dirs[0], dirs[1], out / f"{take}_video.png", frames=6)
     echo(f"wrote {dirs[0]} and {dirs[1]} (egocentric video, side view, keypoints) and the contact sheet {sheet}")
 
     es = eval_set(ds, "cross-subject", held)
-    ensure_video(ds, ["cross-subject"], held)
+    ensure_video(ds, ["cross-subject"], held, progress=progress)
     echo(f"\nestimating the held-out subject {held}'s takes ({', '.join(es.takes)}) from lab video with "
          f"{m.path} ...")
     t1 = time.time()
-    results = [evaluate_take(m, ds, n, es.family, frames=frames, keep_qpos=True) for n in es.takes]
+    results = [evaluate_take(m, ds, n, es.family, frames=frames, keep_qpos=True)
+               for n in tqdm(es.takes, desc="estimate", unit="take", disable=not progress)]
     n_frames = sum(r.frames for r in results)
     t_est = time.time() - t1
     table = combine(results)
@@ -111,7 +120,8 @@ def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frame
     first = results[0]
     ego = np.load(ds.video_dir(es.family, first.take) / "ego.npy", mmap_mode="r")
     mp4 = render_estimate_video(m.humanoid, first.qpos["Ours"], ds.take(first.take).qpos[:first.frames], ego,
-                                out / f"{first.take}_estimate.mp4", title="(Ours)", resets=first.resets["Ours"])
+                                out / f"{first.take}_estimate.mp4", title="(Ours)", resets=first.resets["Ours"],
+                                progress=progress)
     echo(f"wrote {out}/estimation.md, {out}/estimation.csv, {out}/per_joint_cross-subject.png and {mp4} "
          "(egocentric input | estimate | ground truth)")
     echo(f"demo done in {time.time() - t0:.1f} s")

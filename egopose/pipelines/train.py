@@ -5,16 +5,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from egopose.io import check_output_path
 from egopose.pipelines.common import Echo, open_dataset
 
 
 def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", width: int = 16, epochs: int = 10,
-                  samples: int = 4096, seed: int = 0, held_out: str | None = None, echo: Echo = print):
+                  samples: int = 4096, seed: int = 0, held_out: str | None = None, progress: bool = True,
+                  echo: Echo = print):
     """``egopose features train-encoder``: the flow CNN from scratch on the motion pretext task."""
     from tqdm import tqdm
 
     from egopose.features.cache import train_encoder_for_dataset
     from egopose.features.cnn import EncoderConfig, EncoderTrainConfig
+
+    check_output_path(out, "dir", "--out")
 
     def report(rec: dict) -> None:
         val = f", val {rec['val_mse']:.3f}" if "val_mse" in rec else ""
@@ -24,10 +28,10 @@ def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", wid
     if held_out is not None:
         from egopose.data.protocols import training_takes
 
-        takes = training_takes(open_dataset(dataset), held_out)
+        takes = training_takes(open_dataset(dataset, progress=progress), held_out)
     trained = train_encoder_for_dataset(
         dataset, out, family, EncoderConfig(width=width),
-        EncoderTrainConfig(epochs=epochs, samples_per_epoch=samples, seed=seed), callback=report, progress=True,
+        EncoderTrainConfig(epochs=epochs, samples_per_epoch=samples, seed=seed), callback=report, progress=progress,
         train_takes=takes)
     echo(f"wrote {Path(out) / 'encoder.safetensors'} and {Path(out) / 'encoder.json'} "
          f"(sha256 {trained.weights_sha256[:12]})")
@@ -71,56 +75,69 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
     echo(f"trained to iteration {last.get('iteration', '?')} ({last.get('samples', 0)} samples); wrote {where}")
 
 
-def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(),
+def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
                   echo: Echo = print) -> list[dict]:
-    """``egopose train tracker``: PPO tracking policy on the single-subject train takes; resumes."""
+    """``egopose train tracker``: PPO tracking policy on the single-subject train takes; resumes from
+    ``out/checkpoint``."""
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
     from egopose.rl.trainer import PPOTrainConfig, Trainer
 
-    ds = open_dataset(data)
+    check_output_path(out, "dir", "--out")
+    ds = open_dataset(data, progress=progress)
     cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(single_subject_takes(ds, "train")), out=str(out),
                          env=TRACKING_ENV, **run.trainer_fields())
-    rows = Trainer(cfg).train()
+    rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)
     return rows
 
 
-def train_regressor(model: str | Path, data: str | Path | None = None, held_out: str | None = None,
-                    encoder: str | Path | None = None, steps: int = 1000, seed: int = 0, echo: Echo = print) -> dict:
-    """``egopose train regressor``: the state regressor F (+ cross-fitted guides) of an estimation model."""
+def train_regressor(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
+                    encoder: str | Path | None = None, steps: int = 1000, seed: int = 0, progress: bool = True,
+                    echo: Echo = print) -> dict:
+    """``egopose train regressor``: the state regressor F (+ cross-fitted guides) of the estimation model
+    folder ``out``."""
     from tqdm import tqdm
 
     from egopose.models.estimator import train_regressor_for_dataset
     from egopose.models.regressor import RegressorTrainConfig
 
+    check_output_path(out, "dir", "--out")
+    bar = tqdm(desc="train F", unit="step", disable=not progress)
+
     def report(r: dict) -> None:
+        who = r.get("model") or f"fold {r.get('fold')}"
+        bar.update(1)
+        bar.set_postfix_str(who)
         if r["step"] % 500 == 0 or r["step"] == steps:
-            who = r.get("model") or f"fold {r.get('fold')}"
             tqdm.write(f"{who}: step {r['step']} loss {r['loss']:.2f}")
 
-    ds = open_dataset(data)
-    rec = train_regressor_for_dataset(ds.path, model, held_out, encoder,
-                                      RegressorTrainConfig(steps=steps, seed=seed), callback=report)
+    ds = open_dataset(data, progress=progress)
+    try:
+        rec = train_regressor_for_dataset(ds.path, out, held_out, encoder,
+                                          RegressorTrainConfig(steps=steps, seed=seed), callback=report)
+    finally:
+        bar.close()
     echo(f"trained F on {', '.join(rec['training_takes'])} (held out: subject {rec['held_out_subject']}); "
-         f"wrote {model}/regressor, {model}/encoder, {model}/guides_train.npz")
+         f"wrote {out}/regressor, {out}/encoder, {out}/guides_train.npz")
     return rec
 
 
-def train_estimator(model: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
-                    run: PPORun = PPORun(), echo: Echo = print) -> list[dict]:
-    """``egopose train estimator``: PPO estimation policy of a model written by :func:`train_regressor`."""
+def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
+                    run: PPORun = PPORun(), progress: bool = True, echo: Echo = print) -> list[dict]:
+    """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
+    :func:`train_regressor`); resumes from ``out/policy/checkpoint``."""
     import dataclasses
 
     from egopose.models.estimator import read_model_meta
     from egopose.rl.estimation import ESTIMATION_ENV
     from egopose.rl.trainer import PPOTrainConfig, Trainer
 
-    model = Path(model)
+    model = check_output_path(out, "dir", "--out")
     meta = read_model_meta(model, required=True)
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"),
                          env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate),
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
-    rows = Trainer(cfg).train()
+    rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
     return rows

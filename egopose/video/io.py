@@ -280,14 +280,16 @@ def write_imported(out_dir: str | Path, frames: np.ndarray, meta: dict) -> Path:
 
 
 def import_videos(paths: Sequence[str | Path], out_root: str | Path, size: tuple[int, int] = (128, 128),
-                  fps: float = 30.0, input_fps: float | None = None) -> list[Path]:
+                  fps: float = 30.0, input_fps: float | None = None, progress: bool = False) -> list[Path]:
     """Import several videos into ``OUT_ROOT/<file stem>/``. Every video is decoded and checked before
-    anything is written, so one bad file leaves no output at all."""
+    anything is written, so one bad file leaves no output at all. ``progress``: a bar over the videos."""
+    from tqdm import tqdm
+
     paths = [Path(p) for p in paths]
     stems = [p.stem for p in paths]
     dup = next((s for s in stems if stems.count(s) > 1), None)
     if dup is not None:
         raise InputError(None, f"two inputs would both be written to {Path(out_root) / dup}: rename one")
     cfg = ImportConfig(size=tuple(size), fps=fps, input_fps=input_fps)
-    decoded = [read_video(p, cfg) for p in paths]
+    decoded = [read_video(p, cfg) for p in tqdm(paths, desc="decode", unit="video", disable=not progress)]
     return [write_imported(Path(out_root) / p.stem, f, m) for p, (f, m) in zip(paths, decoded)]

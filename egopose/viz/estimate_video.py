@@ -30,9 +30,11 @@ def _panel(r: OffscreenRenderer, d: mujoco.MjData, qpos: np.ndarray, root_z: flo
 
 def render_estimate_video(humanoid, qpos_est: np.ndarray, qpos_gt: np.ndarray | None, ego: np.ndarray | None,
                           out_mp4: str | Path, size: tuple[int, int] = (320, 240), fps: float = 30.0,
-                          resets: Sequence[int] = (), title: str = "") -> Path:
+                          resets: Sequence[int] = (), title: str = "", progress: bool = False) -> Path:
     """Write ``out_mp4``: [egocentric frame | estimate | ground truth] per frame (panels that are ``None`` are
-    left out). qpos_*: (T, nq); ego: (T, h, w, 3) uint8."""
+    left out). qpos_*: (T, nq); ego: (T, h, w, 3) uint8. ``progress``: a bar over the frames."""
+    from tqdm import tqdm
+
     qpos_est = np.asarray(qpos_est, float)
     T = len(qpos_est)
     if T == 0 or not np.isfinite(qpos_est).all():
@@ -46,7 +48,7 @@ def render_estimate_video(humanoid, qpos_est: np.ndarray, qpos_gt: np.ndarray | 
         z = float(np.median(qpos_est[:, 2])) if qpos_gt is None else float(np.median(qpos_gt[:, 2]))
         reset_set = set(int(i) for i in resets)
         frames = []
-        for t in range(T):
+        for t in tqdm(range(T), desc="render", unit="frame", disable=not progress):
             row = []
             if ego is not None:
                 e = cv2.resize(np.ascontiguousarray(ego[min(t, len(ego) - 1)]), (h, h), interpolation=cv2.INTER_NEAREST)
