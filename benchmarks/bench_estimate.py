@@ -1,6 +1,6 @@
 """Offline estimation throughput (``egopose estimate``) on this machine, stage by stage.
 
-    .venv/bin/python benchmarks/bench_estimate.py [--model models/estimator] [--frames 600]
+    .venv/bin/python benchmarks/bench_estimate.py [--model egopose/pretrained/estimator] [--frames 600]
 
 Input: the lab video of the held-out subject's first take (rendered if missing) of the embedded dataset.
 Stages: optical flow, the flow CNN (batch 64), the regressor F over the whole sequence, and the policy

@@ -174,13 +174,13 @@ def _demo_parser(sub) -> None:
                        description="The main job, end to end on the embedded data (CMU clips from envpool-assets): "
                        "build the dataset, render one take beside its source skeleton and its egocentric video in a "
                        "lab and a wild scene (contact sheet), then render the egocentric video of the held-out "
-                       "subject's takes, estimate their motion with the pretrained model (models/estimator), print "
+                       "subject's takes, estimate their motion with the pretrained model (egopose/pretrained/estimator), print "
                        "the metrics table (Ours, PoseReg, fail-safe ablations) and write an mp4 of the estimate "
                        "beside the ground truth and the egocentric video.")
     p.add_argument("--out", default="egopose-demo", help="folder for the demo's outputs (default: ./egopose-demo)")
     p.add_argument("--data", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
     p.add_argument("--frames", type=int, help="use only the first N frames of each take (default: all)")
-    p.add_argument("--model", metavar="DIR", help="estimation model (default: the shipped models/estimator)")
+    p.add_argument("--model", metavar="DIR", help="estimation model (default: the shipped egopose/pretrained/estimator)")
     p.set_defaults(func=cmd_demo)
 
 
@@ -252,7 +252,7 @@ def _train_parser(sub) -> None:
                       "the regressor's estimate and visual context for the next frame, reward Eq. 2-6 against the "
                       "ground truth. Resumes from MODEL/policy/checkpoint when it exists.")
     p.add_argument("--model", required=True, metavar="DIR")
-    p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. models/tracker)")
+    p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. egopose/pretrained/tracker)")
     p.add_argument("--start-from-estimate", type=float, default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
@@ -268,7 +268,7 @@ def _estimate_parser(sub) -> None:
                        "rendered or imported take folder (with ego.npy), or an ego.npy. Writes OUT (.npz: qpos, "
                        "joint positions, the regressor's estimate, values, resets) and optionally a BVH.")
     p.add_argument("video", metavar="VIDEO")
-    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped egopose/pretrained/estimator)")
     p.add_argument("--out", required=True, metavar="FILE", help="result .npz")
     p.add_argument("--bvh", metavar="FILE", help="also write the estimate as BVH (cm, Y up)")
     p.add_argument("--failsafe", choices=["value", "none", "fallen"], default="value",
@@ -287,7 +287,7 @@ def _eval_parser(sub) -> None:
                        "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects).")
     p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],
                    default=["single-subject", "cross-subject", "wild"])
-    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped egopose/pretrained/estimator)")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset, with its video)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", type=int, help="score only the first N frames of each take (quick runs)")

@@ -1,6 +1,6 @@
 """Where an estimate's error and jerk come from, on one protocol's takes (the numbers in docs/estimation.md).
 
-    .venv/bin/python scripts/diagnose_estimate.py --model models/estimator [--protocol cross-subject]
+    .venv/bin/python scripts/diagnose_estimate.py --model egopose/pretrained/estimator [--protocol cross-subject]
 
 For the policy and for PD control on F's pose (no policy), each with and without lifting F's states out of
 the floor: E_pose, E_vel, A_accl and N_reset over all frames, and E_vel and A_accl on the frames more than 2
@@ -26,13 +26,14 @@ from egopose.geometry import heading_angle
 from egopose.infer.estimate import EstimationModel, simulate_estimate
 from egopose.models.estimator import take_psi
 from egopose.models.regressor import integrate_states
+from egopose.pretrained import pretrained_dir
 from egopose.sim.env import floor_penetration
 from egopose.sim.features import pose_from_state
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="models/estimator")
+    ap.add_argument("--model", default=str(pretrained_dir("estimator")))
     ap.add_argument("--data", help="dataset folder (default: the model's)")
     ap.add_argument("--protocol", default="cross-subject", choices=["single-subject", "cross-subject", "wild"])
     ap.add_argument("--action-scale", default="0.25,0.5,0.75", metavar="S,S,...",

@@ -33,7 +33,7 @@ def main() -> None:
     h = Humanoid.load()
     refs = load_references(ds, single_subject_takes(ds, "test"), h)
     run = Path(args.run)
-    tracker = load_policy(run)  # a training run, or models/tracker
+    tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
     policy, state = tracker.act, tracker.state
     res = {
         "no learning (PD targets = next reference pose)": evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)),

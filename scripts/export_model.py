@@ -1,6 +1,6 @@
 """Copy what inference needs from a trained estimation model folder into a small shippable one.
 
-    .venv/bin/python scripts/export_model.py runs/estimator models/estimator [--earlier RUN ...]
+    .venv/bin/python scripts/export_model.py runs/estimator egopose/pretrained/estimator [--earlier RUN ...]
 
 SRC is a training run (its ``policy/checkpoint``) or a folder this script wrote (a run's checkpoint
 exported mid-run, to keep an iteration that later ones overwrite).

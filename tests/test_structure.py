@@ -2,7 +2,7 @@
 
 Layers, lowest first (a module may import its own layer and the ones below it, never one above)::
 
-    errors, io, geometry  <  mocap  <  humanoid  <  data  <  video  <  features  <  sim  <  rl  <  models
+    errors, io, geometry, pretrained  <  mocap  <  humanoid  <  data  <  video  <  features  <  sim  <  rl  <  models
     <  infer  <  eval  <  viz  <  pipelines  <  cli (and __main__)
 
 Notes on the order:
@@ -12,8 +12,9 @@ Notes on the order:
 * ``humanoid`` sits above ``mocap``: the humanoid is built from a mocap skeleton, and retargeting (which needs
   both) is ``humanoid/retarget.py``.
 * ``data`` holds the splits and protocols (``data/protocols.py``), so training never imports ``eval``.
-* The package root ``egopose`` (``__init__``: the GL default and ``__version__``) imports nothing of the
-  package and may be imported from anywhere.
+* The package root ``egopose`` (``__init__``: the GL default, ``__version__``, the Gymnasium ids as
+  entry-point strings) imports nothing of the package and may be imported from anywhere.
+* ``pretrained`` is the shipped models (package data) and ``pretrained_dir``: it imports nothing.
 
 Every import counts, also those inside functions (a lazy import is still a dependency).
 """
@@ -26,7 +27,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "egopose"
-LAYERS = (("errors", "io", "geometry"), ("mocap",), ("humanoid",), ("data",), ("video",), ("features",), ("sim",),
+LAYERS = (("errors", "io", "geometry", "pretrained"), ("mocap",), ("humanoid",), ("data",), ("video",), ("features",), ("sim",),
           ("rl",), ("models",), ("infer",), ("eval",), ("viz",), ("pipelines",), ("cli", "__main__"))
 RANK = {name: i for i, names in enumerate(LAYERS) for name in names}
 

@@ -4,15 +4,13 @@ one PPO iteration of the estimation policy warm-started from the shipped tracker
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from egopose.cli import main
 from egopose.pipelines import default_model_dir
-
-REPO = Path(__file__).resolve().parents[1]
+from egopose.pretrained import pretrained_dir
 
 
 @pytest.mark.skipif(not (default_model_dir() / "encoder").is_dir(), reason="no shipped encoder")
@@ -32,7 +30,7 @@ def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path
     with np.load(model / "guides_train.npz") as g:
         assert {f"obs/{n}" for n in takes} <= set(g.files)
         assert g[f"obs/{takes[0]}"].shape == (ds.entry(takes[0])["num_frames"], 115 + 128)
-    assert main(["train", "estimator", "--model", str(model), "--init-from", str(REPO / "models" / "tracker"),
+    assert main(["train", "estimator", "--model", str(model), "--init-from", str(pretrained_dir("tracker")),
                  "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2"]) == 0
     rows = (model / "policy" / "train_log.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[0].startswith("iteration,samples,reward")

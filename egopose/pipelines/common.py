@@ -21,8 +21,10 @@ def stderr(msg: str) -> None:
 
 
 def default_model_dir() -> Path:
-    """The pretrained estimation model shipped in the repository (``models/estimator``)."""
-    return Path(__file__).resolve().parents[2] / "models" / "estimator"
+    """The pretrained estimation model shipped in the package (``egopose/pretrained/estimator``)."""
+    from egopose.pretrained import pretrained_dir
+
+    return pretrained_dir("estimator")
 
 
 def open_dataset(path: str | Path | None = None, note: Echo = stderr):

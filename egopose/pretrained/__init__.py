@@ -1,0 +1,23 @@
+"""The pretrained models that ship inside the package (so a wheel install has them too).
+
+* ``tracker/``    the PPO tracking policy (issue 4): policy, value, z-filter, config, training log
+* ``estimator/``  the estimation model: flow encoder, state regressor F, estimation policy (model folder
+  layout of :mod:`egopose.models.estimator`)
+
+Each folder has a README.md with the command that trained it. Find them with :func:`pretrained_dir`,
+never through paths relative to a checkout.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+#: The shipped models, by name.
+NAMES = ("tracker", "estimator")
+
+
+def pretrained_dir(name: str) -> Path:
+    """Folder of the shipped model ``name`` (one of :data:`NAMES`), wherever egopose is installed."""
+    if name not in NAMES:
+        raise ValueError(f"no pretrained model {name!r}; shipped: {', '.join(NAMES)}")
+    return Path(__file__).resolve().parent / name
