@@ -147,8 +147,6 @@ def test_fall_terminates(humanoid, refs):
 
 
 def test_gymnasium_api(embedded_dataset):
-    import egopose.sim.gym_env  # noqa: F401  (registers the id)
-
     env = gym.make("egopose/Imitation-v0", dataset=str(embedded_dataset.path),
                    takes=embedded_dataset.take_names[:2])
     obs, _ = env.reset(seed=3)

@@ -1,4 +1,5 @@
 """Physics: the humanoid under PD control imitating a reference (paper Sec. 3, Eq. 1-7).
 
-Importing :mod:`egopose.sim.gym_env` registers the Gymnasium id ``egopose/Imitation-v0``.
+``import egopose`` registers the Gymnasium ids ``egopose/Imitation-v0`` and ``egopose/Estimation-v0``
+(:mod:`egopose.sim.gym_env`).
 """
