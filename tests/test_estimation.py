@@ -160,13 +160,13 @@ def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
 
 
 def test_estimate_bvh_reproduces_body_positions(tmp_path, embedded_dataset, humanoid):
-    from egopose.infer.estimate import _Z_TO_Y, write_estimate_bvh
-    from egopose.mocap.bvh import bvh_to_motion, read_bvh
+    from egopose.infer.estimate import write_estimate_bvh
+    from egopose.mocap.bvh import Z_UP_TO_Y_UP, bvh_to_motion, read_bvh
 
     q = embedded_dataset.take(embedded_dataset.take_names[0]).qpos[:12]
     write_estimate_bvh(tmp_path / "e.bvh", humanoid, q)
     mot = bvh_to_motion(read_bvh(tmp_path / "e.bvh"))
-    want = humanoid.body_positions(q, humanoid.body_names) @ _Z_TO_Y.T * 100.0
+    want = humanoid.body_positions(q, humanoid.body_names) @ Z_UP_TO_Y_UP.T * 100.0
     assert mot.positions.shape == want.shape
     np.testing.assert_allclose(mot.positions, want, atol=1e-3)  # cm; file has 6 decimals
 

@@ -175,40 +175,36 @@ def joint_positions(humanoid, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:
     return humanoid.body_positions(qpos, names), names
 
 
-#: Z-up (MuJoCo) to Y-up (BVH viewers): (x, y, z) -> (x, z, -y)
-_Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-_Z_TO_Y_QUAT = np.array([np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0])  # the same rotation, as (w, x, y, z)
-
-
 def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float = 30.0) -> Path:
     """The estimate as a BVH file: one joint per humanoid body, centimetres, Y up, ZYX Euler channels.
 
-    Joint offsets are the bodies' rest offsets and each joint's rotation is the body's orientation relative
-    to its parent, so forward kinematics of the file reproduces the simulated bodies' positions."""
-    from egopose.geometry import quat_conj
-    from egopose.mocap.bvh import write_bvh
+    The file's rest pose is the humanoid's own (standing, facing +x) turned Y up, so a standing figure's
+    rotations are near zero and viewers show it upright; forward kinematics of the file reproduces the
+    simulated bodies' positions. Leaf bodies (feet, hands, head) end at their bones' far ends."""
+    from egopose.geometry import quat_conj, quat_rotate
+    from egopose.mocap.bvh import Z_UP_TO_Y_UP, write_bvh_world
 
     m = humanoid.model
     d = mujoco.MjData(m)
     bodies = list(range(1, m.nbody))
     parents = np.array([bodies.index(m.body_parentid[b]) if m.body_parentid[b] != 0 else -1 for b in bodies])
+
+    def kinematics(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        return d.xpos[1:].copy(), d.xquat[1:].copy()
+
+    rest_pos, rest_quat = kinematics(m.qpos0)
     T = len(qpos)
     xquat = np.empty((T, len(bodies), 4))
     xpos = np.empty((T, len(bodies), 3))
     for t in range(T):
-        d.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(m, d)
-        xquat[t], xpos[t] = d.xquat[1:], d.xpos[1:]
-    c = np.broadcast_to(_Z_TO_Y_QUAT, xquat.shape)
-    xq = quat_mul(c, xquat)  # world rotated into Y-up; body frames keep their axes
-    local = xq.copy()
-    for j, p in enumerate(parents):
-        if p >= 0:
-            local[:, j] = quat_mul(quat_conj(xq[:, p]), xq[:, j])
-    offsets = np.array([np.zeros(3) if p < 0 else m.body_pos[b] for b, p in zip(bodies, parents)]) * 100.0
+        xpos[t], xquat[t] = kinematics(qpos[t])
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies]
-    root = xpos[:, 0] @ _Z_TO_Y.T * 100.0
-    write_bvh(path, names, parents, offsets, {}, root, local, fps)
+    ends = {j: 100.0 * quat_rotate(rest_quat[j], humanoid.rest_end(names[j]))
+            for j in range(len(bodies)) if j not in parents}
+    write_bvh_world(path, names, parents, 100.0 * (rest_pos - rest_pos[0]), 100.0 * xpos[:, 0],
+                    quat_mul(xquat, quat_conj(rest_quat)[None]), fps, end_sites=ends, axes=Z_UP_TO_Y_UP)
     return Path(path)
 
 

@@ -13,8 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.geometry import euler_to_quat, quat_to_euler
+from egopose.geometry import euler_to_quat, quat_conj, quat_from_matrix, quat_mul, quat_to_euler
 from egopose.mocap.motion import Motion, forward_kinematics
+
+#: z-up (MuJoCo, the canonical world) to y-up (BVH viewers), facing kept: (x, y, z) -> (x, z, -y)
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 _ROT = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
@@ -305,3 +308,40 @@ def write_bvh(path, names, parents, offsets, end_sites, root_pos, local_quat, fp
         row = [*root_pos[t]] + [v for j in range(len(names)) for v in eul[t, j]]
         out.append(" ".join(f"{v:.6f}" for v in row))
     write_text(path, "\n".join(out) + "\n")
+
+
+def write_bvh_world(path, names, parents, rest_pos, root_pos, rotations, fps, end_sites=None,
+                    axes: np.ndarray | None = None, order="ZYX") -> None:
+    """Write world-space motion as a BVH file whose rest pose is ``rest_pos``, atomically.
+
+    The rest pose's joint frames are the world's axes, so each joint's channels are its rotation away
+    from the rest pose, relative to its parent's: a figure in its rest pose has all-zero rotations, and
+    a file whose ``rest_pos`` stands up along +y loads upright. Forward kinematics of the file gives
+    ``rest_pos[j] - rest_pos[p]`` rotated by the parent's ``rotations`` from the parent's position.
+
+    Args:
+        rest_pos: joint positions of the rest pose. Shape: (J, 3)
+        root_pos: the root joint's position per frame. Shape: (T, 3)
+        rotations: each joint's world rotation away from its rest orientation. Shape: (T, J, 4)
+        end_sites: leaf joint -> end-site offset in the rest pose (default: zero offsets).
+        axes: a rotation matrix from the inputs' axes to the file's (e.g. :data:`Z_UP_TO_Y_UP`); the
+            inputs are rotated by it (default: written as given).
+    """
+    parents = np.asarray(parents)
+    rest_pos = np.asarray(rest_pos, float)
+    root_pos = np.asarray(root_pos, float)
+    rotations = np.asarray(rotations, float)
+    ends = {j: np.asarray(e, float) for j, e in (end_sites or {}).items()}
+    if axes is not None:
+        a = np.asarray(axes, float)
+        qa = np.broadcast_to(quat_from_matrix(a), rotations.shape)
+        rest_pos, root_pos = rest_pos @ a.T, root_pos @ a.T
+        rotations = quat_mul(quat_mul(qa, rotations), quat_conj(qa))
+        ends = {j: a @ e for j, e in ends.items()}
+    local = rotations.copy()
+    offsets = np.zeros_like(rest_pos)
+    for j, p in enumerate(parents):
+        if p >= 0:
+            local[:, j] = quat_mul(quat_conj(rotations[:, p]), rotations[:, j])
+            offsets[j] = rest_pos[j] - rest_pos[p]
+    write_bvh(path, names, parents, offsets, ends, root_pos, local, fps, order)
