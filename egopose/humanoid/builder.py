@@ -9,7 +9,9 @@ Rules (documented in docs/humanoid.md):
   into their children, which is exact because their rotation only turns the children about that point.
 * three hinges per joint (body x, y, z axes, the bone's own axis in the middle of the Euler order so
   that gimbal lock needs a 90° twist), one hinge at the knees and elbows (flexion axis ``forward × bone``).
-* capsules sized from the bones, box feet; armature 0.01, no stiffness or damping.
+* capsules sized from the bones, box feet; every geom size at least :data:`MIN_GEOM_SIZE` (a foot bone of
+  no length still gets a box under the ankle); armature 0.01, no stiffness or damping. The MJCF is
+  compiled before it is returned, so a skeleton MuJoCo cannot take is reported against its own file.
 * PD gains kp ∈ [50, 500] by body group, kd = 0.1·kp, torque limit = kp · 1 rad; written as MuJoCo
   position actuators (kp, kv) with the force range as torque limit.
 """
@@ -23,6 +25,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from egopose.errors import InputError
 from egopose.mocap.motion import Motion
 from egopose.mocap.naming import SIDES, Roles
 
@@ -44,6 +47,8 @@ CAMERA_TILT_DEG = 0.0  # head camera pitch below the head's rest forward axis
 KNEE_RANGE_DEG = (-10.0, 165.0)
 ELBOW_RANGE_DEG = (-10.0, 165.0)
 REF_HEIGHT = 1.7
+#: Smallest half-size or radius of any geom (m): MuJoCo rejects geoms with a size that is not positive.
+MIN_GEOM_SIZE = 0.005
 END_EFFECTORS = ("foot_l", "foot_r", "hand_l", "hand_r", "head")
 
 
@@ -152,20 +157,23 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
         if b.role == "pelvis":
             a = bodies[idx["thigh_l"]].pos - b.pos
             c = bodies[idx["thigh_r"]].pos - b.pos
-            r = RADIUS["pelvis"] * k
-            w(f'{ind}<geom name="{b.name}" type="capsule" fromto="{_f(a)} {_f(c)}" size="{r:.4g}"/>')
+            r = max(RADIUS["pelvis"] * k, MIN_GEOM_SIZE)
+            if np.linalg.norm(a - c) < 1e-6:  # hips at one point: a ball
+                w(f'{ind}<geom name="{b.name}" type="sphere" pos="{_f(a)}" size="{r:.4g}"/>')
+            else:
+                w(f'{ind}<geom name="{b.name}" type="capsule" fromto="{_f(a)} {_f(c)}" size="{r:.4g}"/>')
             return
         if b.group == "foot":
             s = b.role[-1]
             x0 = -HEEL_BEHIND_ANKLE * k
-            x1 = rel_end[0]
+            x1 = max(rel_end[0], x0 + 2 * MIN_GEOM_SIZE)  # the toe ahead of the heel
             z0 = sole_z[s] - b.pos[2]
-            z1 = 0.02 * k
-            half = np.array([(x1 - x0) / 2, FOOT_HALF_WIDTH * k, (z1 - z0) / 2])
+            z1 = max(0.02 * k, z0 + 2 * MIN_GEOM_SIZE)   # the top above the sole
+            half = np.array([(x1 - x0) / 2, max(FOOT_HALF_WIDTH * k, MIN_GEOM_SIZE), (z1 - z0) / 2])
             ctr = np.array([(x1 + x0) / 2, rel_end[1] / 2, (z1 + z0) / 2])
             w(f'{ind}<geom name="{b.name}" type="box" pos="{_f(ctr)}" size="{_f(half)}"/>')
             return
-        r = RADIUS[b.group] * k
+        r = max(RADIUS[b.group] * k, MIN_GEOM_SIZE)
         length = np.linalg.norm(rel_end)
         if length < 1e-6:
             w(f'{ind}<geom name="{b.name}" type="sphere" size="{r:.4g}"/>')
@@ -202,7 +210,7 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
         geoms(i, ind + "  ")
         if b.role == "head":
             L = np.linalg.norm(b.end - b.pos)
-            r = RADIUS["head"] * k
+            r = max(RADIUS["head"] * k, MIN_GEOM_SIZE)
             mount = np.array([0.9 * r, 0.0, 0.55 * L])
             w(f'{ind}  <site name="head_camera_mount" pos="{_f(mount)}" size="0.01" rgba="1 0 0 0.5"/>')
             # looks along +x, image up = +z, level with the head: mocap heads are carried about 24° below
@@ -232,7 +240,7 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
             act.append(f'    <position name="{jname}" joint="{jname}" kp="{kp:g}" kv="{kp * KD_RATIO:g}" '
                        f'forcelimited="true" forcerange="{-tl:g} {tl:g}" ctrllimited="false"/>')
     note = f"\n  <!-- {source_note} -->" if source_note else ""
-    return f"""<mujoco model={quoteattr(model_name)}>{note}
+    xml = f"""<mujoco model={quoteattr(model_name)}>{note}
   <!-- Built by egopose.humanoid.builder: the rules are in docs/humanoid.md. -->
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{1 / 450:.10f}" integrator="implicitfast"/>
@@ -259,6 +267,23 @@ def build_mjcf(motion: Motion, roles: Roles, model_name: str = "egopose_humanoid
   </custom>
 </mujoco>
 """
+    check_mjcf(xml, motion.source)
+    return xml
+
+
+def check_mjcf(xml: str, source: str) -> None:
+    """Compile the MJCF text with MuJoCo (from the string: no file, so no temporary path in a message).
+
+    Raises:
+        InputError: naming ``source`` (the skeleton the humanoid was built from) with MuJoCo's reason.
+    """
+    import mujoco
+
+    try:
+        mujoco.MjModel.from_xml_string(xml)
+    except ValueError as e:
+        raise InputError(source, f"the humanoid built from this skeleton is not a valid MuJoCo model: "
+                         f"{str(e).strip()}") from None
 
 
 def file_sha256(path: str | Path) -> str:

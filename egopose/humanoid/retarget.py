@@ -64,6 +64,8 @@ def source_joint_for(role: str, roles: Roles) -> int:
         if not roles.neck:
             return roles.spine[-1]
         return roles.neck[_chain_index(role, len(roles.neck))]
+    if role.startswith("clavicle_") and roles.get(role) is None:
+        return roles.spine[-1]  # a rig without shoulder joints: the clavicle turns with the chest
     return roles[role]
 
 

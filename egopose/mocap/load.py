@@ -7,7 +7,7 @@ from pathlib import Path
 from egopose.errors import InputError
 from egopose.mocap.canonical import canonicalize
 from egopose.mocap.motion import Motion
-from egopose.mocap.naming import Roles, find_roles, load_mapping
+from egopose.mocap.naming import Roles, find_roles, leaf_forearms, load_mapping
 
 
 def _raw_motion(path: Path) -> list[Motion]:
@@ -36,6 +36,7 @@ def load_motions(path: str | Path, mapping: str | Path | dict | None = None) -> 
     spec = mapping if isinstance(mapping, dict) else load_mapping(mapping)
     out = []
     for raw in _raw_motion(path):
+        raw = raw.with_end_joints(leaf_forearms(raw.names, raw.parents, spec))  # rigs without hand joints
         roles = find_roles(raw.names, raw.parents, raw.rest_pos, raw.source, spec)
         unit = spec.get("unit", raw.meta.get("unit_m"))
         out.append((canonicalize(raw, roles, unit=unit, up=spec.get("up", raw.meta.get("up"))), roles))

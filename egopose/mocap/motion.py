@@ -107,6 +107,34 @@ class Motion:
         rots = quat_slerp(self.rotations[i0], self.rotations[i0 + 1], np.broadcast_to(a, (n_out, self.num_joints)))
         return replace(self, positions=pos, rotations=quat_continuous(rots), fps=float(fps))
 
+    def with_end_joints(self, joints: list[int]) -> "Motion":
+        """The motion with one more joint at the bone end (end site) of each of ``joints``, named
+        ``<name>_end``: a child that turns with its parent, so a rig without hand joints gets hands at its
+        forearms' ends. Joints whose bone has no length are skipped."""
+        names, parents = list(self.names), list(self.parents)
+        rest_pos, rest_quat, end_pos = [self.rest_pos], [self.rest_quat], [self.end_pos]
+        pos, rot = [self.positions], [self.rotations]
+        D = self.delta_rotations()
+        for j in joints:
+            off = self.end_pos[j] - self.rest_pos[j]
+            if np.linalg.norm(off) < 1e-9:
+                continue
+            name = f"{self.names[j]}_end"
+            while name in names:
+                name += "_"
+            names.append(name)
+            parents.append(j)
+            rest_pos.append(self.end_pos[j][None])
+            end_pos.append(self.end_pos[j][None])
+            rest_quat.append(self.rest_quat[j][None])
+            pos.append((self.positions[:, j] + quat_rotate(D[:, j], off))[:, None])
+            rot.append(self.rotations[:, j][:, None])
+        if len(names) == len(self.names):
+            return self
+        return replace(self, names=names, parents=np.array(parents), rest_pos=np.concatenate(rest_pos),
+                       rest_quat=np.concatenate(rest_quat), end_pos=np.concatenate(end_pos),
+                       positions=np.concatenate(pos, axis=1), rotations=np.concatenate(rot, axis=1))
+
     def sliced(self, start: int, stop: int) -> "Motion":
         return replace(self, positions=self.positions[start:stop], rotations=self.rotations[start:stop])
 

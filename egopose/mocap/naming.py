@@ -5,7 +5,10 @@ Mixamo ``mixamorig:LeftUpLeg``, Blender ``thigh.L``/``shin.L``, SMPL ``L_Hip``/`
 CMU conversion ``LeftHip``/``LeftKnee``). Names are used only for a few unambiguous anchors — the
 knees, the elbows and the head — and for telling left from right; everything else follows from the
 tree structure: the thigh is the knee's parent, the foot its child, the spine is the path from the
-pelvis to the joint the arms hang from, and so on. A user mapping file can set any role by hand.
+pelvis to the joint the arms hang from, and so on. A rig with no joint named head (Rigify's
+``spine.006``) has its head at the top of the chain that continues above the arms; a rig without hand
+joints gets hands at its forearms' ends (:func:`leaf_forearms`, which the loader turns into end joints).
+A user mapping file can set any role by hand.
 """
 
 from __future__ import annotations
@@ -85,6 +88,38 @@ class Roles:
         for k, j in enumerate(self.neck):
             out[j] = f"neck:{k}/{len(self.neck)}"
         return out
+
+
+def _forearm_candidates(names: list[str], parents: np.ndarray) -> list[int]:
+    """Joints named like a forearm, the proximal-most of each chain (twist helpers below an elbow match too)."""
+    cands = [j for j, n in enumerate(names) if _FOREARM.search(normalize(n))]
+    out = []
+    for j in cands:
+        a, inside = parents[j], False
+        while a >= 0:
+            inside |= a in cands
+            a = parents[a]
+        if not inside:
+            out.append(j)
+    return out
+
+
+def leaf_forearms(names: list[str], parents: np.ndarray, mapping: dict | None = None) -> list[int]:
+    """Forearms with no joint below them (rigs without hand joints), one per side: their bones' ends are
+    where the hands go. Sides whose hand a mapping file sets are left alone."""
+    parents = np.asarray(parents)
+    joints = (mapping or {}).get("joints", {})
+    by_role = {role: names.index(src) for src, role in joints.items() if src in names}
+    out = []
+    for s in SIDES:
+        if f"hand_{s}" in by_role:
+            continue
+        j = by_role.get(f"forearm_{s}")
+        if j is None:
+            j = next((c for c in _forearm_candidates(names, parents) if side_of(names[c]) == s), None)
+        if j is not None and not (parents == j).any():
+            out.append(j)
+    return out
 
 
 def load_mapping(path: str | Path | None) -> dict:
@@ -203,6 +238,10 @@ def find_roles(names: list[str], parents: np.ndarray, rest_pos: np.ndarray, sour
                 if c is not None:
                     idx.setdefault(f"{below}_{s}", c)
 
+    if "head" not in idx and all(f"thigh_{s}" in idx for s in SIDES):
+        head = _top_of_trunk(idx, children, ancestors, subtree, length)
+        if head is not None:
+            idx["head"] = head
     if all(k in idx for k in ("thigh_l", "thigh_r", "head")):
         # pelvis: the deepest common ancestor of both thighs and the head
         common = set([idx["head"]] + ancestors(idx["head"]))
@@ -244,3 +283,28 @@ def find_roles(names: list[str], parents: np.ndarray, rest_pos: np.ndarray, sour
                          + ", ".join(missing) + ". Joints in the file: " + ", ".join(names)
                          + ". Give the correspondence in a mapping file (--mapping FILE; see docs/mocap.md).")
     return roles
+
+
+def _top_of_trunk(idx, children, ancestors, subtree, length) -> int | None:
+    """The head of a rig with no joint named head: from the joint both legs hang from, follow the trunk
+    (the child leading to both arms while there is one, then the longest chain that leads to no arm or
+    leg) to its end. ``None`` when the trunk ends where the arms branch off (no joint above them)."""
+    legs = [idx[f"thigh_{s}"] for s in SIDES]
+    arms = [idx[f"upperarm_{s}"] for s in SIDES if f"upperarm_{s}" in idx]
+    common = set([legs[0]] + ancestors(legs[0])) & set([legs[1]] + ancestors(legs[1]))
+    if not common:
+        return None
+    j = max(common, key=lambda a: len(ancestors(a)))
+    while True:
+        cs = [c for c in children[j] if not any(g in subtree(c) for g in legs)]
+        to_arms = [c for c in cs if arms and all(a in subtree(c) for a in arms)]
+        if to_arms:
+            j = to_arms[0]
+            continue
+        free = [c for c in cs if not any(a in subtree(c) for a in arms)]
+        if not free:
+            break
+        j = max(free, key=lambda c: (len(subtree(c)), length(c, j)))
+    if any(a in subtree(j) for a in arms) or j in legs or any(j in ancestors(g) for g in legs):
+        return None
+    return j

@@ -20,9 +20,8 @@ def build_humanoid(bvh: str | Path, out: str | Path, mapping: str | Path | None 
 
     motion, roles = load_motions(bvh, mapping)[0]
     xml = build_mjcf(motion, roles, model_name=Path(out).stem, source_note=f"source skeleton: {bvh}")
-    with atomic_path(out) as tmp:
+    with atomic_path(out) as tmp:  # build_mjcf compiled it: MuJoCo loads what is published
         tmp.write_text(xml)
-        Humanoid.load(tmp)  # refuse to publish a model MuJoCo cannot load
     h = Humanoid.load(out)
     echo(h.info())
     echo(f"\nwrote {out}")
