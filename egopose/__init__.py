@@ -15,7 +15,7 @@ __version__ = "0.1.0"
 #: Gymnasium ids and their entry points (strings: MuJoCo and torch load at ``gymnasium.make``, not here).
 GYM_ENVS = {
     "egopose/Imitation-v0": "egopose.sim.gym_env:ImitationEnv",
-    "egopose/Estimation-v0": "egopose.sim.gym_env:EstimationEnv",
+    "egopose/Estimation-v0": "egopose.models.estimation_env:EstimationEnv",
 }
 
 

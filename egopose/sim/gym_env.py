@@ -1,6 +1,7 @@
-"""Gymnasium API for one humanoid: the tracking task and the estimation task.
+"""Gymnasium API for one humanoid imitating reference motion (the tracking task; with per-take guides, the
+estimation task's env, which :class:`egopose.models.estimation_env.EstimationEnv` builds).
 
-``import egopose`` registers both ids (entry-point strings, so nothing here is imported before
+``import egopose`` registers the ids (entry-point strings, so nothing here is imported before
 ``gymnasium.make``); docs/gymnasium.md shows their use::
 
     gymnasium.make("egopose/Imitation-v0", dataset=DIR, takes=[...], render_mode="rgb_array")
@@ -24,7 +25,8 @@ RENDER_SIZE = (480, 360)
 CAMERA_DISTANCE, CAMERA_ELEVATION, CAMERA_AZIMUTH = 3.5, -15.0, 135.0
 
 
-def _dataset(path: str | Path | None):
+def open_dataset(path: str | Path | None):
+    """The dataset at ``path``, or the embedded CMU dataset (built on first use)."""
     from egopose.data.dataset import Dataset
 
     if path is not None:
@@ -103,77 +105,25 @@ class _HumanoidEnv(gym.Env):
 
 
 class ImitationEnv(_HumanoidEnv):
-    """The tracking task: one humanoid imitating the takes of a dataset (the issue-4 tracking policy's env).
+    """One humanoid imitating the takes of a dataset.
 
     Args:
         dataset: a dataset folder (default: the embedded CMU dataset, built on first use).
         takes: take names (default: all). config: the env config (default :class:`EnvConfig`: the
             observation holds the next reference frame, the action is PD targets).
         humanoid: an MJCF file (default: the shipped humanoid).
+        guides: one :class:`~egopose.sim.env.Guide` per take, appended to the observation (and the base
+            pose of residual actions): the video's part of the estimation task.
+        render_mode: ``None`` or ``"rgb_array"``. render_size: (width, height) of a frame.
     """
 
     def __init__(self, dataset: str | None = None, takes: list[str] | None = None, config: EnvConfig | None = None,
-                 humanoid: str | None = None, render_mode: str | None = None,
+                 humanoid: str | None = None, guides: list[Guide] | None = None, render_mode: str | None = None,
                  render_size: tuple[int, int] = RENDER_SIZE):
         from egopose.humanoid.model import Humanoid
         from egopose.sim.reference import load_references
 
-        ds = _dataset(dataset)
+        ds = open_dataset(dataset)
         h = Humanoid.load(humanoid)
-        refs = load_references(ds, takes or ds.take_names, h)
-        self._setup(ImitationBatch(h, refs, 1, config or EnvConfig()), render_mode, render_size)
-
-
-class EstimationEnv(_HumanoidEnv):
-    """The estimation task (:mod:`egopose.rl.estimation`): the observation is z_t, then the video guide of
-    the next frame (the state regressor F's estimate ẑ_{t+1} and its visual context φ_{t+1}); the action is a
-    correction added to ẑ_{t+1}'s joint angles; rewards compare with the take's ground truth.
-
-    Args:
-        dataset, takes, humanoid: as for :class:`ImitationEnv`.
-        guides: a guides file (:func:`~egopose.rl.estimation.save_guides`, e.g. a model folder's
-            ``guides_train.npz``) with every take's guide.
-        model: without ``guides``, an estimation model folder (default: the shipped one) whose F computes the
-            guides from each take's ``family`` video (rendered first where the dataset has none).
-        config: default :data:`~egopose.rl.estimation.ESTIMATION_ENV`.
-    """
-
-    def __init__(self, dataset: str | None = None, takes: list[str] | None = None, guides: str | None = None,
-                 model: str | None = None, family: str = "lab", config: EnvConfig | None = None,
-                 humanoid: str | None = None, render_mode: str | None = None,
-                 render_size: tuple[int, int] = RENDER_SIZE):
-        from egopose.humanoid.model import Humanoid
-        from egopose.rl.estimation import ESTIMATION_ENV, load_guides
-        from egopose.sim.reference import load_references
-
-        ds = _dataset(dataset)
-        names = list(takes or ds.take_names)
-        h = Humanoid.load(humanoid)
-        refs = load_references(ds, names, h)
-        if guides is not None:
-            gs = load_guides(guides, names)
-        else:
-            gs = guides_from_video(ds, names, h, model, family)
-        self._setup(ImitationBatch(h, refs, 1, config or ESTIMATION_ENV, guides=gs), render_mode, render_size)
-
-
-def guides_from_video(ds, takes: list[str], humanoid, model: str | Path | None = None,
-                      family: str = "lab") -> list[Guide]:
-    """Each take's guide from its ``family`` video through an estimation model's encoder and F (default: the
-    shipped model); takes without rendered video are rendered first."""
-    from egopose.features.cnn import load_encoder
-    from egopose.models.estimator import take_psi
-    from egopose.models.regressor import load_regressor
-    from egopose.pretrained import pretrained_dir
-    from egopose.rl.estimation import guide_from_estimate
-    from egopose.sim.features import StateLayout
-
-    d = Path(model) if model is not None else pretrained_dir("estimator")
-    missing = [n for n in takes if not (ds.path / "video" / family / n / "ego.npy").exists()]
-    if missing:
-        from egopose.video.render import render_dataset
-
-        render_dataset(ds.path, family, seed=0, takes=missing, progress=False)
-    enc, reg = load_encoder(d / "encoder"), load_regressor(d / "regressor")
-    layout = StateLayout(humanoid.num_hinges)
-    return [guide_from_estimate(*reg.predict(take_psi(ds.path, family, n, enc)), layout) for n in takes]
+        refs = load_references(ds, list(takes or ds.take_names), h)
+        self._setup(ImitationBatch(h, refs, 1, config or EnvConfig(), guides=guides), render_mode, render_size)
