@@ -90,18 +90,20 @@ class Roles:
         return out
 
 
-def _forearm_candidates(names: list[str], parents: np.ndarray) -> list[int]:
-    """Joints named like a forearm, the proximal-most of each chain (twist helpers below an elbow match too)."""
-    cands = [j for j, n in enumerate(names) if _FOREARM.search(normalize(n))]
-    out = []
-    for j in cands:
-        a, inside = parents[j], False
+def _anchors(pattern: re.Pattern, names: list[str], parents: np.ndarray) -> list[int]:
+    """Joints whose normalised name matches ``pattern``, keeping the proximal-most match of each chain
+    (twist helpers below a knee or an elbow match too)."""
+    cands = [j for j, n in enumerate(names) if pattern.search(normalize(n))]
+
+    def below_another(j):
+        a = parents[j]
         while a >= 0:
-            inside |= a in cands
+            if a in cands:
+                return True
             a = parents[a]
-        if not inside:
-            out.append(j)
-    return out
+        return False
+
+    return [j for j in cands if not below_another(j)]
 
 
 def leaf_forearms(names: list[str], parents: np.ndarray, mapping: dict | None = None) -> list[int]:
@@ -116,7 +118,7 @@ def leaf_forearms(names: list[str], parents: np.ndarray, mapping: dict | None = 
             continue
         j = by_role.get(f"forearm_{s}")
         if j is None:
-            j = next((c for c in _forearm_candidates(names, parents) if side_of(names[c]) == s), None)
+            j = next((c for c in _anchors(_FOREARM, names, parents) if side_of(names[c]) == s), None)
         if j is not None and not (parents == j).any():
             out.append(j)
     return out
@@ -214,10 +216,7 @@ def find_roles(names: list[str], parents: np.ndarray, rest_pos: np.ndarray, sour
     def pair(pattern, role):
         if f"{role}_l" in idx and f"{role}_r" in idx:
             return
-        cands = [j for j in range(J) if pattern.search(norm[j])]
-        # keep the proximal-most match per chain (twist helpers below a knee also match)
-        cands = [j for j in cands if not any(a in cands for a in ancestors(j))]
-        for j in cands:
+        for j in _anchors(pattern, names, parents):
             s = side_of(names[j])
             if s is not None and f"{role}_{s}" not in idx:
                 idx[f"{role}_{s}"] = j
