@@ -74,7 +74,8 @@ def test_imitation_env_passes_the_checker_and_renders(embedded_dataset):
 
 
 def test_estimation_env_with_a_guides_file(embedded_dataset, humanoid, tmp_path):
-    from egopose.rl.estimation import guide_from_estimate, save_guides
+    from egopose.rl.estimation import guide_from_estimate
+    from egopose.rl.guides import save_guides
     from egopose.sim.reference import load_references
 
     names = embedded_dataset.take_names[:2]
@@ -100,17 +101,15 @@ def test_estimation_env_with_a_guides_file(embedded_dataset, humanoid, tmp_path)
 
 
 def test_estimation_env_from_video_with_the_shipped_model(embedded_dataset):
-    from egopose.infer.estimate import load_policy_params
     from egopose.pretrained import pretrained_dir
-    from egopose.rl.rollout import mlp_forward
+    from egopose.rl.checkpoint import load_policy
 
     take = min(embedded_dataset.take_names, key=lambda n: embedded_dataset.entry(n)["num_frames"])
     env = gym.make(IDS[1], dataset=str(embedded_dataset.path), takes=[take])
-    params, _ = load_policy_params(pretrained_dir("estimator") / "policy")
-    assert env.observation_space.shape == params.obs_mean.shape  # what the shipped policy reads
+    policy = load_policy(pretrained_dir("estimator") / "policy")
+    assert env.observation_space.shape == (policy.obs_dim,)  # what the shipped policy reads
     obs, _ = env.reset(seed=0)
-    act = mlp_forward(params.policy, np.clip((obs - params.obs_mean) / params.obs_std, -params.clip, params.clip))
-    obs, r, term, trunc, _ = env.step(act.astype(np.float32))
+    obs, r, term, trunc, _ = env.step(policy.act(obs[None])[0].astype(np.float32))
     assert np.isfinite(obs).all() and 0.0 <= r <= 1.0
     assert (embedded_dataset.path / "video" / "lab" / take / "ego.npy").exists()
     env.close()

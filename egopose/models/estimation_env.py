@@ -1,5 +1,5 @@
 """Gymnasium env of the estimation task (``egopose/Estimation-v0``): the imitation env of
-:mod:`egopose.sim.gym_env` with each take's video guide (:mod:`egopose.rl.estimation`), the guides coming
+:mod:`egopose.sim.gym_env` with each take's video guide (:mod:`egopose.rl.estimation`, :mod:`egopose.rl.guides`), the guides coming
 from a guides file or from an estimation model's F run over the takes' video.
 
 It lives here, beside the model folder, because computing guides needs F (:mod:`egopose.models.regressor`),
@@ -21,7 +21,7 @@ class EstimationEnv(ImitationEnv):
 
     Args:
         dataset, takes, humanoid, render_mode, render_size: as for :class:`~egopose.sim.gym_env.ImitationEnv`.
-        guides: a guides file (:func:`~egopose.rl.estimation.save_guides`, e.g. a model folder's
+        guides: a guides file (:func:`~egopose.rl.guides.save_guides`, e.g. a model folder's
             ``guides_train.npz``) holding every take's guide.
         model: without ``guides``, an estimation model folder (default: the shipped one) whose F computes the
             guides from each take's ``family`` video (rendered first where the dataset has none).
@@ -33,7 +33,8 @@ class EstimationEnv(ImitationEnv):
                  humanoid: str | None = None, render_mode: str | None = None,
                  render_size: tuple[int, int] = RENDER_SIZE):
         from egopose.humanoid.model import Humanoid
-        from egopose.rl.estimation import ESTIMATION_ENV, load_guides
+        from egopose.rl.estimation import ESTIMATION_ENV
+        from egopose.rl.guides import load_guides
 
         ds = open_dataset(dataset)
         names = list(takes or ds.take_names)
@@ -56,11 +57,11 @@ def guides_from_video(ds, takes: list[str], num_hinges: int, model: str | Path |
     from egopose.sim.features import StateLayout
 
     d = Path(model) if model is not None else pretrained_dir("estimator")
-    missing = [n for n in takes if not (ds.path / "video" / family / n / "ego.npy").exists()]
+    missing = [n for n in takes if not (ds.video_dir(family, n) / "ego.npy").exists()]
     if missing:
         from egopose.video.render import render_dataset
 
         render_dataset(ds.path, family, seed=0, takes=missing, progress=False)
     enc, reg = load_encoder(d / "encoder"), load_regressor(d / "regressor")
     layout = StateLayout(num_hinges)
-    return [guide_from_estimate(*reg.predict(take_psi(ds.path, family, n, enc)), layout) for n in takes]
+    return [guide_from_estimate(*reg.predict(take_psi(ds, family, n, enc)), layout) for n in takes]
