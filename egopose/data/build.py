@@ -42,6 +42,19 @@ def default_dataset_dir() -> Path:
     return egopose_home() / "datasets" / "cmu-embedded"
 
 
+def open_dataset(path: str | Path | None = None, note=None) -> Dataset:
+    """The dataset at ``path``; with ``None``, the embedded dataset, built first if it is not there yet
+    (``note(message)`` says so and the build shows progress; without ``note`` it builds silently)."""
+    if path:
+        return Dataset(path)
+    d = default_dataset_dir()
+    if (d / "manifest.json").exists():
+        return Dataset(d)
+    if note is not None:
+        note(f"building the embedded dataset in {d} ...")
+    return build_embedded(d, progress=note is not None)
+
+
 def _file_subject(path: Path) -> str:
     m = re.search(r"(\d+)", path.stem)
     return str(int(m.group(1))) if m else path.stem

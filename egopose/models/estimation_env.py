@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from egopose.sim.env import EnvConfig, Guide
-from egopose.sim.gym_env import RENDER_SIZE, ImitationEnv, open_dataset
+from egopose.sim.gym_env import RENDER_SIZE, ImitationEnv
 
 
 class EstimationEnv(ImitationEnv):
@@ -32,6 +32,7 @@ class EstimationEnv(ImitationEnv):
                  model: str | None = None, family: str = "lab", config: EnvConfig | None = None,
                  humanoid: str | None = None, render_mode: str | None = None,
                  render_size: tuple[int, int] = RENDER_SIZE):
+        from egopose.data.build import open_dataset
         from egopose.humanoid.model import Humanoid
         from egopose.rl.estimation import ESTIMATION_ENV
         from egopose.rl.guides import load_guides

@@ -29,16 +29,9 @@ def default_model_dir() -> Path:
 
 def open_dataset(path: str | Path | None = None, note: Echo = stderr):
     """The dataset at ``path``; with ``None``, the embedded dataset (built first if it is not there yet)."""
-    from egopose.data.build import build_embedded, default_dataset_dir
-    from egopose.data.dataset import Dataset
+    from egopose.data.build import open_dataset as open_or_build
 
-    if path:
-        return Dataset(path)
-    d = default_dataset_dir()
-    if not (d / "manifest.json").exists():
-        note(f"building the embedded dataset in {d} ...")
-        return build_embedded(d)
-    return Dataset(d)
+    return open_or_build(path, note)
 
 
 def read_frames(path: str | Path, fps: float | None = None):

@@ -10,8 +10,6 @@ estimation task's env, which :class:`egopose.models.estimation_env.EstimationEnv
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -23,18 +21,6 @@ from egopose.sim.env import EnvConfig, Guide, ImitationBatch
 RENDER_SIZE = (480, 360)
 #: The render camera follows the root from this distance (m), elevation and azimuth (degrees).
 CAMERA_DISTANCE, CAMERA_ELEVATION, CAMERA_AZIMUTH = 3.5, -15.0, 135.0
-
-
-def open_dataset(path: str | Path | None):
-    """The dataset at ``path``, or the embedded CMU dataset (built on first use)."""
-    from egopose.data.dataset import Dataset
-
-    if path is not None:
-        return Dataset(path)
-    from egopose.data.build import build_embedded, default_dataset_dir
-
-    d = default_dataset_dir()
-    return Dataset(d) if (d / "manifest.json").exists() else build_embedded(d, progress=False)
 
 
 class _HumanoidEnv(gym.Env):
@@ -120,6 +106,7 @@ class ImitationEnv(_HumanoidEnv):
     def __init__(self, dataset: str | None = None, takes: list[str] | None = None, config: EnvConfig | None = None,
                  humanoid: str | None = None, guides: list[Guide] | None = None, render_mode: str | None = None,
                  render_size: tuple[int, int] = RENDER_SIZE):
+        from egopose.data.build import open_dataset
         from egopose.humanoid.model import Humanoid
         from egopose.sim.reference import load_references
 
