@@ -21,22 +21,17 @@ def stderr(msg: str) -> None:
 
 
 def default_model_dir() -> Path:
-    """The pretrained estimation model shipped in the repository (``models/estimator``)."""
-    return Path(__file__).resolve().parents[2] / "models" / "estimator"
+    """The pretrained estimation model shipped in the package (``egopose/pretrained/estimator``)."""
+    from egopose.pretrained import pretrained_dir
+
+    return pretrained_dir("estimator")
 
 
 def open_dataset(path: str | Path | None = None, note: Echo = stderr, progress: bool = True):
     """The dataset at ``path``; with ``None``, the embedded dataset (built first if it is not there yet)."""
-    from egopose.data.build import build_embedded, default_dataset_dir
-    from egopose.data.dataset import Dataset
+    from egopose.data.build import open_dataset as open_or_build
 
-    if path:
-        return Dataset(path)
-    d = default_dataset_dir()
-    if not (d / "manifest.json").exists():
-        note(f"building the embedded dataset in {d} ...")
-        return build_embedded(d, progress=progress)
-    return Dataset(d)
+    return open_or_build(path, note if progress else None)
 
 
 def read_frames(path: str | Path, fps: float | None = None):
