@@ -6,6 +6,7 @@ Every command prints where it wrote; bad input exits with 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from egopose.errors import InputError
@@ -81,6 +82,11 @@ def _add_ppo_args(p) -> None:
     p.add_argument("--action-l2", type=float, default=0.0, metavar="LAMBDA",
                    help="weight of the action-magnitude term ‖μ(s)‖² in the policy loss: shrinks a residual "
                         "policy's correction (default 0)")
+    p.add_argument("--desired-kl", type=float, default=0.0, metavar="KL",
+                   help="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = fixed)")
+    p.add_argument("--epochs", type=int, help="PPO epochs per iteration (default 10)")
+    p.add_argument("--minibatch", type=int, help="PPO minibatch size (default 2048)")
+    p.add_argument("--policy-lr", type=float, help="policy learning rate (default 5e-5; the start with --desired-kl)")
 
 
 def _ppo_run(args):
@@ -88,7 +94,8 @@ def _ppo_run(args):
 
     return PPORun(iterations=args.iterations, steps=args.steps, workers=args.workers, envs=args.envs, seed=args.seed,
                   minutes=args.minutes, ray_address=args.ray_address, action_std=args.action_std,
-                  smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial, action_l2=args.action_l2)
+                  smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial, action_l2=args.action_l2,
+                  desired_kl=args.desired_kl, epochs=args.epochs, minibatch=args.minibatch, policy_lr=args.policy_lr)
 
 
 # ---- the commands: each calls one job ---------------------------------------------------------------------
@@ -125,7 +132,8 @@ def cmd_mocap_show(args) -> None:
 def cmd_train_tracker(args) -> None:
     from egopose.pipelines import train_tracker
 
-    train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress)
+    train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
+                  pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force)
 
 
 def cmd_train_regressor(args) -> None:
@@ -158,7 +166,8 @@ def cmd_video_render(args) -> None:
     from egopose.pipelines import render_video
 
     render_video(args.dataset, args.family, args.seed, args.size, args.side_size, args.takes, args.out,
-                 progress=args.progress)
+                 progress=args.progress, parts=args.part or (), mirrored=args.mirrored, ego_only=args.ego_only,
+                 workers=args.workers, resume=args.resume)
 
 
 def cmd_video_import(args) -> None:
@@ -189,7 +198,8 @@ def cmd_features_train_encoder(args) -> None:
 def cmd_data_build(args) -> None:
     from egopose.pipelines import build_data
 
-    build_data(args.bvh, args.out, args.stitch, args.mapping, progress=args.progress)
+    build_data(args.bvh, args.out, args.stitch, args.mapping, progress=args.progress, mirror=args.mirror,
+               workers=args.workers, strict=args.strict, cache=not args.no_cache)
 
 
 def cmd_data_info(args) -> None:
@@ -266,6 +276,13 @@ def _train_parser(sub) -> None:
                       "from OUT/checkpoint when it exists.")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--held-out", nargs="+", metavar="SUBJECT", help="subjects never trained on (cross-subject test people)")
+    p.add_argument("--pose-half-angle", action="store_true", help="Eq. 3 on half the rotation angle (the authors' code)")
+    p.add_argument("--gains", choices=("builder", "authors"), default="builder",
+                   help="PD gains and torque limits: the humanoid's own or the authors' released ones")
+    p.add_argument("--residual-force", type=float, default=0.0, metavar="S",
+                   help="residual force control (not in the paper): a root wrench of S body weights per unit action "
+                   "(default 0 = off, the paper's mode)")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_tracker)
     p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",
@@ -347,6 +364,12 @@ def _video_parser(sub) -> None:
     p.add_argument("--side-size", default="160x120", type=_size, help="side view WIDTHxHEIGHT (default 160x120)")
     p.add_argument("--takes", nargs="+", metavar="NAME", help="only these takes")
     p.add_argument("--out", metavar="DIR", help="output root (default: DATASET/video)")
+    p.add_argument("--part", nargs="+", choices=["train", "test"], help="only takes of these split parts")
+    p.add_argument("--mirrored", action="store_true", help="with --part: mirrored takes too (default: originals only)")
+    p.add_argument("--ego-only", action="store_true", help="no side view and no mp4s (training video: ego.npy, "
+                   "keypoints)")
+    p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
+    p.add_argument("--resume", action="store_true", help="skip takes already rendered with the same seed")
     p.set_defaults(func=cmd_video_render)
     p = vid.add_parser("import", help="import real videos as egocentric frames (30 fps)",
                        description="Decode videos (any container/codec FFmpeg reads), resample them to 30 fps "
@@ -399,14 +422,22 @@ def _features_parser(sub) -> None:
 
 def _data_parser(sub) -> None:
     dat = _group(sub, "data", "build or inspect datasets")
-    p = dat.add_parser("build", help="build the embedded dataset, or one from your BVH folder",
+    p = dat.add_parser("build", help="build the embedded dataset, or one from your mocap folders",
                        description="Build a dataset (docs/dataset.md): with no --bvh, the embedded CMU clips of "
-                       "envpool-assets (subjects 16, 47, 56, 69, 77), stitched into long takes; with --bvh DIR, "
-                       "every .bvh/.amc in DIR, subject ids from the first number in each file name.")
-    p.add_argument("--bvh", metavar="DIR", help="folder of your own mocap files")
+                       "envpool-assets (subjects 16, 47, 56, 69, 77), stitched into long takes; with --bvh DIR..., "
+                       "every .bvh/.amc under the folders (recursive), one take per clip, retargeted in parallel "
+                       "and cached per clip (a killed build continues where it stopped). Subjects come from a "
+                       "manifest.csv (file, subject) beside the clips, else from CMU-style file names; mapping "
+                       "files (*mapping.yaml) in the folders are used for the rigs whose joints they name.")
+    p.add_argument("--bvh", metavar="DIR", nargs="+", help="folders (or files) of your own mocap")
     p.add_argument("--out", metavar="DIR", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
-    p.add_argument("--stitch", action="store_true", help="with --bvh: stitch each subject's files into one take")
-    _add_mapping(p)
+    p.add_argument("--stitch", action="store_true", help="with --bvh: stitch each subject's files into long takes")
+    p.add_argument("--mirror", action="store_true", help="also add every take's left/right mirror image")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="retargeting processes (default: all cores)")
+    p.add_argument("--strict", action="store_true", help="fail (exit 2, no dataset) if any file cannot be built")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the per-clip cache")
+    p.add_argument("--mapping", metavar="FILE", nargs="+", help="joint-name mapping file(s) (YAML/JSON); with "
+                   "several, each rig uses the first whose joints it has")
     p.set_defaults(func=cmd_data_build)
     p = dat.add_parser("info", help="print a dataset's takes and splits",
                        description="Print a dataset's subjects, takes, frames and the single-subject (80/20) and "

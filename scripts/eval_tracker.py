@@ -1,11 +1,12 @@
-"""Compare the trained tracking policy with the controller that needs no learning, on held-out takes.
+"""Score tracking policies (and the controller that needs no learning) on held-out people.
 
-    .venv/bin/python scripts/eval_tracker.py --run runs/tracker [--data DIR] [--out docs]
+    .venv/bin/python scripts/eval_tracker.py --run runs/tracker [--run runs/other ...] \
+        --held-out ~/.cache/egopose/datasets/cmu-embedded:16 runs/data/paper-scale:131 [--out docs/results/tracker]
 
-Held-out takes: every subject's single-subject test part (the last 20 % of its frames). Episodes start at
-fixed frames spread over each take and run up to 200 steps or a fall. The no-learning controller sets the
-PD targets to the next reference pose (the tracking policy's zero action). Writes a markdown table and
-the training reward curve (PNG).
+Held-out takes: every take of each DATASET:SUBJECT pair (mirrored takes left out). Episodes start at fixed
+frames spread over each take and run up to 200 steps or a fall; the policy acts deterministically (its
+mean). The no-learning controller sets the PD targets to the next reference pose (the tracking policy's
+zero action). Prints and writes a markdown table; with one run, also its training curves (PNG).
 """
 
 from __future__ import annotations
@@ -18,19 +19,17 @@ import numpy as np
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default="runs/tracker")
-    ap.add_argument("--data")
-    ap.add_argument("--out", default="docs")
+    ap.add_argument("--run", nargs="+", default=["runs/tracker"], help="training runs or model folders")
+    ap.add_argument("--held-out", nargs="+", required=True, metavar="DATASET:SUBJECT")
+    ap.add_argument("--out", help="folder for tracker_eval.md (and the curves of a single run)")
     ap.add_argument("--episodes-per-take", type=int, default=6)
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
-    from egopose.pipelines import open_dataset
     from egopose.rl.checkpoint import load_policy
-    from egopose.rl.tracking import TRACKING_ENV, evaluate, single_subject_takes
-    from egopose.sim.reference import load_references
+    from egopose.rl.tracking import TRACKING_ENV, env_config_of, evaluate, held_out_references
 
-    ds = open_dataset(args.data)
     h = Humanoid.load()
+<<<<<<< HEAD
     refs = load_references(ds, single_subject_takes(ds, "test"), h)
     run = Path(args.run)
     tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
@@ -44,22 +43,38 @@ def main() -> None:
     lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min |",
              "| --- | --- | --- | --- | --- |"]
     for name, r in res.items():
+=======
+    specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
+    refs = held_out_references(specs, h)
+    frames = sum(r.num_frames for r in refs)
+    rows = [("no learning (PD targets = next reference pose)",
+             evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), TRACKING_ENV, args.episodes_per_take))]
+    for run in map(Path, args.run):
+        tracker = load_policy(run)  # a training run, or models/tracker
+        state = tracker.state
+        rows.append((f"{run.name} (it {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)",
+                     evaluate(h, refs, tracker.act, env_config_of(tracker.config), args.episodes_per_take)))
+    lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min | "
+             "residual force (body weights) |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in rows:
+>>>>>>> 32cb90b (data: big builds from folders of mocap (recursive, parallel, per-clip cache and resume, per-file failures in one summary, --strict), subjects from manifest.csv or CMU names, mapping files picked per rig, left/right mirroring; canonical up from the motion where the rest pose lies down (Bandai rig) and the rest pose stood up; tracker levers: KL-adaptive policy LR, half-angle pose reward, the authors' gains, residual force control; eval_tracker on held-out people)
         lines.append(f"| {name} | {r['reward']:.3f} | {r['episode_len']:.1f} | {r['E_pose_hinges']:.3f} | "
-                     f"{r['falls_per_min']:.1f} |")
+                     f"{r['falls_per_min']:.1f} | {r['force_bw']:.3f} |")
     table = "\n".join(lines)
-    print(table)
-    out = Path(args.out)
-    log = run / "train_log.csv"
-    if log.exists():
-        from egopose.viz.training_curve import plot_training_curve
+    head = (f"Held-out people: {', '.join(f'{Path(d).name}:{s}' for d, s in specs)} ({len(refs)} takes, {frames} frames); "
+            f"{args.episodes_per_take} episodes per take, up to 200 steps.")
+    print(head + "\n\n" + table)
+    if args.out:
+        from egopose.io import write_text
 
-        plot_training_curve(log, out / "tracker_reward_curve.png",
-                            "PPO tracking policy on the embedded dataset's training takes")
-    from egopose.io import write_text
+        out = Path(args.out)
+        write_text(out / "tracker_eval.md", head + "\n\n" + table + "\n")
+        if len(args.run) == 1 and (Path(args.run[0]) / "train_log.csv").exists():
+            from egopose.viz.training_curve import plot_training_curve
 
-    write_text(out / "tracker_eval.md", f"Held-out takes: {', '.join(r.name for r in refs)}; "
-               f"{args.episodes_per_take} episodes per take, up to 200 steps.\n\n{table}\n")
-    print(f"wrote {out / 'tracker_eval.md'} and {out / 'tracker_reward_curve.png'}")
+            plot_training_curve(Path(args.run[0]) / "train_log.csv", out / "tracker_reward_curve.png",
+                                "PPO tracking policy")
+        print(f"wrote {out / 'tracker_eval.md'}")
 
 
 if __name__ == "__main__":

@@ -93,7 +93,7 @@ def test_failed_build_leaves_nothing(tmp_path, bvh_dir):
     (bad / "a.bvh").write_text((bvh_dir / "cmu_131_01.bvh").read_text())
     (bad / "b.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
     out = tmp_path / "out"
-    assert main(["data", "build", "--bvh", str(bad), "--out", str(out)]) == 2
+    assert main(["data", "build", "--bvh", str(bad), "--out", str(out), "--strict", "--no-cache"]) == 2
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 

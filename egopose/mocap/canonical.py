@@ -37,29 +37,89 @@ def _axis(spec: str) -> np.ndarray:
     return v
 
 
+#: Where the rest pose's head-over-pelvis axis and the motion's mean head-over-feet direction are more
+#: than this far apart, the rest pose is not standing (some rigs are modelled lying along +x and only
+#: their animated rotations stand them up) and the motion decides which way is up.
+REST_DISAGREES_DEG = 45.0
+#: A motion-derived up direction this close to a coordinate axis is snapped onto it (mocap worlds are
+#: axis-aligned; the mean over a take leans with the subject's posture).
+SNAP_DEG = 25.0
+
+
+def _snap(v: np.ndarray, max_deg: float) -> np.ndarray:
+    """The signed coordinate axis nearest the unit vector ``v`` if within ``max_deg``, else ``v``."""
+    k = int(np.argmax(np.abs(v)))
+    if abs(v[k]) >= np.cos(np.deg2rad(max_deg)):
+        out = np.zeros(3)
+        out[k] = np.sign(v[k])
+        return out
+    return v
+
+
+def rest_up(motion: Motion, roles: Roles) -> np.ndarray:
+    """The coordinate axis along the rest pose's pelvis-to-head bone chain (unit, signed). Shape: (3,)"""
+    return _snap(_unit(motion.rest_pos[roles["head"]] - motion.rest_pos[roles["pelvis"]]), 90.0)
+
+
+def motion_up(motion: Motion, roles: Roles) -> np.ndarray | None:
+    """The mean direction from the feet to the head over the frames (unit), or ``None`` for a motion
+    without frames or one whose head and feet coincide on average. Shape: (3,)"""
+    if motion.num_frames == 0:
+        return None
+    pos = motion.positions
+    feet = 0.5 * (pos[:, roles["foot_l"]] + pos[:, roles["foot_r"]])
+    v = np.mean(pos[:, roles["head"]] - feet, axis=0)
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-9 else None
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else v
+
+
 def canonical_frame(motion: Motion, roles: Roles, up: str | None = None) -> np.ndarray:
-    """Rotation matrix (rows: forward, left, up) from the source's axes to the canonical ones."""
+    """Rotation matrix (rows: forward, left, up) from the source's axes to the canonical ones.
+
+    Up is, in order: ``up`` when given (a mapping file's ``up``); the rest pose's head-over-pelvis axis
+    when the motion agrees with it; otherwise the motion's mean head-over-feet direction (snapped to an
+    axis when close). Left is the rest pose's left hip minus right hip, made perpendicular to up; where
+    the rest pose's hips line up with up (a rig lying on its side), the first frame's hips decide.
+    """
     if up is not None:
         up_v = _axis(up)
     else:
-        v = motion.rest_pos[roles["head"]] - motion.rest_pos[roles["pelvis"]]
-        k = int(np.argmax(np.abs(v)))
-        up_v = np.zeros(3)
-        up_v[k] = np.sign(v[k])
-    left = motion.rest_pos[roles["thigh_l"]] - motion.rest_pos[roles["thigh_r"]]
-    left = left - (left @ up_v) * up_v
-    if np.linalg.norm(left) < 1e-9:
-        raise InputError(motion.source, "left and right hips coincide in the rest pose; cannot find the facing")
+        up_v = rest_up(motion, roles)
+        moving = motion_up(motion, roles)
+        if moving is not None and up_v @ moving < np.cos(np.deg2rad(REST_DISAGREES_DEG)):
+            up_v = _snap(moving, SNAP_DEG)
+    lefts = [motion.rest_pos[roles["thigh_l"]] - motion.rest_pos[roles["thigh_r"]]]
+    if motion.num_frames:
+        lefts.append(motion.positions[0, roles["thigh_l"]] - motion.positions[0, roles["thigh_r"]])
+    for left in lefts:
+        n0 = np.linalg.norm(left)
+        left = left - (left @ up_v) * up_v
+        if n0 > 1e-9 and np.linalg.norm(left) > 0.5 * n0:
+            break
+    else:
+        raise InputError(motion.source, "the left and right hips line up with the up direction in the rest pose "
+                         "and the first frame; cannot find the facing")
     left /= np.linalg.norm(left)
     fwd = np.cross(left, up_v)
     return np.stack([fwd, left, up_v])
+
+
+def body_length(motion: Motion, roles: Roles) -> float:
+    """The rest skeleton's extent along its own pelvis-to-head axis, in file units (whichever way the
+    rest pose lies in the file's world)."""
+    return rest_height(motion, rest_up(motion, roles))
 
 
 def canonicalize(motion: Motion, roles: Roles, unit: float | str | None = None, up: str | None = None) -> Motion:
     """Rotate and scale ``motion`` into the canonical world (see module docstring)."""
     rot = canonical_frame(motion, roles, up)
     if unit is None:
-        scale = guess_unit(rest_height(motion, rot[2]), motion.source)
+        scale = guess_unit(body_length(motion, roles), motion.source)
     elif isinstance(unit, str):
         if unit not in UNITS:
             raise InputError(motion.source, f"unknown unit {unit!r}; one of {', '.join(UNITS)} or a number")
@@ -68,4 +128,33 @@ def canonicalize(motion: Motion, roles: Roles, unit: float | str | None = None, 
         scale = float(unit)
     out = motion.transformed(rot, scale)
     out.meta = {**motion.meta, "unit_m": scale, "axes": rot.tolist()}
-    return out
+    return stand_rest_pose(out, roles)
+
+
+def stand_rest_pose(motion: Motion, roles: Roles) -> Motion:
+    """A canonical motion whose rest pose does not stand (its head-over-pelvis axis more than
+    ``REST_DISAGREES_DEG`` from +z), with the rest pose turned to stand facing +x; otherwise unchanged.
+
+    A rest pose is a reference for the animated rotations, not a pose anyone takes: turning it by R while
+    keeping every frame's global joint rotations G leaves the animation as it was, and maps each rest
+    bone d to the same animated bone (the delta rotations become D·R⁻¹). Retargeting compares rest bones
+    with the humanoid's standing ones, so it needs a standing rest pose.
+    """
+    up = motion.rest_pos[roles["head"]] - motion.rest_pos[roles["pelvis"]]
+    if _unit(up)[2] >= np.cos(np.deg2rad(REST_DISAGREES_DEG)):
+        return motion
+    up = _unit(up)
+    left = motion.rest_pos[roles["thigh_l"]] - motion.rest_pos[roles["thigh_r"]]
+    left = left - (left @ up) * up
+    if np.linalg.norm(left) < 1e-9:
+        raise InputError(motion.source, "left and right hips coincide in the rest pose; cannot find the facing")
+    left = _unit(left)
+    frame = np.stack([np.cross(left, up), left, up])  # rows: the rest pose's forward, left, up
+    from dataclasses import replace
+
+    from egopose.geometry import quat_from_matrix, quat_mul
+
+    q = quat_from_matrix(frame)
+    return replace(motion, rest_pos=motion.rest_pos @ frame.T, end_pos=motion.end_pos @ frame.T,
+                   rest_quat=quat_mul(np.broadcast_to(q, motion.rest_quat.shape), motion.rest_quat),
+                   meta={**motion.meta, "rest_pose_stood_up": True})

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from egopose.data.dataset import name_list
 from egopose.errors import InputError
 from egopose.io import check_output_path
 from egopose.pipelines.common import Echo, open_dataset, stderr
@@ -47,7 +48,7 @@ def import_mocap(files: Sequence[str | Path], out: str | Path, humanoid: str | P
 
     check_output_path(out, "dir", "--out")
     h = Humanoid.load(humanoid)
-    ds = build_dataset(out, [Path(f) for f in files], humanoid=h, mapping=mapping, stitch_clips=False,
+    ds = build_dataset(out, [Path(f) for f in files], humanoid=h, mapping=mapping, stitch_clips=False, strict=True,
                        source_label="egopose mocap import", progress=progress)
     echo(ds.summary())
     echo(f"\nwrote {ds.path}")
@@ -78,7 +79,7 @@ def render_mocap_take(take: str, out: str | Path, data: str | Path | None = None
     else:
         ds = open_dataset(data, progress=progress)
         if take not in ds.take_names:
-            raise InputError(ds.path, f"no take {take!r}; takes: {', '.join(ds.take_names)}")
+            raise InputError(ds.path, f"no take {take!r}; takes: {name_list(ds.take_names)}")
         t = ds.take(take)
         qpos, src, title = t.qpos, t.source_pos, take
     if frames:
@@ -97,9 +98,11 @@ def show_mocap(take: str, out: str | Path, data=None, frames: int | None = None,
     return res
 
 
-def build_data(bvh: str | Path | None = None, out: str | Path | None = None, stitch: bool = False,
-               mapping: str | Path | None = None, progress: bool = True, echo: Echo = print):
-    """``egopose data build``: the embedded dataset, or one from a folder of mocap files (``bvh``)."""
+def build_data(bvh: Sequence[str | Path] | str | Path | None = None, out: str | Path | None = None,
+               stitch: bool = False, mapping: Sequence[str | Path] | str | Path | None = None, progress: bool = True,
+               mirror: bool = False, workers: int = 1, strict: bool = False, cache: bool = True, echo: Echo = print):
+    """``egopose data build``: the embedded dataset, or one from folders of mocap files (``bvh``): parallel
+    retargeting, a per-clip cache (a killed build resumes), per-file failures in one summary table."""
     from egopose.data.build import build_dataset, build_embedded, default_dataset_dir, mocap_files_in
 
     if bvh and not out:
@@ -107,8 +110,15 @@ def build_data(bvh: str | Path | None = None, out: str | Path | None = None, sti
     if out:
         check_output_path(out, "dir", "--out")
     if bvh:
-        ds = build_dataset(out, mocap_files_in(bvh), mapping=mapping, stitch_clips=stitch,
-                           source_label=f"egopose data build --bvh {bvh}", progress=progress)
+        if not out:
+            raise InputError(None, "--out is required with --bvh")
+        roots = [Path(b) for b in ([bvh] if isinstance(bvh, (str, Path)) else bvh)]
+        maps = None if mapping is None else ([mapping] if isinstance(mapping, (str, Path)) else list(mapping))
+        report: list = []
+        ds = build_dataset(out, mocap_files_in(*roots), mapping=maps, stitch_clips=stitch, roots=roots,
+                           workers=workers, cache=cache, strict=strict, mirror=mirror, report=report,
+                           source_label="egopose data build --bvh " + " ".join(map(str, roots)), progress=progress)
+        echo(report[0].table + "\n")
     else:
         ds = build_embedded(out or default_dataset_dir(), progress=progress)
     echo(ds.summary())
@@ -127,8 +137,12 @@ def data_info(path: str | Path | None = None, progress: bool = True, echo: Echo 
 def render_video(dataset: str | Path | None = None, family: str = "both", seed: int = 0,
                  size: tuple[int, int] = (128, 128), side_size: tuple[int, int] = (160, 120),
                  takes: Sequence[str] | None = None, out: str | Path | None = None, progress: bool = True,
-                 echo: Echo = print) -> list[Path]:
-    """``egopose video render``: egocentric frames, side view and keypoints of every take (or ``takes``)."""
+                 parts: Sequence[str] = (), mirrored: bool = False, ego_only: bool = False, workers: int = 1,
+                 resume: bool = False, echo: Echo = print) -> list[Path]:
+    """``egopose video render``: egocentric frames, side view and keypoints of every take (or ``takes``;
+    or the takes of split ``parts``, mirrored ones only with ``mirrored``). ``ego_only``: no side view and
+    no mp4s. ``workers`` processes; ``resume`` skips takes already rendered with the same seed."""
+    import dataclasses
     import json
 
     from egopose.video.render import RenderConfig, render_dataset
@@ -137,15 +151,24 @@ def render_video(dataset: str | Path | None = None, family: str = "both", seed: 
         check_output_path(out, "dir", "--out")
     ds = open_dataset(dataset, progress=progress)
     cfg = RenderConfig(ego_size=tuple(size), side_size=tuple(side_size))
+    if ego_only:
+        cfg = dataclasses.replace(cfg, side=False, mp4=False)
+    if parts:
+        takes = [n for n in (takes or ds.take_names) if ds.entry(n).get("part") in parts
+                 and (mirrored or "mirror_of" not in ds.entry(n))]
     families = ["lab", "wild"] if family == "both" else [family]
     t0 = time.time()
     written = []
     for fam in families:
-        outs = render_dataset(ds.path, fam, seed=seed, takes=takes, config=cfg, out_root=out, progress=progress)
-        for o in outs:
+        outs = render_dataset(ds.path, fam, seed=seed, takes=takes, config=cfg, out_root=out, progress=progress,
+                              workers=workers, resume=resume)
+        for o in outs if len(outs) <= 20 else []:
             m = json.loads((o / "meta.json").read_text())
             ms = m["ms_per_frame"]
-            echo(f"wrote {o} ({m['num_frames']} frames; ego {ms['ego']:.1f} ms/frame, side {ms['side']:.1f} ms/frame)")
+            side = f", side {ms['side']:.1f} ms/frame" if ms["side"] is not None else ""
+            echo(f"wrote {o} ({m['num_frames']} frames; ego {ms['ego']:.1f} ms/frame{side})")
+        if len(outs) > 20:
+            echo(f"wrote {len(outs)} takes under {outs[0].parent}")
         written += outs
     echo(f"rendered in {time.time() - t0:.1f} s")
     return written
@@ -181,7 +204,7 @@ def show_video(take: str, out: str | Path, data: str | Path | None = None, frame
     else:
         ds = open_dataset(data, progress=progress)
         if take not in ds.take_names:
-            raise InputError(ds.path, f"no take {take!r}; takes: {', '.join(ds.take_names)}")
+            raise InputError(ds.path, f"no take {take!r}; takes: {name_list(ds.take_names)}")
         dirs = []
         for fam in ("lab", "wild"):
             d = ds.video_dir(fam, take)

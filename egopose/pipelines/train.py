@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
+from egopose.errors import InputError
 from egopose.io import check_output_path
 from egopose.pipelines.common import Echo, open_dataset
 
@@ -54,6 +56,10 @@ class PPORun:
     smooth_temporal: float = 0.0
     smooth_spatial: float = 0.0
     action_l2: float = 0.0
+    desired_kl: float = 0.0
+    epochs: int | None = None
+    minibatch: int | None = None
+    policy_lr: float | None = None
 
     def trainer_fields(self) -> dict:
         """:class:`~egopose.rl.trainer.PPOTrainConfig` fields of these options."""
@@ -62,7 +68,11 @@ class PPORun:
         from egopose.rl.ppo import PPOConfig
 
         ppo = dataclasses.replace(PPOConfig(), smooth_temporal=self.smooth_temporal,
-                                  smooth_spatial=self.smooth_spatial, action_l2=self.action_l2)
+                                  smooth_spatial=self.smooth_spatial, action_l2=self.action_l2,
+                                  desired_kl=self.desired_kl)
+        for k in ("epochs", "minibatch", "policy_lr"):
+            if getattr(self, k) is not None:
+                ppo = dataclasses.replace(ppo, **{k: getattr(self, k)})
         if self.action_std is not None:
             ppo = dataclasses.replace(ppo, action_std=self.action_std)
         return dict(iterations=self.iterations, steps_per_iter=self.steps, num_workers=self.workers,
@@ -76,16 +86,25 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
 
 
 def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
-                  echo: Echo = print) -> list[dict]:
-    """``egopose train tracker``: PPO tracking policy on the single-subject train takes; resumes from
-    ``out/checkpoint``."""
+                  held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
+                  residual_force: float = 0.0, echo: Echo = print) -> list[dict]:
+    """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
+    but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``:
+    see :class:`~egopose.sim.env.EnvConfig`."""
+    import dataclasses
+
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
     from egopose.rl.trainer import PPOTrainConfig, Trainer
 
     check_output_path(out, "dir", "--out")
     ds = open_dataset(data, progress=progress)
-    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(single_subject_takes(ds, "train")), out=str(out),
-                         env=TRACKING_ENV, **run.trainer_fields())
+    missing = set(held_out) - set(ds.subjects)
+    if missing:
+        raise InputError(ds.path, f"--held-out names subjects this dataset does not have: {', '.join(sorted(missing))}")
+    takes = [n for n in single_subject_takes(ds, "train") if ds.entry(n)["subject"] not in set(held_out)]
+    env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
+                              residual_force=residual_force)
+    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, **run.trainer_fields())
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)
     return rows

@@ -25,6 +25,9 @@ class PPOConfig:
     smooth_spatial: float = 0.0       # λ_S of policy_smoothness_loss
     smooth_sigma: float = 0.05        # σ_S: perturbation of the normalised observation for the spatial term
     action_l2: float = 0.0            # λ_A of action_magnitude_loss (0: the paper's plain PPO)
+    desired_kl: float = 0.0           # > 0: adapt the policy's learning rate to this KL per minibatch (rsl_rl's rule)
+    lr_min: float = 1e-6              # bounds of the adapted learning rate
+    lr_max: float = 1e-3
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -68,6 +71,22 @@ def action_magnitude_loss(mean: torch.Tensor, lam: float) -> torch.Tensor:
     return lam * mean.pow(2).sum(-1).mean()
 
 
+def gaussian_kl(mean_old: torch.Tensor, mean_new: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """KL(π_old ‖ π_new) of two Gaussians with the same fixed diagonal σ: Σ_a (μ_new − μ_old)² / (2σ²),
+    averaged over the samples. means (N, A), log_std (A,) -> ()"""
+    return ((mean_new - mean_old).pow(2) / (2.0 * torch.exp(2.0 * log_std))).sum(-1).mean()
+
+
+def adapt_learning_rate(lr: float, kl: float, desired: float, lr_min: float, lr_max: float) -> float:
+    """rsl_rl's adaptive schedule: divide the rate by 1.5 when the KL exceeds twice the target, multiply
+    it by 1.5 when the KL is under half of it; clamped to [lr_min, lr_max]."""
+    if kl > 2.0 * desired:
+        lr = lr / 1.5
+    elif 0.0 < kl < 0.5 * desired:
+        lr = lr * 1.5
+    return float(min(max(lr, lr_min), lr_max))
+
+
 def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Optimizer, opt_v: torch.optim.Optimizer,
                batch: dict[str, np.ndarray], cfg: PPOConfig, rng: np.random.Generator) -> dict[str, float]:
     """Clipped-surrogate epochs over a batch (obs (N,S) normalised, act (N,A), logp (N,), adv, ret (N,))."""
@@ -89,11 +108,20 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
         if bool(has_next.any()):
             with torch.no_grad():
                 action_change = float((policy(obs[has_next]) - policy(obs_next[has_next])).pow(2).sum(-1).mean())
+    if cfg.desired_kl > 0:
+        with torch.no_grad():
+            mean_old = policy(obs)
     for _ in range(cfg.epochs):
         perm = rng.permutation(n)
         for s in range(0, n, cfg.minibatch):
             idx = torch.as_tensor(perm[s:s + cfg.minibatch])
             mean = policy(obs[idx])
+            if cfg.desired_kl > 0:
+                with torch.no_grad():
+                    kl = float(gaussian_kl(mean_old[idx], mean, policy.log_std))
+                lr = adapt_learning_rate(opt_pi.param_groups[0]["lr"], kl, cfg.desired_kl, cfg.lr_min, cfg.lr_max)
+                for g in opt_pi.param_groups:
+                    g["lr"] = lr
             ratio = torch.exp(policy.log_prob_of_mean(mean, act[idx]) - logp_old[idx])
             a = adv[idx]
             loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
@@ -122,4 +150,5 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Opti
                 stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
                 stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
             count += 1
-    return {**{k: v / max(count, 1) for k, v in stats.items()}, "action_change": action_change}
+    return {**{k: v / max(count, 1) for k, v in stats.items()}, "action_change": action_change,
+            "policy_lr": float(opt_pi.param_groups[0]["lr"])}

@@ -26,7 +26,7 @@ def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_
     angle error, radians) and falls per minute of simulated time.
     """
     env = ImitationBatch(humanoid, refs, 1, cfg, seed=seed)
-    rewards, lengths, pose_err, falls, steps = [], [], [], 0, 0
+    rewards, lengths, pose_err, falls, steps, force = [], [], [], 0, 0, []
     for k, ref in enumerate(refs):
         T = ref.num_frames
         horizon = min(cfg.horizon, T - 2)
@@ -37,6 +37,8 @@ def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_
             for t in range(env.limit[0]):
                 obs, r, term, trunc, info = env.step(policy_fn(obs))
                 rewards.append(float(r[0]))
+                if "force_bw" in info["terms"]:
+                    force.append(float(info["terms"]["force_bw"][0]))
                 f = min(int(s) + t + 1, T - 1)
                 pose_err.append(float(np.linalg.norm(env.qpos[0, 7:] - ref.qpos[f, 7:]) if not (term[0] or trunc[0])
                                       else np.linalg.norm(info["final_obs"][0, 5:5 + env.h.num_hinges]
@@ -49,4 +51,34 @@ def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_
     minutes = steps / 30.0 / 60.0
     return {"reward": float(np.mean(rewards)), "episode_len": float(np.mean(lengths)),
             "E_pose_hinges": float(np.mean(pose_err)), "falls_per_min": falls / minutes, "episodes": len(lengths),
-            "steps": steps}
+            "steps": steps, "force_bw": float(np.mean(force)) if force else 0.0}
+
+
+def env_config_of(run_config: dict) -> EnvConfig:
+    """The EnvConfig a training run's ``config.json`` records (fields it lacks keep their defaults)."""
+    import dataclasses
+
+    from egopose.sim.rewards import RewardWeights
+
+    env = dict(run_config.get("env", {}))
+    if "weights" in env:
+        env["weights"] = RewardWeights(**env["weights"])
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    return EnvConfig(**{k: v for k, v in env.items() if k in known})
+
+
+def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool = False):
+    """References of whole held-out people: ``specs`` = [(dataset folder, subject), ...]; mirrored takes
+    are left out unless ``mirrored``. Returns the ReferenceFeatures list (take names in ``.name``)."""
+    from egopose.data.dataset import Dataset
+    from egopose.sim.reference import load_references
+
+    refs = []
+    for folder, subject in specs:
+        ds = Dataset(folder)
+        if subject not in ds.subjects:
+            raise KeyError(f"no subject {subject!r} in {folder}; subjects: {', '.join(ds.subjects)}")
+        names = [n for n in ds.take_names if ds.entry(n)["subject"] == subject
+                 and (mirrored or "mirror_of" not in ds.entry(n))]
+        refs += load_references(ds, names, humanoid)
+    return refs

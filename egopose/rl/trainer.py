@@ -27,6 +27,9 @@ from egopose.rl.rollout import Params, WorkerSpec
 from egopose.sim.env import EnvConfig
 from egopose.sim.rewards import TERMS
 
+#: Logged per-step quantities of the env that are not reward terms (logged without the ``r_`` prefix).
+MEASURES = ("force_bw",)
+
 
 @dataclass(frozen=True)
 class PPOTrainConfig:
@@ -101,7 +104,10 @@ class Trainer:
             from egopose.rl.guides import guide_dim
 
             obs_dim += guide_dim(cfg.guides)
-        self.policy = GaussianPolicy(obs_dim, h.num_hinges, action_var=cfg.ppo.action_std ** 2)
+        from egopose.sim.env import RFC_DIM
+
+        act_dim = h.num_hinges + (RFC_DIM if cfg.env.residual_force > 0 else 0)
+        self.policy = GaussianPolicy(obs_dim, act_dim, action_var=cfg.ppo.action_std ** 2)
         self.value = ValueNet(obs_dim)
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
         self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
@@ -124,7 +130,8 @@ class Trainer:
         save_checkpoint(self.out, self.policy, self.value, self._optimizers(), self.norm,
                         {"iteration": self.iteration, "samples": self.samples,
                          "learner_rng": self.rng.bit_generator.state, "worker_rng": self.pool.rng_states(),
-                         "torch_rng": torch.get_rng_state().tolist()},
+                         "torch_rng": torch.get_rng_state().tolist(),
+                         "policy_lr": self.opt_pi.param_groups[0]["lr"]},
                         config_to_json(self.cfg))
 
     def load(self) -> None:
@@ -134,6 +141,9 @@ class Trainer:
         self.rng.bit_generator.state = st["learner_rng"]
         self.pool.set_rng_states(st["worker_rng"])
         torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
+        if self.cfg.ppo.desired_kl > 0 and "policy_lr" in st:  # the adapted rate goes on where it stopped
+            for g in self.opt_pi.param_groups:
+                g["lr"] = float(st["policy_lr"])
 
     # ---- training ----------------------------------------------------------------------------------------
     def params(self, deterministic: bool = False) -> Params:
@@ -158,7 +168,8 @@ class Trainer:
         ep_len = [x for b in batches for x in b["ep_len"]]
         falls = sum(b["falls"] for b in batches)
         row = {"iteration": self.iteration, "samples": self.samples, "reward": float(batch["rew"].mean()),
-               **{f"r_{k}": float(np.mean([b["terms"][k] for b in batches])) for k in TERMS},
+               **{(k if k in MEASURES else f"r_{k}"): float(np.mean([b["terms"][k] for b in batches]))
+                  for k in batches[0]["terms"]},
                "episode_len": float(np.mean(ep_len)) if ep_len else float("nan"),
                "falls_per_min": falls / (n / 30.0 / 60.0), "collect_s": t1 - t0, "update_s": t2 - t1,
                "samples_per_s": n / (t2 - t0), **stats}

@@ -34,6 +34,37 @@ def floor_penetration(m: mujoco.MjModel, d: mujoco.MjData) -> float:
     return depth
 
 
+#: Residual force control's extra action entries: a force and a torque on the root, 3 each.
+RFC_DIM = 6
+#: The PD gains of the authors' released EgoPose code (kp by body group, N·m/rad; kd = 0.1 kp) and their
+#: torque limits (N·m; groups they do not list keep kp × 1 rad), for the "authors" gains option.
+AUTHORS_KP = {"thigh": 250.0, "shin": 250.0, "foot": 200.0, "spine": 500.0, "neck": 50.0, "head": 50.0,
+              "clavicle": 200.0, "upperarm": 200.0, "forearm": 150.0, "hand": 50.0}
+AUTHORS_TORQUE = {"thigh": 200.0, "shin": 150.0, "foot": 90.0}
+
+
+def pd_model(h: Humanoid, gains: str) -> mujoco.MjModel:
+    """The MuJoCo model an env steps: the humanoid's own (``"builder"``), or a copy with the authors' PD
+    gains and torque limits (``"authors"``)."""
+    if gains == "builder":
+        return h.model
+    if gains != "authors":
+        raise ValueError(f"gains must be 'builder' or 'authors', not {gains!r}")
+    import copy
+
+    m = copy.deepcopy(h.model)
+    for a in range(m.nu):
+        body = m.body(m.jnt_bodyid[m.actuator_trnid[a, 0]]).name
+        group = h.role(body).split(":")[0].removesuffix("_l").removesuffix("_r")
+        kp = AUTHORS_KP[group]
+        tl = AUTHORS_TORQUE.get(group, kp)
+        m.actuator_gainprm[a, 0] = kp
+        m.actuator_biasprm[a, 1] = -kp
+        m.actuator_biasprm[a, 2] = -0.1 * kp
+        m.actuator_forcerange[a] = (-tl, tl)
+    return m
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     horizon: int = 200                    # policy steps per episode (paper: 200-frame fragments)
@@ -46,6 +77,10 @@ class EnvConfig:
     init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
     init_from_guide: float = 0.0          # probability that an episode starts in the guide's state estimate
     lift_estimate: bool = True            # such a start is raised out of the floor (_set_state's lift)
+    pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code); off: the paper's text
+    gains: str = "builder"                # PD gains and torque limits: the humanoid's ("builder") or "authors"
+    residual_force: float = 0.0           # RFC (not in the paper): root wrench per unit action, × body weight; 0 = off
+    residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
 
 
 @dataclass
@@ -70,7 +105,7 @@ class ImitationBatch:
     def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
                  seed: int = 0, guides: list[Guide] | None = None):
         self.h = humanoid
-        self.m = humanoid.model
+        self.m = pd_model(humanoid, cfg.gains)
         self.cfg = cfg
         self.refs = refs
         self.n = num_envs
@@ -79,6 +114,7 @@ class ImitationBatch:
         self.layout = StateLayout(humanoid.num_hinges)
         self.data = [mujoco.MjData(self.m) for _ in range(num_envs)]
         self.dt = self.m.opt.timestep * cfg.substeps
+        self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = lengths / lengths.sum()
         # every take's reference tables end to end, so a batch looks its frames up with one index
@@ -113,7 +149,17 @@ class ImitationBatch:
     # ---- sizes --------------------------------------------------------------------------------------
     @property
     def action_dim(self) -> int:
-        return self.h.num_hinges
+        """PD targets of every hinge, then (with residual force control) the root wrench's 6 numbers."""
+        return self.h.num_hinges + (RFC_DIM if self.cfg.residual_force > 0 else 0)
+
+    def residual_wrench(self, actions: np.ndarray) -> np.ndarray:
+        """World-frame root wrench (force N, torque N·m) from the last 6 action entries, which are in the
+        root's frame in units of body weight (torques: body weight × 1 m). Shape: (N, A) -> (N, 6)"""
+        from egopose.geometry import quat_rotate
+
+        u = actions[:, self.h.num_hinges:] * self.cfg.residual_force * self._weight
+        q = self.qpos[:, 3:7]
+        return np.concatenate([quat_rotate(q, u[:, :3]), quat_rotate(q, u[:, 3:])], axis=1)
 
     @property
     def obs_dim(self) -> int:
@@ -203,7 +249,7 @@ class ImitationBatch:
         ee = end_effector_vectors(self.xpos, self.kc.root_id, self.kc.ee_ids, self.qpos[:, 3:7])
         lin, ang = backward_root_velocities(self.qpos, self.prev_qpos, self.dt)
         return {
-            "pose": R.pose_reward(lq, g("local_quats")),
+            "pose": R.pose_reward(lq, g("local_quats"), self.cfg.pose_half_angle),
             "end_effector": R.end_effector_reward(ee, g("ee")),
             "root_pose": R.root_pose_reward(self.qpos[:, 2], g("root_height"), de_heading(self.qpos[:, 3:7]),
                                             g("root_quat")),
@@ -221,11 +267,15 @@ class ImitationBatch:
         base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
         return base + actions
 
-    def simulate(self, targets: np.ndarray) -> None:
-        """Advance every env by one policy step with PD targets (N, H)."""
+    def simulate(self, targets: np.ndarray, wrench: np.ndarray | None = None) -> None:
+        """Advance every env by one policy step with PD targets (N, H) and, optionally, an external
+        world-frame wrench (N, 6) on the root body (residual force control)."""
         self.prev_qpos[:] = self.qpos
+        root = self.kc.root_id
         for i, d in enumerate(self.data):
             d.ctrl[:] = targets[i]
+            if wrench is not None:
+                d.xfrc_applied[root] = wrench[i]
             mujoco.mj_step(self.m, d, nstep=self.cfg.substeps)
             mujoco.mj_kinematics(self.m, d)
             self._read(i)
@@ -234,9 +284,16 @@ class ImitationBatch:
     def step(self, actions: np.ndarray):
         """Returns ``(obs, reward, terminated, truncated, info)``; finished envs are reset, and
         ``info["final_obs"]`` holds their last observation (for bootstrapping truncated episodes)."""
-        self.simulate(self.pd_targets(np.asarray(actions, dtype=float)))
+        actions = np.asarray(actions, dtype=float)
+        H = self.h.num_hinges
+        rfc = self.cfg.residual_force > 0
+        self.simulate(self.pd_targets(actions[:, :H]), self.residual_wrench(actions) if rfc else None)
         terms = self.reward_terms()
         reward = R.total_reward(terms, self.cfg.weights)
+        if rfc:
+            terms["residual_force"] = R.residual_force_reward(actions[:, H:])
+            terms["force_bw"] = self.cfg.residual_force * np.linalg.norm(actions[:, H:H + 3], axis=1)  # × body weight
+            reward = reward + self.cfg.residual_force_weight * terms["residual_force"]
         if self.cfg.decay:
             reward = reward * R.decay_factor(self.t - 1, self.cfg.horizon)
         unstable = ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)

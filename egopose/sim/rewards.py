@@ -14,9 +14,15 @@ def quat_diff_angle(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     return quat_angle(quat_mul(q, quat_conj(q_ref)))
 
 
-def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray) -> np.ndarray:
-    """Eq. 3: r_q = exp(-2 Σ_j ‖q_j ⊖ q̂_j‖²) over non-root joints. quats (..., J, 4) -> (...)"""
-    return np.exp(-2.0 * np.sum(quat_diff_angle(local_quats, ref_local_quats) ** 2, axis=-1))
+def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray, half_angle: bool = False) -> np.ndarray:
+    """Eq. 3: r_q = exp(-2 Σ_j ‖q_j ⊖ q̂_j‖²) over non-root joints. quats (..., J, 4) -> (...)
+
+    ``half_angle``: ‖q ⊖ q̂‖ is half the rotation angle (the norm of the relative quaternion's vector
+    part's angle, as the authors' released code computes it), a 4× gentler exponent than the full angle."""
+    ang = quat_diff_angle(local_quats, ref_local_quats)
+    if half_angle:
+        ang = 0.5 * ang
+    return np.exp(-2.0 * np.sum(ang ** 2, axis=-1))
 
 
 def end_effector_reward(ee: np.ndarray, ref_ee: np.ndarray) -> np.ndarray:
@@ -33,6 +39,12 @@ def root_pose_reward(height: np.ndarray, ref_height: np.ndarray, root_quat: np.n
 def root_velocity_reward(lin: np.ndarray, ref_lin: np.ndarray, ang: np.ndarray, ref_ang: np.ndarray) -> np.ndarray:
     """Eq. 6: r_v = exp(-‖l - l̂‖² - 0.1 ‖ω - ω̂‖²), root velocities in the heading frame. (..., 3)"""
     return np.exp(-np.sum((lin - ref_lin) ** 2, axis=-1) - 0.1 * np.sum((ang - ref_ang) ** 2, axis=-1))
+
+
+def residual_force_reward(u: np.ndarray, k: float = 1.0) -> np.ndarray:
+    """Residual force control's penalty (Yuan & Kitani 2020), as a reward in (0, 1]: exp(-k ‖u‖²) for the
+    policy's normalised root wrench u (..., 6) -> (...). Not in the ICCV 2019 paper."""
+    return np.exp(-k * np.sum(u ** 2, axis=-1))
 
 
 def decay_factor(t: np.ndarray, horizon: int) -> np.ndarray:
