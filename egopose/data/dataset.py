@@ -95,7 +95,7 @@ class Dataset:
         for t in self.manifest["takes"]:
             if t["name"] == name:
                 return t
-        raise KeyError(f"no take {name!r} in {self.path}; takes: {', '.join(self.take_names)}")
+        raise KeyError(f"no take {name!r} in {self.path}; takes: {name_list(self.take_names)}")
 
     def take(self, name: str) -> Take:
         e = self.entry(name)
@@ -130,6 +130,12 @@ class Dataset:
             f"test {s}: {len(self.manifest['splits']['cross_subject'][s]['train'])} train takes"
             for s in self.subjects))
         return "\n".join(rows)
+
+
+def name_list(names: list[str], limit: int = 10) -> str:
+    """``names`` for a message: all of them, or the first ``limit`` and how many more."""
+    head = ", ".join(names[:limit])
+    return head if len(names) <= limit else f"{head}, ... ({len(names) - limit} more; 'egopose data info' lists them)"
 
 
 def _subject_key(s: str):

@@ -220,13 +220,37 @@ def write_take(out_dir: str | Path, res: dict, cfg: RenderConfig) -> Path:
     return out_dir
 
 
+def _rendered(folder: Path, seed: int, num_frames: int) -> bool:
+    """Whether ``folder`` already holds a complete render of a take with this seed and length."""
+    import json
+
+    try:
+        m = json.loads((folder / "meta.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return m.get("seed") == seed and m.get("num_frames") == num_frames and (folder / "ego.npy").exists()
+
+
+def _render_job(args) -> str:
+    dataset_path, name, family, seed, base_seed, cfg, folder, humanoid_path = args
+    from egopose.data.dataset import Dataset
+
+    h = Humanoid.load(humanoid_path)
+    res = render_take(h, Dataset(dataset_path).take(name).qpos, family, seed, out_dir=folder, config=cfg, name=name,
+                      meta_extra={"base_seed": int(base_seed), "dataset": str(dataset_path)})
+    return res["out_dir"]
+
+
 def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: Sequence[str] | None = None,
                    config: RenderConfig | None = None, out_root: str | Path | None = None,
-                   progress: bool = True, humanoid: Humanoid | None = None) -> list[Path]:
+                   progress: bool = True, humanoid: Humanoid | None = None, workers: int = 1,
+                   resume: bool = False) -> list[Path]:
     """Render every take (or ``takes``) of a dataset into ``OUT_ROOT/<family>/<take>/``.
 
     ``out_root`` defaults to ``<dataset>/video``. Each take gets the seed ``derive_seed(seed, family, take)``.
-    Returns the take folders. A take that fails leaves the folders already written complete and no partial one.
+    ``workers`` > 1 renders takes in that many processes (each its own GL context); ``resume`` skips takes
+    already rendered with the same seed (a killed render goes on where it stopped). Returns the take
+    folders. A take that fails leaves the folders already written complete and no partial one.
     """
     from egopose.data.dataset import Dataset
 
@@ -234,28 +258,46 @@ def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: 
     names = list(takes) if takes else ds.take_names
     unknown = [n for n in names if n not in ds.take_names]
     if unknown:
-        raise InputError(ds.path, f"no take {unknown[0]!r}; takes: {', '.join(ds.take_names)}")
+        from egopose.data.dataset import name_list
+
+        raise InputError(ds.path, f"no take {unknown[0]!r}; takes: {name_list(ds.take_names)}")
     if abs(ds.fps - (config or RenderConfig()).fps) > 1e-6:
         raise InputError(ds.path, f"dataset is at {ds.fps} fps but rendering is at {(config or RenderConfig()).fps}")
     h = humanoid or Humanoid.load()
     root = Path(out_root) if out_root is not None else ds.video_root
-    total = sum(ds.entry(n)["num_frames"] for n in names)
-    out = []
+    cfg = config or RenderConfig()
+    jobs, out = [], []
+    for n in names:
+        folder = ds.video_dir(family, n) if out_root is None else root / family / n
+        out.append(folder)
+        s = derive_seed(seed, family, n)
+        if resume and _rendered(folder, s, ds.entry(n)["num_frames"]):
+            continue
+        jobs.append((n, s, folder))
+    total = sum(ds.entry(n)["num_frames"] for n, _, _ in jobs)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=f"render {family}", unit="frame")
     try:
-        for n in names:
-            if bar is not None:
-                bar.set_postfix_str(n)
-            cfg = config or RenderConfig()
-            res = render_take(h, ds.take(n).qpos, family, derive_seed(seed, family, n), out_dir=root / family / n,
-                              config=cfg, name=n,
-                              on_frame=None if bar is None else bar.update,
-                              meta_extra={"base_seed": int(seed), "dataset": str(ds.path)})
-            out.append(Path(res["out_dir"]))
+        if workers <= 1:
+            for n, s, folder in jobs:
+                if bar is not None:
+                    bar.set_postfix_str(n)
+                render_take(h, ds.take(n).qpos, family, s, out_dir=folder, config=cfg, name=n,
+                            on_frame=None if bar is None else bar.update,
+                            meta_extra={"base_seed": int(seed), "dataset": str(ds.path)})
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            hp = None if Path(h.path).name == "humanoid_cmu.xml" else h.path
+            args = [(str(ds.path), n, family, s, seed, cfg, folder, hp) for n, s, folder in jobs]
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+                for (n, _, _), _done in zip(jobs, ex.map(_render_job, args)):
+                    if bar is not None:
+                        bar.update(ds.entry(n)["num_frames"])
     finally:
         if bar is not None:
             bar.close()

@@ -1,0 +1,39 @@
+"""Provenance records and the leak check: a component that saw a test person, directly, through a shared
+clip, or through the component it was initialised from, is reported; one without a record too."""
+
+from __future__ import annotations
+
+from egopose.data.provenance import leaks, person_identity, read_provenance, write_provenance
+
+
+def test_leak_check_finds_direct_inherited_and_unknown(embedded_dataset, tmp_path):
+    ds = embedded_dataset
+    s16 = [n for n in ds.take_names if ds.entry(n)["subject"] == "16"]
+    others = [n for n in ds.take_names if ds.entry(n)["subject"] not in ("16",)]
+    people = [person_identity(ds, "16")]
+    clean = tmp_path / "clean"
+    write_provenance(clean, "tracker", ds, others)
+    assert leaks({"tracker": clean}, people) == []
+    dirty = tmp_path / "dirty"
+    write_provenance(dirty, "tracker", ds, others + s16[:1])
+    found = leaks({"tracker": dirty}, people)
+    assert len(found) == 1 and "subject 16" in found[0] and s16[0] in found[0]
+    child = tmp_path / "child"
+    write_provenance(child, "policy", ds, others, parents=[dirty])  # warm-started from the leaky tracker
+    found = leaks({"policy": child}, people)
+    assert len(found) == 1 and "policy/tracker" in found[0]
+    assert read_provenance(child)["parents"][0]["component"] == "tracker"
+    missing = leaks({"encoder": tmp_path / "nothing"}, people)
+    assert len(missing) == 1 and "unknown" in missing[0]
+
+
+def test_shared_clip_is_a_leak_under_another_subject_id(embedded_dataset, tmp_path):
+    ds = embedded_dataset
+    subject, sources = person_identity(ds, "16")
+    other = [n for n in ds.take_names if ds.entry(n)["subject"] == "47"]
+    write_provenance(tmp_path / "c", "F", ds, other)
+    # the same clips relabelled as another person still leak
+    assert leaks({"F": tmp_path / "c"}, [("999", sources)]) == []
+    _, src47 = person_identity(ds, "47")
+    found = leaks({"F": tmp_path / "c"}, [("999", src47)])
+    assert found and "clips" in found[0]
