@@ -18,7 +18,7 @@ from egopose.geometry import quat_from_matrix, quat_mul
 from egopose.mocap.bvh import bvh_to_motion, read_bvh
 from egopose.mocap.canonical import canonicalize
 from egopose.mocap.naming import find_roles
-from egopose.mocap.retarget import joint_position_error, retarget
+from egopose.humanoid.retarget import joint_position_error, retarget
 
 SHARED_MOCAP = clipmod.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
 
@@ -57,7 +57,10 @@ def test_rest_pose_lying_down_still_stands_up(bvh_dir, humanoid, pose):
     np.testing.assert_allclose(b.positions[..., 2], a.positions[..., 2], atol=1e-9)
     ea, eb = joint_position_error(humanoid, ra), joint_position_error(humanoid, rb)
     assert eb.mean() < ea.mean() + 0.005 and eb.max() < ea.max() + 0.02
-    np.testing.assert_allclose(rb.qpos[:, 2], ra.qpos[:, 2], atol=0.01)
+    # the root height within 3 cm: the stand-in rest pose (the most upright frame) has slightly bent knees,
+    # so the leg-length ratio that scales the root's path differs a little
+    np.testing.assert_allclose(rb.qpos[:, 2], ra.qpos[:, 2], atol=0.03)
+    assert np.abs(rb.qpos[:, 7:]).max() < np.abs(ra.qpos[:, 7:]).max() + 0.5  # no flipped joints
     if pose == "on its back":  # the rest hips still give the facing: the very same world
         np.testing.assert_allclose(b.positions, a.positions, atol=1e-9)
 
@@ -132,7 +135,7 @@ def test_cache_makes_a_killed_build_resume(mocap_folder, tmp_path, humanoid, mon
     files = mocap_files_in(mocap_folder)
     cache = tmp_path / "cache"
     calls = []
-    import egopose.mocap.retarget as rt
+    import egopose.humanoid.retarget as rt
 
     orig = rt.retarget
 
@@ -194,7 +197,7 @@ def test_mirrored_reference_tracked_by_pd_gives_the_mirrored_qpos(bvh_refs, huma
 
     mir = Mirror(humanoid)
     q = bvh_refs["cmu_131_01.bvh"][2].qpos[:40]
-    from egopose.mocap.retarget import finite_difference_qvel
+    from egopose.humanoid.retarget import finite_difference_qvel
 
     refs = [reference_features(humanoid, n, x, finite_difference_qvel(humanoid, x, 30.0))
             for n, x in (("a", q), ("b", mir.qpos(q)))]

@@ -219,7 +219,7 @@ def retarget_file(path: Path, subject: str, mappings: list[tuple[str, dict]], ca
                   humanoid_sha: str, code: str, force_mapping: bool = False) -> FileResult:
     """Retarget every clip in one file (in a worker; uses the worker's humanoid). Never raises for bad input."""
     from egopose.mocap.load import load_motions
-    from egopose.mocap.retarget import joint_position_error, retarget
+    from egopose.humanoid.retarget import joint_position_error, retarget
 
     h, fps = _WORKER["humanoid"], _WORKER["fps"]
     try:

@@ -133,28 +133,27 @@ def canonicalize(motion: Motion, roles: Roles, unit: float | str | None = None, 
 
 def stand_rest_pose(motion: Motion, roles: Roles) -> Motion:
     """A canonical motion whose rest pose does not stand (its head-over-pelvis axis more than
-    ``REST_DISAGREES_DEG`` from +z), with the rest pose turned to stand facing +x; otherwise unchanged.
+    ``REST_DISAGREES_DEG`` from +z), with the rest pose replaced by its most upright frame (the largest
+    head-over-feet height); otherwise unchanged.
 
-    A rest pose is a reference for the animated rotations, not a pose anyone takes: turning it by R while
-    keeping every frame's global joint rotations G leaves the animation as it was, and maps each rest
-    bone d to the same animated bone (the delta rotations become D·R⁻¹). Retargeting compares rest bones
-    with the humanoid's standing ones, so it needs a standing rest pose.
+    A rest pose is a reference for the animated rotations, not a pose anyone takes, and some rigs (the
+    Bandai one) have every bone along +x in it: spine and legs point the same way, so no rotation can
+    make it look like the humanoid's standing rest pose, and bone-to-bone alignment is ill-defined
+    (opposite vectors). A frame of the motion is a human pose: taking frame k's global joint positions
+    and rotations as the rest leaves the animation unchanged (the delta rotations become G_t · G_k⁻¹)
+    and gives retargeting a standing reference.
     """
     up = motion.rest_pos[roles["head"]] - motion.rest_pos[roles["pelvis"]]
-    if _unit(up)[2] >= np.cos(np.deg2rad(REST_DISAGREES_DEG)):
+    if _unit(up)[2] >= np.cos(np.deg2rad(REST_DISAGREES_DEG)) or motion.num_frames == 0:
         return motion
-    up = _unit(up)
-    left = motion.rest_pos[roles["thigh_l"]] - motion.rest_pos[roles["thigh_r"]]
-    left = left - (left @ up) * up
-    if np.linalg.norm(left) < 1e-9:
-        raise InputError(motion.source, "left and right hips coincide in the rest pose; cannot find the facing")
-    left = _unit(left)
-    frame = np.stack([np.cross(left, up), left, up])  # rows: the rest pose's forward, left, up
     from dataclasses import replace
 
-    from egopose.geometry import quat_from_matrix, quat_mul
+    from egopose.geometry import quat_conj, quat_mul, quat_rotate
 
-    q = quat_from_matrix(frame)
-    return replace(motion, rest_pos=motion.rest_pos @ frame.T, end_pos=motion.end_pos @ frame.T,
-                   rest_quat=quat_mul(np.broadcast_to(q, motion.rest_quat.shape), motion.rest_quat),
-                   meta={**motion.meta, "rest_pose_stood_up": True})
+    pos = motion.positions
+    feet = 0.5 * (pos[:, roles["foot_l"], 2] + pos[:, roles["foot_r"], 2])
+    k = int(np.argmax(pos[:, roles["head"], 2] - feet))
+    delta = quat_mul(motion.rotations[k], quat_conj(motion.rest_quat))       # (J, 4): rest -> frame k
+    end = pos[k] + quat_rotate(delta, motion.end_pos - motion.rest_pos)
+    return replace(motion, rest_pos=pos[k].copy(), rest_quat=motion.rotations[k].copy(), end_pos=end,
+                   meta={**motion.meta, "rest_pose_from_frame": k})
