@@ -1,0 +1,91 @@
+"""How much the state regressor F sees of the wearer: its pose error next to a constant pose, and R² by joint.
+
+The constant baseline predicts, for every frame, the mean training state (its pose converted like F's
+output): a regressor that does not beat it has learned the average pose, not the wearer's. R² per pose
+dimension is ``1 − Σ(p̂ − p)² / Σ(p − p̄)²`` over a test set's frames (p̄: the test set's own mean), so the
+constant training pose scores at most 0; groups average their dimensions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egopose.eval.metrics import pose_angles, pose_error_per_frame, velocity_error_per_frame
+from egopose.sim.features import StateLayout, pose_from_state
+
+#: Joint groups of the pose vector (root roll/pitch, then hinges by their body's role).
+GROUP_OF_ROLE = {"thigh": "hip", "shin": "knee", "foot": "ankle", "spine": "spine", "neck": "neck/head",
+                 "head": "neck/head", "clavicle": "shoulder", "upperarm": "shoulder", "forearm": "elbow",
+                 "hand": "wrist"}
+
+
+def pose_groups(humanoid) -> list[str]:
+    """The group of every pose dimension of :func:`~egopose.eval.metrics.pose_angles`. Length 2 + H."""
+    out = ["root", "root"]
+    for x in humanoid.hinges:
+        role = humanoid.role(x.body).split(":")[0].removesuffix("_l").removesuffix("_r")
+        out.append(GROUP_OF_ROLE.get(role, role))
+    return out
+
+
+def states_to_qpos(z: np.ndarray, layout: StateLayout) -> np.ndarray:
+    """Poses of states at the origin facing +x (what E_pose compares ignores both). (T, S) -> (T, nq)"""
+    T = len(z)
+    return pose_from_state(z, layout, np.zeros((T, 2)), np.zeros(T))[0]
+
+
+@dataclass
+class RegressorScore:
+    """F and the constant pose on one test set: E_pose (rad), E_vel (rad/s), R² per group, frames."""
+
+    frames: int
+    e_pose: float
+    e_vel: float
+    e_pose_constant: float
+    e_vel_constant: float
+    r2: dict[str, float]
+
+    @property
+    def gain(self) -> float:
+        """How far below the constant pose F's E_pose is (0.3: 30 % lower)."""
+        return 1.0 - self.e_pose / self.e_pose_constant
+
+
+def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state: np.ndarray, humanoid,
+                    fps: float = 30.0) -> RegressorScore:
+    """Score F's state estimates ``pred`` against ``truth`` (lists of (T_i, S) per take), next to the
+    constant ``mean_state`` (S,). Frame-weighted over takes."""
+    layout = StateLayout(humanoid.num_hinges)
+    errs, verrs, cerrs, cverrs, P, Y = [], [], [], [], [], []
+    for zp, zt in zip(pred, truth):
+        qp, qt = states_to_qpos(zp, layout), states_to_qpos(zt, layout)
+        qc = states_to_qpos(np.broadcast_to(mean_state, zt.shape).copy(), layout)
+        errs.append(pose_error_per_frame(qp, qt))
+        cerrs.append(pose_error_per_frame(qc, qt))
+        verrs.append(velocity_error_per_frame(qp, qt, fps))
+        cverrs.append(velocity_error_per_frame(qc, qt, fps))
+        P.append(pose_angles(qp))
+        Y.append(pose_angles(qt))
+    P, Y = np.concatenate(P), np.concatenate(Y)
+    sse = ((P - Y) ** 2).sum(0)
+    sst = ((Y - Y.mean(0)) ** 2).sum(0)
+    r2 = 1.0 - sse / np.maximum(sst, 1e-12)
+    groups = pose_groups(humanoid)
+    by = {g: float(np.mean([r for r, gg in zip(r2, groups) if gg == g])) for g in dict.fromkeys(groups)}
+    cat = np.concatenate
+    return RegressorScore(len(P), float(cat(errs).mean()), float(cat(verrs).mean()), float(cat(cerrs).mean()),
+                          float(cat(cverrs).mean()), by)
+
+
+def score_table(rows: dict[str, RegressorScore], groups=("hip", "knee", "ankle", "spine", "shoulder", "elbow")) -> str:
+    """Markdown: one row per (label, score)."""
+    head = ("| test set | frames | E_pose F | E_pose constant | F below constant | E_vel F | E_vel constant | "
+            + " | ".join(f"R² {g}" for g in groups) + " |")
+    lines = [head, "| " + " | ".join(["---"] * (7 + len(groups))) + " |"]
+    for label, s in rows.items():
+        lines.append(f"| {label} | {s.frames} | {s.e_pose:.3f} | {s.e_pose_constant:.3f} | {100 * s.gain:.1f} % | "
+                     f"{s.e_vel:.2f} | {s.e_vel_constant:.2f} | "
+                     + " | ".join(f"{s.r2.get(g, float('nan')):.2f}" for g in groups) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,124 @@
+"""F's learning curve on the paper-scale data: held-out error against minutes of training video.
+
+    .venv/bin/python scripts/regressor_curve.py --data runs/data/paper-scale --out docs/results/regressor \
+        [--minutes 2 10 30] [--test-people EMBEDDED:16 paper-scale:131] [--val-subjects 7 8] [--workers 2]
+
+Training pool: the single-subject train takes (originals, not mirrors) of every subject of DATA except the
+test and validation people, in one seeded random order; each budget trains on the longest prefix within
+its minutes (so budgets are nested). Validation people (from the training pool's dataset) pick F's best
+step; the test people are never seen. The flow encoder is the shipped one (its training takes: the
+embedded dataset's subjects 47, 56, 69, 77). Every take is rendered once in its own seeded lab scene
+(ego frames only) and featurised; both are cached, so a rerun resumes. Prints and writes the table of
+:mod:`egopose.eval.regressor` per budget and test set, and saves the largest budget's F (+ provenance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="the training pool's dataset (paper-scale build)")
+    ap.add_argument("--out", required=True, help="folder for regressor_curve.md and the largest F")
+    ap.add_argument("--minutes", type=float, nargs="+", default=[2, 10, 30])
+    ap.add_argument("--test-people", nargs="+", metavar="DATASET:SUBJECT",
+                    default=[f"{Path.home() / '.cache/egopose/datasets/cmu-embedded'}:16"])
+    ap.add_argument("--val-subjects", nargs="+", default=["7", "8"])
+    ap.add_argument("--single-subject-minutes", type=float, default=3.0,
+                    help="minutes of the training people's test takes scored as the single-subject set")
+    ap.add_argument("--encoder", help="flow encoder folder (default: the shipped estimator's)")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    from egopose.data.dataset import Dataset
+    from egopose.data.provenance import write_provenance
+    from egopose.eval.regressor import score_regressor, score_table
+    from egopose.features.cache import features_for_take
+    from egopose.features.cnn import load_encoder
+    from egopose.humanoid.model import Humanoid
+    from egopose.io import write_text
+    from egopose.models.regressor import RegressorTrainConfig, save_regressor, train_regressor
+    from egopose.pretrained import pretrained_dir
+    from egopose.sim.features import state_vector
+    from egopose.video.render import RenderConfig, render_dataset
+
+    h = Humanoid.load()
+    ds = Dataset(args.data)
+    tests = [(Dataset(d), s) for d, s in (x.rsplit(":", 1) for x in args.test_people)]
+    held = {s for d, s in tests if d.path.resolve() == ds.path.resolve()}
+    val_subjects = set(args.val_subjects)
+    originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
+    rng = np.random.default_rng(args.seed)
+    pool = [n for n in originals if ds.entry(n)["part"] == "train" and ds.entry(n)["subject"] not in held | val_subjects]
+    pool = [pool[i] for i in rng.permutation(len(pool))]
+    cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
+    budget_frames = [int(m * 60 * ds.fps) for m in args.minutes]
+    train_sets = {m: pool[:int(np.searchsorted(cum, f, side="right"))] for m, f in zip(args.minutes, budget_frames)}
+    val = [n for n in originals if ds.entry(n)["subject"] in val_subjects]
+    single = [n for n in originals if ds.entry(n)["part"] == "test" and ds.entry(n)["subject"] not in held | val_subjects]
+    single = [single[i] for i in rng.permutation(len(single))]
+    cs = np.cumsum([ds.entry(n)["num_frames"] for n in single])
+    single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
+
+    cfg = RenderConfig(side=False, mp4=False)
+    needed = sorted(set(train_sets[max(args.minutes)]) | set(val) | set(single))
+    t0 = time.time()
+    render_dataset(ds.path, "lab", takes=needed, config=cfg, workers=args.workers, resume=True)
+    for d, s in tests:
+        render_dataset(d.path, "lab", takes=[n for n in d.take_names if d.entry(n)["subject"] == s
+                                             and "mirror_of" not in d.entry(n)], config=cfg, resume=True)
+    t_render = time.time() - t0
+    enc = load_encoder(args.encoder or pretrained_dir("estimator") / "encoder")
+
+    def seq(d, n):
+        t = d.take(n)
+        return features_for_take(d.video_dir("lab", n), enc), state_vector(t.qpos, t.qvel)
+
+    t0 = time.time()
+    cache = {n: seq(ds, n) for n in needed}
+    test_sets = {"single-subject (training people's test takes)": [cache[n] for n in single]}
+    for d, s in tests:
+        test_sets[f"cross-subject {d.path.name}:{s}"] = [seq(d, n) for n in d.take_names if d.entry(n)["subject"] == s
+                                                         and "mirror_of" not in d.entry(n)]
+    t_feat = time.time() - t0
+
+    rows, lines = {}, []
+    best = None
+    for m in args.minutes:
+        seqs = [cache[n] for n in train_sets[m]]
+        frames = sum(len(p) for p, _ in seqs)
+        steps = int(min(6000, max(1500, 1500 * m / 2)))
+        t0 = time.time()
+        tr = train_regressor(seqs, RegressorTrainConfig(steps=steps, seed=args.seed), val=[cache[n] for n in val],
+                             eval_every=250)
+        t_train = time.time() - t0
+        mean_state = np.concatenate([z for _, z in seqs]).mean(0)
+        for label, items in test_sets.items():
+            pred = [tr.predict(p)[0] for p, _ in items]
+            rows[f"{m:g} min ({frames} frames, {len(seqs)} takes) → {label}"] = score_regressor(
+                pred, [z for _, z in items], mean_state, h, ds.fps)
+        lines.append(f"- {m:g} min: {len(seqs)} takes, {frames} frames, {steps} steps at most, trained in {t_train:.0f} s")
+        best = (m, tr, train_sets[m])
+    table = score_table(rows)
+    head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
+            f"{', '.join(sorted(held | val_subjects))}; validation subjects {', '.join(sorted(val_subjects))}; "
+            f"rendering {t_render:.0f} s, features {t_feat:.0f} s on this machine (2 cores, shared with training).\n\n"
+            + "\n".join(lines))
+    print(head + "\n\n" + table)
+    out = Path(args.out)
+    write_text(out / "regressor_curve.md", head + "\n\n" + table + "\n")
+    m, tr, takes = best
+    save_regressor(out / "regressor", tr, {"dataset": str(ds.path), "takes": takes, "held_out": sorted(held),
+                                           "validation_subjects": sorted(val_subjects), "minutes": m})
+    write_provenance(out / "regressor", "regressor", ds, list(takes) + val)
+    print(f"wrote {out / 'regressor_curve.md'} and {out / 'regressor'}")
+
+
+if __name__ == "__main__":
+    main()
