@@ -1,0 +1,124 @@
+"""The tracker's levers (issue 14): the half-angle pose reward, the authors' PD gains, residual force control
+and the KL-adaptive learning rate — by hand, and residual force control's physics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from egopose.geometry import quat_from_axis_angle
+from egopose.rl.ppo import adapt_learning_rate, gaussian_kl
+from egopose.sim import rewards as R
+from egopose.sim.env import AUTHORS_KP, RFC_DIM, EnvConfig, ImitationBatch, pd_model
+from egopose.sim.reference import load_references
+
+
+def test_half_angle_pose_reward_by_hand():
+    q = np.stack([quat_from_axis_angle(np.array([1.0, 0, 0]), np.array(0.6)), np.array([1.0, 0, 0, 0])])
+    ref = np.stack([np.array([1.0, 0, 0, 0])] * 2)
+    assert R.pose_reward(q, ref) == pytest.approx(np.exp(-2 * 0.36))
+    assert R.pose_reward(q, ref, half_angle=True) == pytest.approx(np.exp(-2 * 0.09))
+
+
+def test_residual_force_reward_by_hand():
+    u = np.array([[0.0] * 6, [1.0, 0, 0, 0, 0, 2.0]])
+    np.testing.assert_allclose(R.residual_force_reward(u), [1.0, np.exp(-5.0)])
+
+
+def test_authors_gains(humanoid):
+    before = humanoid.model.actuator_gainprm[:, 0].copy()
+    m = pd_model(humanoid, "authors")
+    assert pd_model(humanoid, "builder") is humanoid.model
+    seen = set()
+    for a in range(m.nu):
+        body = m.body(m.jnt_bodyid[m.actuator_trnid[a, 0]]).name
+        role = humanoid.role(body)
+        kp, kd, limit = m.actuator_gainprm[a, 0], -m.actuator_biasprm[a, 2], m.actuator_forcerange[a, 1]
+        assert -m.actuator_biasprm[a, 1] == kp and kd == pytest.approx(0.1 * kp)
+        if role.startswith("thigh"):
+            assert (kp, limit) == (250.0, 200.0)
+        elif role.startswith("shin"):
+            assert (kp, limit) == (250.0, 150.0)
+        elif role.startswith("foot"):
+            assert (kp, limit) == (200.0, 90.0)
+        elif role.startswith("spine"):
+            assert (kp, limit) == (500.0, 500.0)
+        seen.add(role.split(":")[0].removesuffix("_l").removesuffix("_r"))
+    assert seen == set(AUTHORS_KP)
+    np.testing.assert_array_equal(humanoid.model.actuator_gainprm[:, 0], before)  # the humanoid's own model is untouched
+    with pytest.raises(ValueError):
+        pd_model(humanoid, "other")
+
+
+def test_kl_and_adaptive_rate_by_hand():
+    old = torch.zeros(2, 3)
+    new = torch.tensor([[0.1, 0.0, 0.0], [0.0, 0.2, 0.0]])
+    log_std = torch.full((3,), float(np.log(0.1)))
+    assert float(gaussian_kl(old, new, log_std)) == pytest.approx(((0.01 + 0.04) / (2 * 0.01)) / 2)
+    assert adapt_learning_rate(1e-4, 0.05, 0.01, 1e-6, 1e-3) == pytest.approx(1e-4 / 1.5)
+    assert adapt_learning_rate(1e-4, 0.001, 0.01, 1e-6, 1e-3) == pytest.approx(1.5e-4)
+    assert adapt_learning_rate(1e-4, 0.01, 0.01, 1e-6, 1e-3) == 1e-4
+    assert adapt_learning_rate(1e-6, 1.0, 0.01, 1e-6, 1e-3) == 1e-6  # clamped
+
+
+@pytest.fixture(scope="module")
+def refs(embedded_dataset, humanoid):
+    return load_references(embedded_dataset, embedded_dataset.take_names[:1], humanoid)
+
+
+def _com_z(env, i):
+    d = env.data[i]
+    m = env.m
+    return float(np.sum(m.body_mass[:, None] * d.xipos, axis=0)[2] / np.sum(m.body_mass))
+
+
+def test_a_residual_force_of_one_body_weight_holds_the_centre_of_mass(humanoid, refs):
+    """Lifted into the air (no contacts), gravity pulls the centre of mass down at g; a root force of
+    exactly one body weight upward cancels that, whatever the root's orientation (the force is given in
+    the root's frame)."""
+    cfg = EnvConfig(obs_reference=False, residual_action=True, residual_force=1.0, horizon=50)
+    env = ImitationBatch(humanoid, refs, 2, cfg)
+    assert env.action_dim == humanoid.num_hinges + RFC_DIM
+    for i in range(2):
+        env.reset_env(i, take=0, start=0)
+        q = env.qpos[i].copy()
+        q[2] += 3.0  # well above the floor
+        env._set_state(i, q, np.zeros(humanoid.nv))
+    z0 = [_com_z(env, i) for i in range(2)]
+    act = np.zeros((2, env.action_dim))
+    # the world's +z in env 1's root frame: its root is tilted, so the command is rotated back
+    from egopose.geometry import quat_conj, quat_rotate
+
+    act[0, humanoid.num_hinges + 2] = 1.0
+    act[1, humanoid.num_hinges:humanoid.num_hinges + 3] = quat_rotate(quat_conj(env.qpos[1, 3:7]), np.array([0.0, 0, 1]))
+    env.simulate(env.pd_targets(act[:, :humanoid.num_hinges]), env.residual_wrench(act))
+    dt = env.dt
+    for i in range(2):
+        drop = z0[i] - _com_z(env, i)
+        assert abs(drop) < 0.02 * 0.5 * 9.81 * dt ** 2 + 1e-4, drop  # free fall would drop 0.5 g dt²
+    # without the force it falls freely
+    env2 = ImitationBatch(humanoid, refs, 1, dataclasses.replace(cfg, residual_force=0.0))
+    env2.reset_env(0, take=0, start=0)
+    q = env2.qpos[0].copy()
+    q[2] += 3.0
+    env2._set_state(0, q, np.zeros(humanoid.nv))
+    z = _com_z(env2, 0)
+    env2.simulate(env2.pd_targets(np.zeros((1, humanoid.num_hinges))))
+    n = cfg.substeps  # semi-implicit Euler over n substeps: the drop is ½ g dt² (1 + 1/n)
+    assert z - _com_z(env2, 0) == pytest.approx(0.5 * 9.81 * env2.dt ** 2 * (1 + 1 / n), rel=1e-3)
+
+
+def test_rfc_step_logs_its_force_and_penalty(humanoid, refs):
+    cfg = EnvConfig(obs_reference=False, residual_action=True, residual_force=0.2)
+    env = ImitationBatch(humanoid, refs, 1, cfg, seed=0)
+    env.reset()
+    act = np.zeros((1, env.action_dim))
+    act[0, -6:] = [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+    _, r, _, _, info = env.step(act)
+    assert info["terms"]["force_bw"][0] == pytest.approx(0.2 * 0.5)
+    assert info["terms"]["residual_force"][0] == pytest.approx(np.exp(-0.25))
+    base = R.total_reward({k: info["terms"][k] for k in R.TERMS}, cfg.weights)
+    assert r[0] == pytest.approx(base[0] + cfg.residual_force_weight * np.exp(-0.25))
