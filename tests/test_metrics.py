@@ -103,3 +103,22 @@ def test_other_modes():
     assert [fallen.should_reset(10, f) for f in (False, True, False)] == [False, True, False]
     with pytest.raises(ValueError):
         FailSafe("sometimes")
+
+
+def test_authors_scores_by_hand(humanoid):
+    """The authors' definitions: full-qpos velocities (root included), 10 frames skipped at each end."""
+    from egopose.eval.metrics import authors_scores, qpos_velocity
+
+    T, fps = 40, 30.0
+    q = np.tile(humanoid.model.qpos0, (T, 1))
+    g = q.copy()
+    q[:, 0] = np.arange(T) * 0.1            # the root moves 0.1 m per frame along x: 3 m/s
+    q[:, 7] = 0.02 * np.arange(T) ** 2      # one hinge accelerates: 0.04 rad per frame² = 36 rad/s²
+    v = qpos_velocity(humanoid.model, q, fps)
+    assert v.shape == (T - 1, humanoid.nv)
+    np.testing.assert_allclose(v[:, 0], 3.0, atol=1e-9)
+    s = authors_scores(q, g, humanoid.model, fps)
+    hinge_v = 0.02 * (2 * np.arange(10, 29) + 1) * fps   # frames 10..29 kept: velocities 10..28
+    assert s["E_vel†"] == pytest.approx(np.mean(np.sqrt(9.0 + hinge_v ** 2)))
+    assert s["A_accl†"] == pytest.approx(0.04 * fps ** 2 / humanoid.nv)
+    assert s["E_pose†"] == pytest.approx(np.mean(0.02 * np.arange(10, 30) ** 2))

@@ -26,7 +26,9 @@ from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 #: method -> (fail-safe mode, scale of the policy's correction); PoseReg has no simulation
 METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "Ours (no fail-safe)": ("none", 1.0),
            "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0)}
-METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset")
+METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset", "E_pose†", "E_vel†", "A_accl†")
+#: The authors' released evaluation (``metrics.authors_scores``): averaged over takes, not frames.
+TAKE_MEAN = ("E_pose†", "E_vel†", "A_accl†")
 HIP, SHOULDER = 8, 1  # keypoint indices (mid_hip, neck) that normalise E_key
 
 
@@ -76,7 +78,8 @@ def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
 def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, humanoid, take_dir: Path | None,
           fps: float, resets: int | None) -> dict[str, float]:
     out = {"E_pose": M.pose_error(qpos, qpos_gt), "E_vel": M.velocity_error(qpos, qpos_gt, fps),
-           "A_accl": M.mean_acceleration(qpos, fps), "N_reset": float("nan") if resets is None else float(resets)}
+           "A_accl": M.mean_acceleration(qpos, fps), "N_reset": float("nan") if resets is None else float(resets),
+           **M.authors_scores(qpos, qpos_gt, humanoid.model, fps)}
     out["E_key"] = float("nan")
     if kp_gt is not None and take_dir is not None:
         kp = side_keypoints(humanoid, align_root_to(qpos, qpos_gt), take_dir)
@@ -123,7 +126,7 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
 
 
 def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
-    """Frame-weighted means over takes (N_reset: the total)."""
+    """Frame-weighted means over takes (N_reset: the total; the authors' † metrics: plain means over takes)."""
     w = np.array([r.frames for r in results], float)
     out = {}
     for name in results[0].metrics:
@@ -132,6 +135,8 @@ def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
             v = np.array([r.metrics[name][k] for r in results])
             if k == "N_reset":
                 row[k] = float(np.nansum(v)) if not np.isnan(v).all() else float("nan")
+            elif k in TAKE_MEAN:
+                row[k] = float(np.mean(v))
             else:
                 row[k] = float(np.sum(v * w) / w.sum())
         out[name] = row
@@ -161,6 +166,8 @@ def table_markdown(table: dict[str, dict[str, float]], title: str) -> str:
     lines = [f"**{title}**", "", "| method | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
     for name, row in table.items():
         lines.append(f"| {name} | " + " | ".join(_fmt(row[k], k) for k in METRICS) + " |")
+    lines += ["", "† as the authors' released evaluation computes it: velocities of the full qpos (root included, "
+              "58 dimensions), 10 frames skipped at each end, the mean over takes."]
     return "\n".join(lines) + "\n"
 
 

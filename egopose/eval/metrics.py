@@ -9,6 +9,12 @@ All trajectories are ``qpos`` arrays (T, nq) of the humanoid at ``fps`` (30); an
 * A_accl = 1/(T G) Σ_t ‖v̇_t‖₁ over the G hinges (prediction only) (radians / s²)
 * E_key  = 1/(T J) Σ_t Σ_j ‖x_t^j − x̂_t^j‖₂ on side-view 2D keypoints, each frame's keypoints moved so
   the hip is the origin and scaled so that the shoulder–hip height is 0.5 (unitless)
+
+The authors' released evaluation differs from the paper's text in three ways, computed by
+:func:`authors_scores` (reported as the ``†`` columns beside the paper's): E_vel compares the finite-
+difference velocities of the *full* ``qpos`` (MuJoCo's tangent space: root linear and angular velocity
+and every hinge, nv = 58), A_accl is the mean |acceleration| over those 58 dimensions, and both, with
+E_pose, skip 10 frames at each end of a take and are averaged over takes (not frames).
 """
 
 from __future__ import annotations
@@ -82,3 +88,32 @@ def keypoint_error(kp: np.ndarray, kp_gt: np.ndarray, hip: int, shoulder: int) -
     a = normalize_keypoints(kp, hip, shoulder)
     b = normalize_keypoints(kp_gt, hip, shoulder)
     return float(np.mean(np.linalg.norm(a - b, axis=-1)))
+
+
+#: Frames the authors' evaluation leaves out at each end of a take.
+AUTHORS_SKIP = 10
+
+
+def qpos_velocity(model, qpos: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """Finite-difference velocities of the full ``qpos`` in MuJoCo's tangent space (root linear velocity in
+    the world, root angular velocity in the root frame, hinge rates). (T, nq) -> (T − 1, nv)"""
+    import mujoco
+
+    v = np.zeros((len(qpos) - 1, model.nv))
+    for t in range(len(qpos) - 1):
+        mujoco.mj_differentiatePos(model, v[t], 1.0 / fps, qpos[t], qpos[t + 1])
+    return v
+
+
+def authors_scores(qpos: np.ndarray, qpos_gt: np.ndarray, model, fps: float = 30.0,
+                   skip: int = AUTHORS_SKIP) -> dict[str, float]:
+    """One take's E_pose, E_vel and A_accl as the authors' released evaluation computes them (module
+    docstring): full-qpos velocities, all nv dimensions, ``skip`` frames dropped at each end. A take too
+    short to keep any frame is scored on all of it."""
+    T = len(qpos)
+    a, b = (skip, T - skip) if T - 2 * skip >= 3 else (0, T)
+    q, g = qpos[a:b], qpos_gt[a:b]
+    v, v_gt = qpos_velocity(model, q, fps), qpos_velocity(model, g, fps)
+    acc = np.diff(v, axis=0) * fps
+    return {"E_pose†": pose_error(q, g), "E_vel†": float(np.mean(np.linalg.norm(v - v_gt, axis=1))),
+            "A_accl†": float(np.mean(np.abs(acc)))}
