@@ -9,7 +9,7 @@ import argparse
 import os
 import sys
 
-from egopose.errors import InputError
+from egopose.errors import InputError, OutputError
 
 DESCRIPTION = """Ego-pose estimation and forecasting as real-time PD control (Yuan & Kitani, ICCV 2019).
 
@@ -475,8 +475,16 @@ def _run(argv: list[str]) -> int:
     args.progress = not args.quiet and sys.stderr.isatty()
     try:
         args.func(args)
-    except InputError as e:
+    except InputError as e:  # also OutputError: an output that cannot be written
         print(f"egopose: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        from egopose.io import WRITE_ERRNOS
+
+        if e.errno not in WRITE_ERRNOS:
+            raise
+        # a write outside egopose.io's atomic writes (TensorBoard, a library's cache): one message all the same
+        print(f"egopose: error: {OutputError.from_os_error(e.filename or '?', e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("egopose: interrupted", file=sys.stderr)

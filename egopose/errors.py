@@ -1,7 +1,12 @@
-"""One error type for bad user input: it names the file and the position, and the CLI exits with 2."""
+"""One error type for bad user input: it names the file and the position, and the CLI exits with 2.
+
+:class:`OutputError` is the same message for a file that cannot be *written* (a read-only folder, a full
+disk): the CLI treats both alike.
+"""
 
 from __future__ import annotations
 
+import errno as _errno
 from pathlib import Path
 
 
@@ -23,6 +28,9 @@ class InputError(Exception):
         self.frame = frame
         super().__init__(str(self))
 
+    def __reduce__(self):  # picklable (worker processes send it to the learner as it is)
+        return _rebuild, (type(self), self.path, self.message, self.line, self.frame)
+
     def __str__(self) -> str:
         where = []
         if self.path is not None:
@@ -33,3 +41,23 @@ class InputError(Exception):
             where.append(f"frame {self.frame}")
         prefix = ", ".join(where)
         return f"{prefix}: {self.message}" if prefix else self.message
+
+
+def _rebuild(cls, path, message, line, frame):
+    return cls(path, message, line=line, frame=frame)
+
+
+class OutputError(InputError):
+    """An output cannot be written: the path, and why in words (exit code 2, like :class:`InputError`)."""
+
+    @classmethod
+    def from_os_error(cls, path: str | Path, e: OSError, what: str | None = None) -> "OutputError":
+        """The message for an ``OSError`` raised while writing ``path`` (``ENOSPC``, ``EROFS``, ``EACCES``, ...);
+        ``what``: the option that named it (``--out``)."""
+        why = {_errno.ENOSPC: "no space left on the device (the disk is full)",
+               _errno.EDQUOT: "the disk quota is exceeded",
+               _errno.EROFS: "the file system is read-only",
+               _errno.EACCES: "permission denied (the folder is not writable)",
+               _errno.EPERM: "operation not permitted"}.get(e.errno, e.strerror or str(e))
+        code = f" [errno {e.errno}]" if e.errno else ""
+        return cls(path, f"cannot write{' ' + what + ' here' if what else ''}: {why}{code}")

@@ -144,7 +144,7 @@ def test_smoothness_term_makes_the_policy_mean_smoother():
 def test_train_log_gains_new_columns_without_shifting_old_rows(tmp_path):
     import csv
 
-    from egopose.rl.trainer import append_log_row
+    from egopose.rl.trainlog import append_log_row
 
     log = tmp_path / "train_log.csv"
     append_log_row(log, {"iteration": 1, "reward": 0.5})
@@ -157,7 +157,7 @@ def test_train_log_gains_new_columns_without_shifting_old_rows(tmp_path):
 
 
 def test_training_stages_continue_each_others_sample_count(tmp_path):
-    from egopose.rl.trainer import append_log_row
+    from egopose.rl.trainlog import append_log_row
     from egopose.viz.training_curve import concat_stages, plot_training_curve
 
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"

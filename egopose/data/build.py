@@ -19,7 +19,7 @@ from egopose.data.stitch import stitch
 from egopose.errors import InputError
 from egopose.humanoid.model import Humanoid
 from egopose.humanoid.retarget import FPS, finite_difference_qvel, floor_offsets
-from egopose.io import atomic_dir, write_json, write_npz, write_text
+from egopose.io import atomic_dir, read_npz, write_json, write_npz, write_text
 
 #: The CMU subjects whose clips envpool-assets 0.4.1 carries.
 EMBEDDED_SUBJECTS = ("16", "47", "56", "69", "77")
@@ -272,10 +272,9 @@ def _same_takes(out: Path, manifest: dict, arrays: dict) -> bool:
         return False
     for name, (q, _, _) in arrays.items():
         try:
-            with np.load(out / "takes" / f"{name}.npz") as z:
-                if not np.array_equal(z["qpos"], q):
-                    return False
-        except (OSError, KeyError, ValueError):
+            if not np.array_equal(read_npz(out / "takes" / f"{name}.npz")["qpos"], q):
+                return False
+        except (InputError, KeyError):  # a damaged take: not the same
             return False
     return True
 

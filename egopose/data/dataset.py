@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from egopose.errors import InputError
+from egopose.io import read_npz
 
 FORMAT = "egopose-dataset"
 VERSION = 1
@@ -95,23 +96,32 @@ class Dataset:
         for t in self.manifest["takes"]:
             if t["name"] == name:
                 return t
-        raise KeyError(f"no take {name!r} in {self.path}; takes: {name_list(self.take_names)}")
+        raise InputError(self.path / "manifest.json", f"no take {name!r}; takes: {name_list(self.take_names)}")
 
     def take(self, name: str) -> Take:
+        """A take's arrays, checked: a damaged file, missing arrays or ones that do not fit are an
+        :class:`InputError` naming the file."""
         e = self.entry(name)
         f = self.path / e["file"]
         if not f.exists():
             raise InputError(f, "take file listed in the manifest is missing")
-        with np.load(f) as z:
-            return Take(name, e["subject"], z["qpos"], z["qvel"], e.get("segments", []),
-                        z["source_pos"] if "source_pos" in z.files else None)
+        z = read_npz(f)
+        for k in ("qpos", "qvel"):
+            if k not in z:
+                raise InputError(f, f"not a take file: no {k} array")
+        take = Take(name, e["subject"], z["qpos"], z["qvel"], e.get("segments", []), z.get("source_pos"))
+        if (take.qpos.ndim != 2 or take.qvel.ndim != 2 or len(take.qvel) != len(take.qpos) or len(take.qpos) < 2
+                or not np.isfinite(take.qpos).all() or not np.isfinite(take.qvel).all()):
+            raise InputError(f, f"qpos {take.qpos.shape} and qvel {take.qvel.shape} must be finite (T >= 2, n) arrays "
+                             "of one length")
+        return take
 
     def split(self, protocol: str, subject: str) -> dict[str, list[str]]:
         key = protocol.replace("-", "_")
         try:
             return self.manifest["splits"][key][subject]
         except KeyError:
-            raise KeyError(f"no {protocol} split for subject {subject!r}") from None
+            raise InputError(self.path / "manifest.json", f"no {protocol} split for subject {subject!r}") from None
 
     def summary(self) -> str:
         rows = [f"dataset {self.path}  ({self.manifest.get('source', '')})",

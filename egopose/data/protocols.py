@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from egopose.errors import InputError
+
 PROTOCOLS = ("single-subject", "cross-subject", "wild")
 #: default held-out subject of the embedded dataset: its 1,045 frames (35 s) make the largest test set
 #: that still leaves the largest subject (69) for training
@@ -33,7 +35,7 @@ def held_out_subject(dataset, held_out: str | None = None) -> str:
     if held_out is None:
         held_out = DEFAULT_HELD_OUT if DEFAULT_HELD_OUT in subjects else subjects[0]
     if held_out not in subjects:
-        raise KeyError(f"no subject {held_out!r} in {dataset.path}; subjects: {', '.join(subjects)}")
+        raise InputError(None, f"no subject {held_out!r} in {dataset.path}; subjects: {', '.join(subjects)}")
     return held_out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from egopose.data.protocols import eval_set
 from egopose.eval import metrics as M
 from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
+from egopose.io import read_npy
 
 #: method -> (fail-safe mode, scale of the policy's correction); PoseReg has no simulation
 METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "Ours (no fail-safe)": ("none", 1.0),
@@ -54,12 +55,11 @@ def align_root_to(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
 
 def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
     """Keypoints of poses ``qpos`` (T, nq) through the side camera of a rendered take. -> (T, K, 2) pixels"""
-    import json
-
+    from egopose.io import read_json, read_npz, reading
     from egopose.video.camera import Pinhole, keypoint_sources, keypoints_world, project
 
-    meta = json.loads((take_dir / "meta.json").read_text())
-    cam = np.load(take_dir / "side_camera.npz")
+    meta = read_json(take_dir / "meta.json")
+    cam = read_npz(take_dir / "side_camera.npz")
     m = humanoid.model
     d = mujoco.MjData(m)
     src = keypoint_sources(m, humanoid.body_by_role)
@@ -68,10 +68,14 @@ def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
         kp[t] = keypoints_world(d, src)
-    size = tuple(meta["side"]["size"])
-    fovy = float(np.rad2deg(2.0 * np.arctan(size[1] / (2.0 * meta["side"]["focal_px"]))))
+    with reading(take_dir / "meta.json", "wrong side camera"):
+        size = (int(meta["side"]["size"][0]), int(meta["side"]["size"][1]))
+        fovy = float(np.rad2deg(2.0 * np.arctan(size[1] / (2.0 * float(meta["side"]["focal_px"])))))
     T = len(qpos)
-    uv, _ = project(kp, Pinhole(cam["pos"][:T], cam["xmat"][:T], fovy, size))
+    with reading(take_dir / "side_camera.npz", "wrong side camera"):
+        if cam["pos"].shape[0] < T or cam["xmat"].shape[0] < T:
+            raise ValueError(f"{cam['pos'].shape[0]} frames of camera poses for {T} frames")
+        uv, _ = project(kp, Pinhole(cam["pos"][:T], cam["xmat"][:T], fovy, size))
     return uv
 
 
@@ -99,7 +103,7 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
     gt = t.qpos
     if frames is not None:
         psi, gt = psi[:frames], gt[:frames]
-    kp_gt = np.load(take_dir / "keypoints.npy")[:len(gt)] if (take_dir / "keypoints.npy").exists() else None
+    kp_gt = read_npy(take_dir / "keypoints.npy")[:len(gt)] if (take_dir / "keypoints.npy").exists() else None
     z_hat, phi = model.regressor.predict(psi)
     start_xy, start_heading = gt[0, :2], float(heading_angle(gt[0, 3:7]))
     res = TakeResult(take, len(gt), {})

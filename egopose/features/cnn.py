@@ -20,7 +20,6 @@ written atomically.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,14 +28,14 @@ from typing import Callable, Sequence
 import mujoco
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
 from egopose.errors import InputError
 from egopose.features.flow import FlowConfig, file_sha256
 from egopose.geometry import heading_angle, quat_conj, quat_mul, quat_rotate
-from egopose.io import atomic_path, write_json
+from egopose.io import atomic_path, build_with_weights, read_json, read_tensors, reading, write_json
 
 FORMAT = "egopose-flow-encoder"
 VERSION = 1
@@ -323,10 +322,7 @@ def read_encoder_meta(directory: str | Path) -> dict:
     for p in (cfg_path, weights):
         if not p.exists():
             raise InputError(p, "missing: not a flow encoder folder (train one with 'egopose features train-encoder')")
-    try:
-        meta = json.loads(cfg_path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(cfg_path, f"corrupt JSON: {e.msg}", line=e.lineno) from None
+    meta = read_json(cfg_path)
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise InputError(cfg_path, f"not a {FORMAT} v{VERSION} config")
     if meta.get("weights_sha256") != file_sha256(weights):
@@ -335,19 +331,22 @@ def read_encoder_meta(directory: str | Path) -> dict:
 
 
 def load_encoder(directory: str | Path) -> TrainedEncoder:
-    """Load what :func:`save_encoder` wrote; the encoder comes back in eval mode."""
+    """Load what :func:`save_encoder` wrote (validated); the encoder comes back in eval mode."""
     directory = Path(directory)
     meta = read_encoder_meta(directory)
-    enc = FlowEncoder(EncoderConfig.from_dict(meta["encoder"]))
-    tensors = load_file(str(directory / WEIGHTS_FILE))
-    head = nn.Linear(enc.cfg.feature_dim, len(meta["targets"]["mean"]))
-    try:
-        enc.load_state_dict({k[8:]: v for k, v in tensors.items() if k.startswith("encoder.")})
-        head.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("head.")})
-    except RuntimeError as e:
-        raise InputError(directory / WEIGHTS_FILE, f"weights do not fit the config: {e}") from None
+    cfg_path, weights = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    with reading(cfg_path, "wrong encoder, flow, train or target settings"):
+        cfg = EncoderConfig.from_dict(meta["encoder"])
+        flow = FlowConfig.from_dict(meta["flow"])
+        train = EncoderTrainConfig(**meta["train"]) if meta.get("train") else None
+        t_mean = np.array(meta["targets"]["mean"], np.float32)
+        t_std = np.array(meta["targets"]["std"], np.float32)
+        if t_mean.ndim != 1 or t_std.shape != t_mean.shape or not (t_std > 0).all():
+            raise ValueError("targets mean and std must be lists of one length, std > 0")
+    tensors = read_tensors(weights)
+    enc = build_with_weights(lambda: FlowEncoder(cfg), {k[8:]: v for k, v in tensors.items() if k.startswith("encoder.")},
+                             weights, cfg_path)
+    head = build_with_weights(lambda: nn.Linear(cfg.feature_dim, len(t_mean)),
+                              {k[5:]: v for k, v in tensors.items() if k.startswith("head.")}, weights, cfg_path)
     enc.eval()
-    train = EncoderTrainConfig(**meta["train"]) if meta.get("train") else None
-    return TrainedEncoder(enc, head, FlowConfig.from_dict(meta["flow"]), train,
-                          np.array(meta["targets"]["mean"], np.float32), np.array(meta["targets"]["std"], np.float32),
-                          meta.get("history", []), meta["weights_sha256"])
+    return TrainedEncoder(enc, head, flow, train, t_mean, t_std, meta.get("history", []), meta["weights_sha256"])

@@ -32,7 +32,8 @@ import numpy as np
 from tqdm import tqdm
 
 from egopose.errors import InputError
-from egopose.io import atomic_path, write_json
+from egopose.io import atomic_path, read_npy, write_json
+from egopose.video.io import check_frame_size
 
 #: Bump when the flow computation changes in a way that invalidates old caches.
 FLOW_CACHE_VERSION = 1
@@ -46,7 +47,6 @@ DIS_PRESETS = {
 #: Farnebäck parameters (pyr_scale, levels, winsize, iterations, poly_n, poly_sigma): OpenCV's usual ones,
 #: which beat winsize 9 or 4 levels on the shifts of the comparison at 128 px.
 FARNEBACK_PARAMS = (0.5, 3, 15, 3, 5, 1.2)
-MIN_SIZE = 16
 
 
 @dataclass(frozen=True)
@@ -149,9 +149,7 @@ def check_frames(frames, path: str | Path | None = None, min_frames: int = 2) ->
         raise InputError(path, f"frames must be uint8 RGB, got {frames.dtype}")
     if frames.shape[0] < min_frames:
         raise InputError(path, f"optical flow needs at least {min_frames} frames, got {frames.shape[0]}")
-    if min(frames.shape[1:3]) < MIN_SIZE:
-        raise InputError(path, f"frames of {frames.shape[2]}x{frames.shape[1]} px are too small "
-                         f"(at least {MIN_SIZE} px a side)")
+    check_frame_size(frames.shape[2], frames.shape[1], path)
     return frames
 
 
@@ -196,32 +194,40 @@ def file_sha256(path: str | Path) -> str:
     return _sha_memo[memo_key]
 
 
-def load_frames(take_dir: str | Path, mmap: bool = True) -> np.ndarray:
-    """A take's ``ego.npy``, validated. Shape: (T, H, W, 3) uint8."""
-    path = Path(take_dir) / FRAMES_FILE
+def read_frames_file(path: str | Path, mmap: bool = True) -> np.ndarray:
+    """An ``ego.npy`` file, validated (:func:`check_frames`). Shape: (T, H, W, 3) uint8."""
+    path = Path(path)
     if not path.exists():
         raise InputError(path, "no egocentric frames here (render them with 'egopose video render' or import a video)")
-    try:
-        frames = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
-    except (ValueError, OSError) as e:
-        raise InputError(path, f"not a readable .npy array: {e}") from None
-    return check_frames(frames, path)
+    return check_frames(read_npy(path, mmap), path)
+
+
+def load_frames(take_dir: str | Path, mmap: bool = True) -> np.ndarray:
+    """A take's ``ego.npy``, validated. Shape: (T, H, W, 3) uint8."""
+    return read_frames_file(Path(take_dir) / FRAMES_FILE, mmap)
 
 
 def cached_array(out: Path, frames_sha: str, compute, *, mmap: bool = False) -> np.ndarray:
     """Return ``out`` (.npy) if its sidecar ``.json`` names ``frames_sha``, else ``compute()`` and store it.
 
     The sidecar is removed before and rewritten after the array, so a cache is trusted only if both
-    were written whole.
+    were written whole; one whose sidecar or array is damaged (unreadable, or not of the shape and dtype the
+    sidecar records) is recomputed.
     """
     side = out.with_suffix(".json")
     if out.exists() and side.exists():
         try:
-            ok = json.loads(side.read_text()).get("frames_sha256") == frames_sha
-        except json.JSONDecodeError:
+            meta = json.loads(side.read_text())
+            ok = isinstance(meta, dict) and meta.get("frames_sha256") == frames_sha
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
             ok = False
         if ok:
-            return np.load(out, mmap_mode="r" if mmap else None)
+            try:
+                arr = read_npy(out, mmap)
+                if list(arr.shape) == meta.get("shape") and str(arr.dtype) == meta.get("dtype"):
+                    return arr
+            except InputError:
+                pass
     arr = compute()
     side.unlink(missing_ok=True)
     with atomic_path(out) as tmp:

@@ -2,7 +2,8 @@
 
 1. ψ_{1:T} from the video's optical flow (:mod:`egopose.features`), F gives ẑ_{1:T} and φ_{1:T}.
 2. The humanoid starts in F's estimate of frame 1 (no ground truth at test time).
-3. Each step the policy sees z_t, ẑ_{t+1}, φ_{t+1} and sets PD targets; physics runs 15 substeps.
+3. Each step the policy sees z_t, ẑ_{t+1}, φ_{t+1} and sets PD targets; physics runs the substeps the
+   policy was trained with (15: 450 Hz).
 4. Fail-safe (:class:`~egopose.infer.failsafe.FailSafe`): on a reset the humanoid takes F's estimate of
    that frame, keeping its current horizontal position and heading; N_reset counts them. A simulation
    that blows up (non-finite state) is always reset and counted too.
@@ -54,8 +55,11 @@ class EstimationModel:
             policy = load_policy(d / "policy")
         elif require_policy:
             raise InputError(d / "policy", "missing: train it with 'egopose train estimator --out DIR'")
-        return cls(d, load_encoder(d / "encoder"), load_regressor(d / "regressor"), policy, Humanoid.load(),
-                   read_model_meta(d))
+        encoder, regressor = load_encoder(d / "encoder"), load_regressor(d / "regressor")
+        if regressor.net.cfg.feature_dim != encoder.config.feature_dim:
+            raise InputError(d / "regressor", f"reads {regressor.net.cfg.feature_dim} features, the model's encoder "
+                             f"gives {encoder.config.feature_dim}")
+        return cls(d, encoder, regressor, policy, Humanoid.load(), read_model_meta(d))
 
     @property
     def layout(self) -> StateLayout:
@@ -118,7 +122,10 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     # F's estimate as the episode's "reference": only its fall threshold (lowest head height) is used here
     ref = reference_features(h, "estimate", posereg, qvel_hat)
     guide = guide_from_estimate(z_hat, phi, lay)
-    env = ImitationBatch(h, [ref], 1, EnvConfig(horizon=T, obs_reference=False, residual_action=True), guides=[guide])
+    # physics as the policy was trained (its config's substeps and fall margin)
+    cfg = EnvConfig(horizon=T, obs_reference=False, residual_action=True, substeps=p.env.substeps,
+                    fall_margin=p.env.fall_margin)
+    env = ImitationBatch(h, [ref], 1, cfg, guides=[guide])
     if env.obs_dim != p.obs_dim:
         raise InputError(model.path / "policy", f"policy expects {p.obs_dim} inputs, this model gives "
                          f"{env.obs_dim}")

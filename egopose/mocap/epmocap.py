@@ -78,18 +78,32 @@ def read_epmocap(path: str | Path) -> list[EpClip]:
     def u32(what, clip=None):
         return struct.unpack("<I", take(4, what, clip))[0]
 
+    def text(what, clip=None):
+        start = off
+        raw = take(u32(f"{what} length", clip), what, clip)
+        try:
+            out = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            out = None
+        if out is None or not out.isprintable() or len(out) > 256:
+            where = f" in clip {clip}" if clip is not None else ""
+            raise InputError(path, f"corrupt at byte {start}{where}: the {what} is not a short line of text")
+        return out
+
     n_clips = u32("clip count")
     clips = []
     for c in range(n_clips):
-        name = take(u32("name length", c), "clip name", c).decode("utf-8", "replace")
+        name = text("clip name", c)
         T = u32("frame count", name)
+        if T < 1:
+            raise InputError(path, f"clip {name}: no frames (frame count 0)")
         dt = struct.unpack("<d", take(8, "dt", name))[0]
         if not (np.isfinite(dt) and dt > 0):
             raise InputError(path, f"clip {name}: frame time {dt} is not positive")
         n_fields = u32("field count", name)
         fields = {}
         for _ in range(n_fields):
-            fname = take(u32("field name length", name), "field name", name).decode("utf-8", "replace")
+            fname = text("field name", name)
             dim = u32("field dim", name)
             start = off
             arr = np.frombuffer(take(4 * T * dim, f"field {fname}", name), dtype="<f4").reshape(T, dim)
@@ -136,7 +150,8 @@ def subject_scale(root_z: np.ndarray, walker_pos: np.ndarray) -> float:
     """Uniform size factor of the recorded subject relative to the stock walker: the root's height above
     the floor over its height above the walker's lowest joint, median over the clip's frames."""
     below = walker_pos[:, :1, 2] - walker_pos[:, :, 2]
-    return float(np.median(root_z / below.max(axis=1)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.median(root_z / below.max(axis=1)))
 
 
 def clip_subject(name: str) -> str:
@@ -192,6 +207,9 @@ def clip_to_motion(clip: EpClip, source: str) -> Motion:
     # The clips were recorded on subject-scaled walkers; the file keeps only the joint angles, so the
     # subject's size is recovered from the root height: feet on the floor (z = 0) in the data.
     scale = subject_scale(clip.fields["position"][:, 2], pos)
+    if not (np.isfinite(scale) and scale > 0):
+        raise InputError(source, f"clip {clip.name}: the subject's size cannot be recovered from its root height "
+                         f"(scale {scale:g}: the root is not above the walker's lowest joint)")
     pos = pos[:, :1] + scale * (pos - pos[:, :1])
     rest_pos = scale * rest_pos
     end_pos = scale * _walker_end_pos(rest_pos[0] / scale)

@@ -21,22 +21,47 @@ from typing import Callable
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.io import atomic_dir, write_json
+from egopose.io import atomic_dir, read_json, write_json
 
 MODEL_FILE = "model.json"
 
 
 def read_model_meta(model_dir: str | Path, required: bool = False) -> dict:
-    """``MODEL/model.json`` (dataset, held-out subject, training takes, regressor record). A folder without
-    one gives ``{}``, or, with ``required``, an :class:`InputError` saying to train the regressor first."""
-    import json
-
+    """``MODEL/model.json`` (dataset, held-out subject, training takes, regressor record), validated. A folder
+    without one gives ``{}``, or, with ``required``, an :class:`InputError` saying to train the regressor first."""
     f = Path(model_dir) / MODEL_FILE
     if not f.exists():
         if required:
             raise InputError(f, "missing: train the regressor first ('egopose train regressor --out DIR')")
         return {}
-    return json.loads(f.read_text())
+    meta = read_json(f)
+    for key, kind in (("dataset", str), ("held_out_subject", str), ("training_takes", list), ("family", str),
+                      ("regressor", dict)):
+        if key not in meta:
+            if key in ("family", "regressor"):  # records, not needed to use the model
+                continue
+            raise InputError(f, f"wrong keys: no {key!r}")
+        if not isinstance(meta[key], kind) or (kind is list and not all(isinstance(t, str) for t in meta[key])):
+            raise InputError(f, f"wrong values: {key} must be {'a list of take names' if kind is list else kind.__name__}"
+                             f", got {meta[key]!r}")
+    if not meta["training_takes"]:
+        raise InputError(f, "wrong values: training_takes is empty")
+    return meta
+
+
+def check_model_dataset(model_dir: str | Path, meta: dict, dataset) -> None:
+    """A model's ``model.json`` must fit the dataset it is used with: its held-out subject is one of the
+    dataset's subjects (and, when the model was trained on that dataset, its training takes are takes of it)."""
+    f = Path(model_dir) / MODEL_FILE
+    if not meta:
+        return
+    if meta["held_out_subject"] not in dataset.subjects:
+        raise InputError(f, f"held-out subject {meta['held_out_subject']!r} is not a subject of {dataset.path} "
+                         f"(subjects: {', '.join(dataset.subjects)})")
+    if Path(meta["dataset"]).resolve() == Path(dataset.path).resolve():
+        unknown = [t for t in meta["training_takes"] if t not in dataset.take_names]
+        if unknown:
+            raise InputError(f, f"training take {unknown[0]!r} is not a take of {dataset.path}")
 
 
 def take_psi(dataset, family: str, take: str, encoder) -> np.ndarray:

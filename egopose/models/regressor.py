@@ -8,18 +8,17 @@ a global pose sequence by integrating the predicted root velocities (position an
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from egopose.errors import InputError
-from egopose.io import atomic_path, write_json
+from egopose.io import atomic_path, build_with_weights, read_json, read_tensors, reading, write_json
 
 from egopose.geometry import quat_from_axis_angle, quat_mul, quat_normalize, quat_rotate
 from egopose.rl.networks import mlp
@@ -282,17 +281,32 @@ def save_regressor(directory: str | Path, tr: TrainedRegressor, extra: dict | No
 
 
 def load_regressor(directory: str | Path) -> TrainedRegressor:
+    """What :func:`save_regressor` wrote, validated: damaged files, wrong keys or values, and a config whose
+    sizes do not fit the weights are an :class:`InputError` naming the file."""
     directory = Path(directory)
     for p in (directory / CONFIG_FILE, directory / WEIGHTS_FILE):
         if not p.exists():
             raise InputError(p, "missing: not a state regressor folder (train one with 'egopose train regressor')")
-    meta = json.loads((directory / CONFIG_FILE).read_text())
+    cfg_path, weights = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    meta = read_json(cfg_path)
     if meta.get("format") != FORMAT:
-        raise InputError(directory / CONFIG_FILE, f"format {meta.get('format')!r}, expected {FORMAT!r}")
-    mc = meta["model"]
-    net = StateRegressor(RegressorConfig(**{**mc, "hidden": tuple(mc["hidden"])}))
-    t = load_file(str(directory / WEIGHTS_FILE))
-    net.load_state_dict({k[4:]: v for k, v in t.items() if k.startswith("net.")})
+        raise InputError(cfg_path, f"format {meta.get('format')!r}, expected {FORMAT!r}")
+    with reading(cfg_path, "wrong model or train settings"):
+        mc = meta["model"]
+        mcfg = RegressorConfig(**{**mc, "hidden": tuple(mc["hidden"])})
+        train = RegressorTrainConfig(**meta["train"])
+        history = meta.get("history", [])
+        if not isinstance(history, list):
+            raise ValueError("history must be a list")
+    t = read_tensors(weights)
+    net = build_with_weights(lambda: StateRegressor(mcfg), {k[4:]: v for k, v in t.items() if k.startswith("net.")},
+                             weights, cfg_path)
     net.eval()
-    sc = lambda n: StateScaler(t[f"{n}_mean"].numpy(), t[f"{n}_std"].numpy())  # noqa: E731
-    return TrainedRegressor(net, sc("psi"), sc("z"), RegressorTrainConfig(**meta["train"]), meta.get("history", []))
+    scalers = {}
+    for name, dim in (("psi", mcfg.feature_dim), ("z", mcfg.state_dim)):
+        with reading(weights, "wrong scaler"):
+            mean, std = t[f"{name}_mean"].numpy(), t[f"{name}_std"].numpy()
+            if mean.shape != (dim,) or std.shape != (dim,) or not (std > 0).all():
+                raise ValueError(f"{name}_mean {mean.shape} and {name}_std {std.shape} must be ({dim},), std > 0")
+        scalers[name] = StateScaler(mean, std)
+    return TrainedRegressor(net, scalers["psi"], scalers["z"], train, history)

@@ -39,7 +39,7 @@ def read_frames(path: str | Path, fps: float | None = None):
     metadata), a rendered or imported take folder (its ``ego.npy``) or an ``ego.npy``."""
     import numpy as np
 
-    from egopose.features.flow import FRAMES_FILE, load_frames
+    from egopose.features.flow import FRAMES_FILE, load_frames, read_frames_file
     from egopose.video.io import import_video
 
     path = Path(path)
@@ -50,10 +50,7 @@ def read_frames(path: str | Path, fps: float | None = None):
             raise InputError(path, f"a take folder needs {FRAMES_FILE} (render or import the video first)")
         return np.asarray(load_frames(path))
     if path.suffix == ".npy":
-        try:
-            return np.load(path, mmap_mode="r")
-        except (ValueError, OSError) as e:
-            raise InputError(path, f"not a readable .npy array ({e})") from None
+        return read_frames_file(path)
     return import_video(path, input_fps=fps)
 
 

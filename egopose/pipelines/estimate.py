@@ -20,6 +20,7 @@ def estimate_video(video: str | Path, out: str | Path, model: str | Path | None 
     """``egopose estimate``: the wearer's motion from a video file, a take folder or an ``ego.npy``; writes the
     result ``.npz`` (and a BVH). Returns the :class:`~egopose.infer.estimate.Estimate`."""
     from egopose.infer.estimate import EstimationModel, estimate, save_estimate, write_estimate_bvh
+    from egopose.io import atomic_path
 
     check_output_path(out, "file", "--out")
     if bvh:
@@ -31,12 +32,13 @@ def estimate_video(video: str | Path, out: str | Path, model: str | Path | None 
     est = estimate(m, frames, mode=failsafe, kappa=kappa, path=src, progress=progress)
     for w in est.warnings:
         note(f"egopose: warning: {w}")
-    save_estimate(out, est, m.humanoid, source=str(src))
+    with atomic_path(out, suffix=".npz") as tmp:  # the npz and the BVH land together, or neither does
+        save_estimate(tmp, est, m.humanoid, source=str(src))
+        if bvh:
+            with atomic_path(bvh) as tmp_bvh:
+                write_estimate_bvh(tmp_bvh, m.humanoid, est.qpos)
     msg = f"wrote {out} ({len(est.qpos)} frames, {est.num_resets} fail-safe resets, {time.time() - t0:.1f} s)"
-    if bvh:
-        write_estimate_bvh(bvh, m.humanoid, est.qpos)
-        msg += f" and {bvh}"
-    echo(msg)
+    echo(msg + (f" and {bvh}" if bvh else ""))
     return est
 
 
@@ -47,10 +49,12 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
     per-joint plot per protocol in ``out``. ``command`` is recorded in the tables (default: this process's)."""
     from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
     from egopose.infer.estimate import EstimationModel
+    from egopose.models.estimator import check_model_dataset
 
     check_output_path(out, "dir", "--out")
     m = EstimationModel.load(model or default_model_dir())
     ds = open_dataset(data, progress=progress)
+    check_model_dataset(m.path, m.meta, ds)
     ensure_video(ds, protocols, m.meta.get("held_out_subject"), progress=progress)
     methods = tuple(METHODS) if ablation else ("Ours", "PoseReg")
     out = Path(out)
@@ -72,23 +76,25 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
 def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frames: int | None = None,
          model: str | Path | None = None, progress: bool = True, echo: Echo = print) -> Path:
     """``egopose demo``: the main job end to end on the embedded data (see ``egopose demo --help``)."""
-    import numpy as np
     from tqdm import tqdm
 
     from egopose.data.build import build_embedded, default_dataset_dir
     from egopose.data.protocols import eval_set
     from egopose.eval.experiments import combine, evaluate_take, plot_per_joint, table_markdown, write_tables
+    from egopose.features.flow import load_frames
     from egopose.infer.estimate import EstimationModel
+    from egopose.models.estimator import check_model_dataset
     from egopose.video.render import render_dataset
     from egopose.viz.contact_sheet import contact_sheet
     from egopose.viz.estimate_video import render_estimate_video
 
     out = check_output_path(out, "dir", "--out")
     t0 = time.time()
+    m = EstimationModel.load(model or default_model_dir())
     ds = build_embedded(data or default_dataset_dir(), progress=progress)
     echo(ds.summary())
     echo(f"\nbuilt {ds.path} in {time.time() - t0:.1f} s")
-    m = EstimationModel.load(model or default_model_dir())
+    check_model_dataset(m.path, m.meta, ds)
     held = m.meta.get("held_out_subject")
     train = [n for s in ds.subjects for n in ds.split("single-subject", s)["train"]]
     take = min(train, key=lambda n: ds.entry(n)["num_frames"])  # the shortest: a quick look at the data
@@ -118,7 +124,7 @@ def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frame
     plot_per_joint(out / "per_joint_cross-subject.png", results, m.humanoid,
                    f"Per-joint error, held-out subject {held}")
     first = results[0]
-    ego = np.load(ds.video_dir(es.family, first.take) / "ego.npy", mmap_mode="r")
+    ego = load_frames(ds.video_dir(es.family, first.take))
     mp4 = render_estimate_video(m.humanoid, first.qpos["Ours"], ds.take(first.take).qpos[:first.frames], ego,
                                 out / f"{first.take}_estimate.mp4", title="(Ours)", resets=first.resets["Ours"],
                                 progress=progress)

@@ -147,12 +147,14 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``."""
     import dataclasses
 
-    from egopose.models.estimator import read_model_meta
+    from egopose.data.dataset import Dataset
+    from egopose.models.estimator import check_model_dataset, read_model_meta
     from egopose.rl.estimation import ESTIMATION_ENV
     from egopose.rl.trainer import PPOTrainConfig, Trainer
 
     model = check_output_path(out, "dir", "--out")
     meta = read_model_meta(model, required=True)
+    check_model_dataset(model, meta, Dataset(meta["dataset"]))
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"),
                          env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate),

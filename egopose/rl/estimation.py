@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from egopose.rl.checkpoint import checkpoint_dir, read_normalizer, read_state_dicts
+from egopose.errors import InputError
+from egopose.rl.checkpoint import (NORMALIZER_FILE, POLICY_FILE, VALUE_FILE, checkpoint_dir, read_normalizer,
+                                   read_state_dicts)
 from egopose.rl.guides import stacked_guide_obs
 from egopose.sim.env import EnvConfig, Guide
 from egopose.sim.features import StateLayout
@@ -53,10 +55,15 @@ def warm_start(trainer, source: str | Path) -> None:
                 w[:, :v.shape[1]] = v
                 sd[k] = w
             else:
-                raise ValueError(f"{ck} ({what}): {k} has shape {tuple(v.shape)}, cannot start {tuple(sd[k].shape)}")
+                raise InputError(ck / (POLICY_FILE if what == "policy" else VALUE_FILE),
+                                 f"cannot warm-start: {k} has shape {tuple(v.shape)}, this run's {what} needs "
+                                 f"{tuple(sd[k].shape)}")
         net.load_state_dict(sd)
     norm = read_normalizer(ck)
     n0 = norm["mean"].size
+    if n0 > trainer.norm.mean.size:
+        raise InputError(ck / NORMALIZER_FILE, f"cannot warm-start: a z-filter of {n0} inputs, this run's policy "
+                         f"reads {trainer.norm.mean.size}")
     trainer.norm.mean[:n0] = norm["mean"]
     trainer.norm.var[:n0] = norm["var"]
     if trainer.cfg.guides is not None and trainer.norm.mean.size > n0:

@@ -3,16 +3,28 @@
 All pools share one interface (:class:`WorkerPool`): ``collect(params, steps_per_worker, gamma, lam) ->
 list[batch]``, ``rng_states()``, ``set_rng_states(states)``, ``thread_settings()``, ``close()``. Worker ``i`` is
 seeded ``seed + 1000 i`` wherever it runs, so a run is the same on every pool.
+
+Local worker processes die with the learner: each watches its parent and exits quietly when it is gone
+(killed with SIGKILL, say: no orphans), leaves Ctrl-C to the learner (which closes the pool), and treats a
+closed pipe as the end of the run (no tracebacks in the log). A worker's :class:`~egopose.errors.InputError`
+(a bad dataset or guides file) reaches the learner as it is.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import threading
+import time
 from contextlib import contextmanager
 from typing import Protocol
 
+from egopose.errors import InputError
 from egopose.rl.rollout import WORKER_THREAD_ENV, Params, RolloutWorker, WorkerSpec
+
+#: how often a worker process checks that its parent is alive (s)
+PARENT_CHECK_S = 0.25
 
 
 class WorkerPool(Protocol):
@@ -88,22 +100,40 @@ class InlinePool:
         """Nothing to stop: the workers live in this process."""
 
 
-def _serve(conn, spec, seed):
+def _exit_with_parent(parent_pid: int) -> None:
+    """Exit this process (quietly, at once) as soon as its parent ``parent_pid`` is gone."""
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="egopose-parent-watch", daemon=True).start()
+
+
+def _reply(conn, fn):
+    """Send ``("ok", fn())``, or the error it raised: an :class:`InputError` as it is, others as text."""
     try:
-        w = RolloutWorker(spec, seed)
-        conn.send(("ok", None))
-    except Exception as e:  # noqa: BLE001 - report construction errors to the parent
+        conn.send(("ok", fn()))
+    except InputError as e:
+        conn.send(("input", e))
+    except Exception as e:  # noqa: BLE001 - report the worker's errors to the parent
         conn.send(("error", repr(e)))
-        return
-    while True:
-        cmd, args = conn.recv()
-        if cmd == "close":
-            return
-        try:
-            out = getattr(w, cmd)(*args)
-            conn.send(("ok", out))
-        except Exception as e:  # noqa: BLE001
-            conn.send(("error", repr(e)))
+
+
+def _serve(conn, spec, seed, parent_pid):
+    """A worker process: build a :class:`RolloutWorker`, then run the parent's commands until ``close``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's: it closes the pool
+    _exit_with_parent(parent_pid)
+    worker = []
+    try:
+        _reply(conn, lambda: worker.append(RolloutWorker(spec, seed)))
+        while worker:
+            cmd, args = conn.recv()
+            if cmd == "close":
+                return
+            _reply(conn, lambda: getattr(worker[0], cmd)(*args))
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        return  # the learner is gone: nobody reads this worker's output any more
 
 
 class ProcessPool:
@@ -115,24 +145,36 @@ class ProcessPool:
         with _environment(WORKER_THREAD_ENV):
             for i in range(num_workers):
                 a, b = ctx.Pipe()
-                p = ctx.Process(target=_serve, args=(b, spec, _seed(seed, i)), daemon=True)
+                p = ctx.Process(target=_serve, args=(b, spec, _seed(seed, i), os.getpid()), daemon=True)
                 p.start()
                 self.conns.append(a)
                 self.procs.append(p)
-        for c in self.conns:
-            self._check(c.recv())
+        try:
+            for i in range(num_workers):
+                self._receive(i)
+        except BaseException:
+            self.close()
+            raise
 
-    @staticmethod
-    def _check(msg):
-        status, out = msg
+    def _receive(self, i: int):
+        """Worker ``i``'s answer; its :class:`InputError` is raised as it is, other failures as RuntimeError."""
+        try:
+            status, out = self.conns[i].recv()
+        except (EOFError, ConnectionResetError):
+            self.procs[i].join(timeout=1)
+            raise RuntimeError(f"rollout worker {i} died (exit code {self.procs[i].exitcode})") from None
+        if status == "input":
+            raise out
         if status != "ok":
             raise RuntimeError(f"rollout worker failed: {out}")
         return out
 
     def _all(self, cmd, args_list):
+        """Send ``cmd`` to the first ``len(args_list)`` workers (each its arguments), then collect their answers."""
+        n = min(len(args_list), len(self.conns))
         for c, args in zip(self.conns, args_list):
             c.send((cmd, args))
-        return [self._check(c.recv()) for c in self.conns]
+        return [self._receive(i) for i in range(n)]
 
     def collect(self, params, steps, gamma, lam):
         """:meth:`WorkerPool.collect`, the workers' processes in parallel."""

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from egopose.errors import InputError
 from egopose.rl.normalizer import DEFAULT_CLIP, normalize
 from egopose.rl.ppo import gae
 
@@ -74,6 +75,10 @@ class RolloutWorker:
             from egopose.rl.guides import load_guides
 
             guides = load_guides(spec.guides, list(spec.takes))
+            for n, g, r in zip(spec.takes, guides, refs):
+                if len(g.obs) != r.num_frames:
+                    raise InputError(spec.guides, f"the guides of take {n} have {len(g.obs)} frames, the take "
+                                     f"{r.num_frames} (guides of another dataset?)")
         self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides)
         self.rng = np.random.default_rng(seed + 7919)
 

@@ -1,15 +1,20 @@
 """The PPO training loop: collect with a worker pool, update, log to TensorBoard, checkpoint, resume.
 
 Checkpoints: ``OUT/checkpoint/``, replaced atomically, in the format of :mod:`egopose.rl.checkpoint`
-(weights, Adam moments, z-filter, iteration, samples, RNG states of the learner and every worker, config).
-``OUT/train_log.csv`` and TensorBoard events in ``OUT/tb`` hold the curves.
+(weights, Adam moments, z-filter, iteration, samples, RNG states of the learner and every worker, config,
+the log). ``OUT/train_log.csv`` and TensorBoard events in ``OUT/tb`` hold the curves.
+
+Checkpoint and log are one transaction: the log up to an iteration is saved inside its checkpoint, and
+``OUT/train_log.csv`` is rewritten whole (atomically) after it; a resume starts from the newest complete
+checkpoint on disk (:func:`~egopose.rl.checkpoint.recover_checkpoint`) and its log, so a run killed at any
+point has one row per iteration and the weights of an uninterrupted run.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,8 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from egopose.io import write_text
-from egopose.rl.checkpoint import CHECKPOINT_SUBDIR, STATE_FILE, load_checkpoint, params_from, save_checkpoint
+from egopose.io import reading, remove_stale_temps, write_text
+from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, LOG_FILE, STATE_FILE, load_checkpoint, params_from, read_log,
+                                   recover_checkpoint, save_checkpoint)
+from egopose.rl.trainlog import parse_log, read_log_file, render_log
 from egopose.rl.networks import GaussianPolicy, ValueNet
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.pool import make_pool
@@ -57,34 +64,6 @@ def config_to_json(cfg: PPOTrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def append_log_row(path: Path, row: dict) -> None:
-    """Append one row to a CSV log; a log written with other columns (an older version) is rewritten
-    once, atomically, with the union of the columns (blanks where a row had no value)."""
-    import io
-
-    if path.exists():
-        with path.open(newline="") as f:
-            old = list(csv.DictReader(f))
-            f.seek(0)
-            header = next(csv.reader(f), [])
-        if header != list(row):
-            fields = header + [k for k in row if k not in header]
-            buf = io.StringIO()
-            w = csv.DictWriter(buf, fieldnames=fields)
-            w.writeheader()
-            w.writerows(old)
-            write_text(path, buf.getvalue())
-        else:
-            fields = header
-    else:
-        fields = list(row)
-        buf = io.StringIO()
-        csv.DictWriter(buf, fieldnames=fields).writeheader()
-        write_text(path, buf.getvalue())
-    with path.open("a", newline="") as f:
-        csv.DictWriter(f, fieldnames=fields).writerow(row)
-
-
 class Trainer:
     def __init__(self, cfg: PPOTrainConfig, progress: bool = True, callback=None):
         self.cfg = cfg
@@ -95,6 +74,16 @@ class Trainer:
         torch.use_deterministic_algorithms(True)
         spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker, guides=cfg.guides)
         self.pool = make_pool(spec, cfg.num_workers, cfg.seed, cfg.ray_address, cfg.inline)
+        try:
+            self._setup()
+        except BaseException:
+            self.pool.close()
+            raise
+
+    def _setup(self) -> None:
+        """Networks, optimisers and z-filter; then the resume from the newest complete checkpoint, or the warm
+        start."""
+        cfg = self.cfg
         from egopose.humanoid.model import Humanoid
         from egopose.sim.features import StateLayout
 
@@ -115,7 +104,8 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.iteration = 0
         self.samples = 0
-        if (self.out / CHECKPOINT_SUBDIR / STATE_FILE).exists():
+        self.log_rows: list[dict] = []   # the log, one row per iteration done (saved in every checkpoint)
+        if recover_checkpoint(self.out) is not None:
             self.load()
         elif cfg.init_from is not None:
             from egopose.rl.estimation import warm_start
@@ -132,18 +122,36 @@ class Trainer:
                          "learner_rng": self.rng.bit_generator.state, "worker_rng": self.pool.rng_states(),
                          "torch_rng": torch.get_rng_state().tolist(),
                          "policy_lr": self.opt_pi.param_groups[0]["lr"]},
-                        config_to_json(self.cfg))
+                        config_to_json(self.cfg), log=render_log(self.log_rows))
 
     def load(self) -> None:
-        st = load_checkpoint(self.out / CHECKPOINT_SUBDIR, self.policy, self.value, self._optimizers(), self.norm)
+        """Resume from ``OUT/checkpoint``: weights, optimisers, z-filter, RNG states and the log up to its
+        iteration (a checkpoint of an older version has no log: ``OUT/train_log.csv`` then, repaired and cut
+        to the checkpoint's iteration)."""
+        ck = self.out / CHECKPOINT_SUBDIR
+        st = load_checkpoint(ck, self.policy, self.value, self._optimizers(), self.norm)
         self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))  # the run's config sets σ, also on resume
         self.iteration, self.samples = st["iteration"], st["samples"]
         self.rng.bit_generator.state = st["learner_rng"]
-        self.pool.set_rng_states(st["worker_rng"])
-        torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
+        workers = st["worker_rng"]
+        if len(workers) != self.cfg.num_workers:
+            _warn(f"{ck / STATE_FILE} holds the RNG states of {len(workers)} workers, this run has "
+                  f"{self.cfg.num_workers}: the resumed run will not repeat an uninterrupted one exactly")
+        self.pool.set_rng_states(workers)
+        with reading(ck / STATE_FILE, "wrong torch_rng"):
+            torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
         if self.cfg.ppo.desired_kl > 0 and "policy_lr" in st:  # the adapted rate goes on where it stopped
             for g in self.opt_pi.param_groups:
                 g["lr"] = float(st["policy_lr"])
+        text = read_log(ck)
+        notes: list[str] = []
+        rows = (parse_log(text, ck / LOG_FILE, repair=False) if text is not None
+                else read_log_file(self.out / LOG_FILE, notes))
+        for n in notes:
+            _warn(n)
+        self.log_rows = [r for r in rows if int(r["iteration"]) <= self.iteration]
+        if self.iteration and (not self.log_rows or int(self.log_rows[-1]["iteration"]) != self.iteration):
+            _warn(f"{self.out / LOG_FILE} has no row for the checkpoint's iteration {self.iteration}")
 
     # ---- training ----------------------------------------------------------------------------------------
     def params(self, deterministic: bool = False) -> Params:
@@ -180,7 +188,10 @@ class Trainer:
         from tqdm import tqdm
 
         self.out.mkdir(parents=True, exist_ok=True)
-        log_path = self.out / "train_log.csv"
+        log_path = self.out / LOG_FILE
+        remove_stale_temps(log_path)  # what a killed write of the log left
+        if self.log_rows:  # the resumed checkpoint's log replaces whatever a killed run left
+            write_text(log_path, render_log(self.log_rows))
         writer = SummaryWriter(str(self.out / "tb"), purge_step=self.iteration + 1)
         rows = []
         start = time.time()
@@ -189,12 +200,13 @@ class Trainer:
             while self.iteration < self.cfg.iterations:
                 row = self.iterate()
                 rows.append(row)
+                self.log_rows.append(row)
                 for k, v in row.items():
                     if k != "iteration":
                         writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
-                append_log_row(log_path, row)
                 if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
-                    self.save()
+                    self.save()  # the checkpoint holds the log with this row ...
+                write_text(log_path, render_log(self.log_rows))  # ... and the run's copy follows it
                 bar.update(1)
                 bar.set_postfix(reward=f"{row['reward']:.3f}", len=f"{row['episode_len']:.0f}",
                                 sps=f"{row['samples_per_s']:.0f}")
@@ -208,3 +220,7 @@ class Trainer:
             writer.close()
             self.pool.close()
         return rows
+
+
+def _warn(msg: str) -> None:
+    print(f"egopose: warning: {msg}", file=sys.stderr)

@@ -82,6 +82,45 @@ class EnvConfig:
     residual_force: float = 0.0           # RFC (not in the paper): root wrench per unit action, × body weight; 0 = off
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
 
+    def __post_init__(self):
+        for name in ("horizon", "substeps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("fall_margin", "init_noise", "init_from_guide", "residual_force", "residual_force_weight"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.init_from_guide > 1:
+            raise ValueError(f"init_from_guide is a probability, got {self.init_from_guide!r}")
+        for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.gains not in ("builder", "authors"):
+            raise ValueError(f"gains must be 'builder' or 'authors', not {self.gains!r}")
+        if not isinstance(self.weights, R.RewardWeights):
+            raise ValueError(f"weights must be RewardWeights, got {type(self.weights).__name__}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EnvConfig":
+        """The config of its ``dataclasses.asdict`` form (a checkpoint's ``config.json``): unknown keys and wrong
+        values are a ``ValueError``; missing keys take the defaults."""
+        import dataclasses
+
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(f"unknown env settings: {', '.join(unknown)}")
+        d = dict(d)
+        if "weights" in d:
+            w = d["weights"]
+            names = {f.name for f in dataclasses.fields(R.RewardWeights)}
+            if not isinstance(w, dict) or set(w) - names or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in w.values()):
+                raise ValueError(f"weights must map {', '.join(sorted(names))} to numbers, got {w!r}")
+            d["weights"] = R.RewardWeights(**w)
+        return cls(**d)
+
 
 @dataclass
 class Guide:

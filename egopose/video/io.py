@@ -25,6 +25,7 @@ guesses 25 fps). ``input_fps`` (``--fps``) overrides the container's rate and ta
 is written): a missing path or a folder, a zero-byte file, a still image (PNG, JPEG, BMP, TIFF, WebP by
 their magic bytes or extension, or any input that decodes to a single frame), a text file, anything
 FFmpeg cannot open (random bytes, an unknown codec, an mp4 cut before its index), a video with no frames,
+frames under 16 px a side (:data:`MIN_FRAME_SIZE`, checked before any resizing: the rule an ``ego.npy`` meets),
 and a truncated or corrupt file that decodes fewer frames than its header promises (more than
 ``max(1, 1%)`` missing): the error names the first frame that failed (the last good one is the frame before).
 """
@@ -51,6 +52,9 @@ IMAGE_EXTENSIONS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".bmp": "BMP
 #: elementary streams: no container, so no frame rate or timestamps
 RAW_STREAM_EXTENSIONS = {".h264", ".264", ".h265", ".265", ".hevc", ".mjpeg", ".mjpg", ".m2v", ".yuv", ".ivf"}
 MAX_FPS = 1000.0
+#: the smallest frame side (px) anything here accepts — a decoded video's picture, an ``ego.npy``, an import's
+#: output size: below it optical flow has nothing to measure (one rule for every path, :func:`check_frame_size`)
+MIN_FRAME_SIZE = 16
 
 # FFmpeg's own log lines ("moov atom not found", ...) would repeat what the InputError says
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
@@ -130,6 +134,12 @@ def _mp4_problem(path: Path) -> str | None:
     return None if b"moov" in boxes else "its index (moov box) is missing: the file is truncated or incomplete"
 
 
+def check_frame_size(width: int, height: int, path: str | Path | None = None, what: str = "frames") -> None:
+    """Refuse frames under :data:`MIN_FRAME_SIZE` px a side (:class:`InputError` naming ``path``)."""
+    if min(width, height) < MIN_FRAME_SIZE:
+        raise InputError(path, f"{what} of {width}x{height} px are too small (at least {MIN_FRAME_SIZE} px a side)")
+
+
 def crop_box(w: int, h: int, size: tuple[int, int]) -> tuple[int, int, int, int]:
     """Centre crop of a w x h frame to the aspect ratio of ``size`` = (W, H): (x, y, cw, ch)."""
     W, H = size
@@ -162,8 +172,7 @@ def read_video(path: str | Path, cfg: ImportConfig | None = None) -> tuple[np.nd
     cfg = cfg or ImportConfig()
     path = Path(path)
     W, H = cfg.size
-    if W < 2 or H < 2:
-        raise InputError(None, f"output size {W}x{H} is too small")
+    check_frame_size(W, H, None, "output frames")
     if cfg.fps <= 0 or not math.isfinite(cfg.fps):
         raise InputError(None, f"output fps must be positive, got {cfg.fps}")
     if cfg.input_fps is not None and not (0 < cfg.input_fps <= MAX_FPS):
@@ -216,6 +225,11 @@ def read_video(path: str | Path, cfg: ImportConfig | None = None) -> tuple[np.nd
                 no_pts_at_all = no_pts_at_all or (use_pts and n_in == 1)
                 use_pts = False
                 t = prev[0] + 1.0 / fps_in
+            if prev is None:  # the picture itself, before any resizing (a 1x1 video is not upscaled into one)
+                _, _, cw, ch = crop_box(bgr.shape[1], bgr.shape[0], cfg.size)
+                cropped = (cw, ch) != (bgr.shape[1], bgr.shape[0])
+                check_frame_size(cw, ch, path, f"frames cropped from {bgr.shape[1]}x{bgr.shape[0]} to" if cropped
+                                 else "frames")
             img, box = _resize(bgr, cfg.size)
             if prev is not None:
                 mid = (prev[0] + t) / 2

@@ -14,7 +14,6 @@ The flow is :func:`egopose.features.flow.compute_flow` in pixels. The PNG is pal
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Sequence
 
@@ -22,8 +21,8 @@ import cv2
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.features.flow import compute_flow
-from egopose.io import atomic_path
+from egopose.features.flow import compute_flow, read_frames_file
+from egopose.io import atomic_path, read_json, read_npy
 
 #: limbs of the 15 keypoints (BODY_25 order) and their colour side
 LIMBS = ((1, 0, "c"), (1, 2, "r"), (2, 3, "r"), (3, 4, "r"), (1, 5, "l"), (5, 6, "l"), (6, 7, "l"), (1, 8, "c"),
@@ -70,7 +69,7 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
 
 def _side_frames(take: Path, idx: Sequence[int]) -> list[np.ndarray] | None:
     if (take / "side.npy").exists():
-        arr = np.load(take / "side.npy", mmap_mode="r")
+        arr = read_npy(take / "side.npy", mmap=True)
         return [np.array(arr[i]) for i in idx]
     if not (take / "side.mp4").exists():
         return None
@@ -91,11 +90,9 @@ def take_block(take_dir: str | Path, frames: int = 6) -> np.ndarray:
     take = Path(take_dir)
     if not (take / "meta.json").exists() or not (take / "ego.npy").exists():
         raise InputError(take, "not a rendered take folder (no meta.json / ego.npy): run 'egopose video render'")
-    meta = json.loads((take / "meta.json").read_text())
-    ego = np.load(take / "ego.npy", mmap_mode="r")
-    T = len(ego)
-    if T < 2:
-        raise InputError(take, f"has {T} frame(s); the flow needs 2")
+    meta = read_json(take / "meta.json")
+    ego = read_frames_file(take / "ego.npy")
+    T = len(ego)  # >= 2 (read_frames_file checks)
     idx = [int(i) for i in np.unique(np.linspace(0, T - 2, min(frames, T - 1)).round())]
     pairs = [compute_flow_pairs(np.array(ego[i:i + 2]))[0] for i in idx]
     scale = max(float(np.percentile(np.linalg.norm(np.stack(pairs), axis=-1), 99)), 0.5)
@@ -105,8 +102,8 @@ def take_block(take_dir: str | Path, frames: int = 6) -> np.ndarray:
     rows = [np.concatenate(cells_e, 1), np.concatenate(cells_f, 1)]
     side = _side_frames(take, idx)
     if side is not None and (take / "keypoints.npy").exists():
-        kp = np.load(take / "keypoints.npy")
-        vis = np.load(take / "keypoints_visible.npy") if (take / "keypoints_visible.npy").exists() else None
+        kp = read_npy(take / "keypoints.npy")
+        vis = read_npy(take / "keypoints_visible.npy") if (take / "keypoints_visible.npy").exists() else None
         s = CELL / side[0].shape[1]
         size = (CELL, int(round(side[0].shape[0] * s)))
         rows.append(np.concatenate([draw_keypoints(cv2.resize(f, size, interpolation=cv2.INTER_AREA), kp[i],
