@@ -280,7 +280,7 @@ CHECKPOINT_DAMAGE = [(f, how) for f in RUN_FILES for how in ("truncated", "rando
     ("state.json", {"iteration": "two"}), ("state.json", {"worker_rng": [{"env": 1, "act": 2}]}),
     ("state.json", {"torch_rng": [1, 2, 3]}), ("state.json", {"learner_rng": {"bit_generator": "PCG64"}}),
     ("train_log.csv", "truncated"),
-    ("optim.safetensors", "legacy-empty"), ("policy.safetensors", "legacy-random")]
+    ("optim.safetensors", "legacy-partial"), ("policy.safetensors", "legacy-random")]
 
 
 @pytest.mark.parametrize("name,how", CHECKPOINT_DAMAGE, ids=[f"{f}-{h if isinstance(h, str) else next(iter(h))}"
@@ -299,10 +299,10 @@ def test_a_damaged_checkpoint_is_one_message_naming_the_file(two_iterations, tmp
         st = json.loads((ck / "state.json").read_text())
         del st["sha256"]
         (ck / "state.json").write_text(json.dumps(st))
-        if how == "legacy-empty":
-            from safetensors.torch import save_file
+        if how == "legacy-partial":  # the moments of one parameter only
+            from safetensors.torch import load_file, save_file
 
-            save_file({}, str(ck / name))
+            save_file({k: v for k, v in load_file(str(ck / name)).items() if k.startswith("pi.0.")}, str(ck / name))
         else:
             _damage(ck / name, "random")
     else:

@@ -82,10 +82,13 @@ def _optim_tensors(opt: torch.optim.Optimizer, prefix: str) -> dict[str, torch.T
 
 
 def _load_optim(opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor]) -> None:
-    """Adam moments of every parameter (all of them, or a ``ValueError`` saying which is missing or misfits)."""
+    """Adam moments of every parameter, or of none (an optimiser saved before its first step); anything else is
+    a ``ValueError`` saying which is missing or misfits."""
     sd = opt.state_dict()
     params = [p for g in opt.param_groups for p in g["params"]]
     state = {}
+    if not any(k.startswith(prefix + ".") for k in tensors):
+        params = []  # not stepped yet: no moments to restore
     for i, p in enumerate(params):
         key = f"{prefix}.{i}."
         missing = [k for k in _ADAM_KEYS if key + k not in tensors]
@@ -97,9 +100,10 @@ def _load_optim(opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, torc
         state[i] = {"step": tensors[key + "step"].reshape(()).clone(),
                     "exp_avg": tensors[key + "exp_avg"].reshape(p.shape).clone(),
                     "exp_avg_sq": tensors[key + "exp_avg_sq"].reshape(p.shape).clone()}
-    extra = sorted({k.split(".")[1] for k in tensors if k.startswith(prefix + ".")} - {str(i) for i in range(len(params))})
+    n = len(params)
+    extra = sorted({k.split(".")[1] for k in tensors if k.startswith(prefix + ".")} - {str(i) for i in range(n)})
     if extra:
-        raise ValueError(f"moments of {prefix}.{extra[0]}, but the optimiser has only {len(params)} parameters")
+        raise ValueError(f"moments of {prefix}.{extra[0]}, but the optimiser has only {n} parameters")
     sd["state"] = state
     opt.load_state_dict(sd)
 
