@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, event, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from hypothesis.control import currently_in_test_context  # noqa: E402
 
 from egopose.errors import InputError  # noqa: E402
 
@@ -66,10 +67,19 @@ def mutated(draw, data: bytes, text: bool = True) -> bytes:
 def _loads_or_input_error(fn):
     """Run ``fn()``: an InputError is a pass; a result is checked by the caller; anything else fails."""
     try:
-        return fn()
+        out = fn()
     except InputError as e:
         assert str(e) and "\n" not in str(e), repr(str(e))  # one message
+        _event("refused (InputError)")
         return None
+    _event("loaded")
+    return out
+
+
+def _event(what: str) -> None:
+    """Count an outcome in Hypothesis' statistics (``--hypothesis-show-statistics``), inside a property only."""
+    if currently_in_test_context():
+        event(what)
 
 
 def _finite_motions(motions) -> None:
