@@ -17,10 +17,8 @@ import mujoco
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.geometry import heading_angle, quat_mul
-from egopose.infer.failsafe import FailSafe
+from egopose.geometry import quat_mul
 from egopose.rl.checkpoint import InferencePolicy, load_policy
-from egopose.sim.env import EnvConfig, ImitationBatch
 from egopose.sim.features import StateLayout, pose_from_state
 
 #: at take borders the BiLSTM context of the paper is padded with 10 frames; shorter videos still get an
@@ -102,65 +100,38 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     learned correction, where the value still drives the fail-safe; between: a diagnostic of how much of
     the correction carries over to new video).
     ``lift``: the start and every reset state (F's estimate) is raised until no geom is inside the floor
-    (F's poses sink a few cm into it; off: placed as F says). ``progress``: a bar over the steps."""
+    (F's poses sink a few cm into it; off: placed as F says). ``progress``: a bar over the steps.
+
+    The per-frame logic is :class:`~egopose.infer.stepper.EstimationStepper`'s, which streaming shares; the
+    fall threshold (``mode="fallen"``) is PoseReg's lowest head height over the take."""
     from tqdm import tqdm
 
+    from egopose.infer.stepper import EstimationStepper
     from egopose.models.regressor import integrate_states
-    from egopose.rl.estimation import guide_from_estimate
     from egopose.sim.reference import reference_features
 
     if model.policy is None:
         raise InputError(model.path / "policy", "missing: this model has no estimation policy")
-    h, lay, p = model.humanoid, model.layout, model.policy
+    h, lay = model.humanoid, model.layout
     T = len(z_hat)
     posereg = integrate_states(z_hat, lay, start_xy=start_xy, start_heading=start_heading)
     _, qvel_hat = pose_from_state(z_hat, lay, posereg[:, :2], np.zeros(T))
-    # F's estimate as the episode's "reference": only its fall threshold (lowest head height) is used here
-    ref = reference_features(h, "estimate", posereg, qvel_hat)
-    guide = guide_from_estimate(z_hat, phi, lay)
-    env = ImitationBatch(h, [ref], 1, EnvConfig(horizon=T, obs_reference=False, residual_action=True), guides=[guide])
-    if env.obs_dim != p.obs_dim:
-        raise InputError(model.path / "policy", f"policy expects {p.obs_dim} inputs, this model gives "
-                         f"{env.obs_dim}")
-
-    def reset_to(t: int, xy, heading):
-        q, v = pose_from_state(z_hat[t], lay, np.asarray(xy), np.asarray(heading))
-        env._set_state(0, q, v, lift=lift)
-
-    env.take[:] = 0
-    env.start[:] = 0
-    env.t[:] = 0
-    env.limit[:] = T
-    q0, v0 = pose_from_state(z_hat[0], lay, np.asarray(start_xy, float), np.asarray(start_heading, float))
-    env._set_state(0, q0, v0, lift=lift)
-    fs = FailSafe(mode, kappa)
+    head_z_min = reference_features(h, "estimate", posereg, qvel_hat).head_z_min
+    st = EstimationStepper(model, mode, kappa, action_scale, lift, head_z_min=head_z_min)
     out = np.zeros((T, h.nq))
-    out[0] = env.qpos[0]
+    out[0] = st.start(z_hat[0], phi[0], start_xy, start_heading)
     values = np.full(T, np.nan)
     actions = np.zeros((max(T - 1, 0), h.num_hinges))
-    resets = []
     for t in tqdm(range(T - 1), desc="estimate", unit="frame", disable=not progress):
-        act = (np.zeros((1, h.num_hinges)) if action_scale == 0
-               else action_scale * p.act(env.observe()))
-        actions[t] = act[0]
-        env.simulate(env.pd_targets(act))  # now at frame t + 1
-        finite = np.isfinite(env.qpos).all() and np.isfinite(env.qvel).all()
-        if finite:
-            values[t + 1] = float(p.value(env.observe())[0])
-        if not finite or fs.should_reset(values[t + 1], bool(env.fallen()[0])):
-            if not finite:
-                fs.resets += 1
-                xy, heading = out[t, :2], heading_angle(out[t, 3:7])
-            else:
-                xy, heading = env.qpos[0, :2].copy(), heading_angle(env.qpos[0, 3:7])
-            reset_to(t + 1, xy, heading)
-            resets.append(t + 1)
-        out[t + 1] = env.qpos[0]
+        actions[t] = st.advance(z_hat[t + 1], phi[t + 1])  # now at frame t + 1
+        k = min(t + 2, T - 1)
+        values[t + 1], _ = st.check(z_hat[t + 1], z_hat[k], phi[k])
+        out[t + 1] = st.qpos
     warnings = []
     if T < 2 * CONTEXT_PAD + 1:
         warnings.append(f"only {T} frames: less visual context than the {CONTEXT_PAD}-frame padding on both "
                         "sides that training used; the estimate is less reliable")
-    return Estimate(out, posereg, z_hat, values, resets, mode, actions, warnings)
+    return Estimate(out, posereg, z_hat, values, list(st.resets), mode, actions, warnings)
 
 
 def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,

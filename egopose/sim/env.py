@@ -192,6 +192,11 @@ class ImitationBatch:
         self._read(i)
         self.prev_qpos[i] = self.qpos[i]
 
+    def reset_to(self, i: int, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> None:
+        """Put env i in the state (qpos (nq,), qvel (nv,)) without touching its episode counters (inference's
+        starts and fail-safe resets). ``lift``: raise the root until no geom is inside the floor."""
+        self._set_state(i, qpos, qvel, lift=lift)
+
     def _read(self, i: int) -> None:
         d = self.data[i]
         self.qpos[i] = d.qpos
