@@ -162,6 +162,20 @@ def cmd_eval(args) -> None:
              command=args.command_line, progress=args.progress)
 
 
+def cmd_stream(args) -> None:
+    from egopose.pipelines import stream_video
+
+    stream_video(args.source, args.out, args.npz, args.mp4, args.camera, args.lookahead, args.forecaster,
+                 args.forecast_every, args.horizon, args.failsafe, args.kappa, args.fps, args.realtime, args.queue,
+                 args.backend, args.view, args.port, args.idle_timeout, args.model, args.frames)
+
+
+def cmd_view(args) -> None:
+    from egopose.pipelines import view_result
+
+    view_result(args.result, args.truth, args.video, args.data, args.port, args.seconds, args.model)
+
+
 def cmd_video_render(args) -> None:
     from egopose.pipelines import render_video
 
@@ -349,6 +363,64 @@ def _eval_parser(sub) -> None:
     p.set_defaults(func=cmd_eval)
 
 
+def _stream_parser(sub) -> None:
+    p = sub.add_parser("stream", help="real-time estimation (and forecasts) from a video, camera or frame folder",
+                       description="Estimate the wearer's motion frame by frame as the video comes in (paper Sec. 3.3, "
+                       "real time): optical flow, the flow CNN, the state regressor's BiLSTM with a fixed look-ahead "
+                       "(the backward direction over the next --lookahead frames only), the estimation policy under "
+                       "physics with the value fail-safe; every --forecast-every frames a --horizon-frame forecast on "
+                       "a separate worker (skipped, and counted, while the previous one still runs). SOURCE: a video "
+                       "file, an .npy or take folder, or a folder that image files are written into (ends at a file "
+                       "named END or after --idle-timeout s); or --camera N. Live sources drop (and count) frames "
+                       "that arrive while processing is behind. Writes JSON lines (--out), and at the end an npz "
+                       "(--npz, readable by 'egopose view') and an mp4 (--mp4). See docs/stream.md.")
+    p.add_argument("source", nargs="?", metavar="SOURCE")
+    p.add_argument("--camera", type=int, metavar="N", help="read camera N (OpenCV) instead of SOURCE")
+    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--out", metavar="FILE", help="JSON lines, one per frame and forecast, as they come ('-': stdout)")
+    p.add_argument("--npz", metavar="FILE", help="the whole result at the end (egopose estimate's format + forecasts)")
+    p.add_argument("--mp4", metavar="FILE", help="at the end, an mp4 of the egocentric input beside the estimate")
+    p.add_argument("--lookahead", type=int, default=10, metavar="L",
+                   help="frames after t that the BiLSTM's backward direction reads (default 10, the paper's; 0: "
+                        "fully causal). Latency: L + 1 frames plus processing")
+    p.add_argument("--forecaster", choices=["rollforward", "hold", "none"], default="rollforward",
+                   help="forecast baseline (the forecasting policy is not trained yet): rollforward = the estimation "
+                        "policy continuing under physics with its last context; hold = PD holding the last pose")
+    p.add_argument("--forecast-every", type=int, default=9, metavar="N", help="frames between forecasts (default 9: 0.3 s)")
+    p.add_argument("--horizon", type=int, default=90, metavar="N", help="forecast length in frames (default 90: 3 s)")
+    p.add_argument("--failsafe", choices=["value", "none", "fallen"], default="value")
+    p.add_argument("--kappa", type=float, default=0.6, help="fail-safe threshold (default 0.6)")
+    p.add_argument("--fps", type=float, help="a video file's true frame rate, overriding its metadata")
+    p.add_argument("--realtime", action="store_true", help="play a file at 30 fps as a live source (frames dropped "
+                   "when processing falls behind)")
+    p.add_argument("--queue", type=int, default=2, metavar="N", help="frames a live source may queue (default 2)")
+    p.add_argument("--backend", choices=["auto", "torch", "onnx"], default="auto",
+                   help="auto: the CNN in ONNX Runtime when installed, else PyTorch; torch: the reference; onnx: "
+                        "CNN and policy in ONNX Runtime")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frames")
+    p.add_argument("--idle-timeout", type=float, default=5.0, metavar="S",
+                   help="a folder source ends after S seconds without a new frame (default 5)")
+    p.add_argument("--view", action="store_true", help="live 3D viewer in the browser (egopose view's)")
+    p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
+    p.set_defaults(func=cmd_stream)
+
+
+def _view_parser(sub) -> None:
+    p = sub.add_parser("view", help="interactive 3D viewer of an estimate or forecast (browser, viser)",
+                       description="Serve an interactive 3D view of RESULT (an npz of 'egopose estimate' or 'egopose "
+                       "stream'): the estimated humanoid, its forecasts (translucent), the ground truth and the "
+                       "egocentric frames, with a timeline to scrub and play. Open the printed address in a browser.")
+    p.add_argument("result", metavar="RESULT")
+    p.add_argument("--truth", metavar="TAKE", help="ground truth: a dataset take name (or an npz with qpos)")
+    p.add_argument("--video", metavar="SRC", help="egocentric frames (video, .npy, take folder; default: the truth "
+                   "take's lab video, else the result's source when readable)")
+    p.add_argument("--data", metavar="DIR", help="dataset for --truth (default: the embedded dataset)")
+    p.add_argument("--model", metavar="DIR", help="estimation model (its humanoid; default: the shipped one)")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--seconds", type=float, help="serve for this long, then exit (default: until interrupted)")
+    p.set_defaults(func=cmd_view)
+
+
 def _video_parser(sub) -> None:
     vid = _group(sub, "video", "render egocentric video, import real video, contact sheets")
     p = vid.add_parser("render", help="render a dataset's takes: egocentric frames, side view, 2D keypoints",
@@ -454,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"egopose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_demo_parser, _humanoid_parser, _mocap_parser, _train_parser, _estimate_parser, _eval_parser,
-                _video_parser, _features_parser, _data_parser):
+                _stream_parser, _view_parser, _video_parser, _features_parser, _data_parser):
         add(sub)
     for p in _leaf_parsers(ap):
         p.add_argument("-q", "--quiet", action="store_true",

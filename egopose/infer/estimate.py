@@ -183,13 +183,16 @@ def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float 
     return Path(path)
 
 
-def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "") -> Path:
+def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "",
+                  extra: dict | None = None) -> Path:
     """``result.npz``: qpos (T, nq), joints (T, B, 3) world body positions (m), body_names, qpos_regressor,
-    z_regressor, values, resets, actions (T − 1, H), fps, mode, source — written atomically."""
+    z_regressor, values, resets, actions (T − 1, H), fps, mode, source, and the arrays of ``extra`` (streaming
+    adds its forecasts) — written atomically."""
     from egopose.io import write_npz
 
     joints, names = joint_positions(humanoid, est.qpos)
     write_npz(path, qpos=est.qpos, joints=joints, body_names=np.array(names), qpos_regressor=est.qpos_regressor,
               z_regressor=est.z_regressor, values=est.values, resets=np.array(est.resets, dtype=np.int64),
-              actions=est.actions, fps=np.array(fps), mode=np.array(est.mode), source=np.array(source))
+              actions=est.actions, fps=np.array(fps), mode=np.array(est.mode), source=np.array(source),
+              **{k: np.asarray(v) for k, v in (extra or {}).items()})
     return Path(path)

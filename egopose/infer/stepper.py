@@ -31,15 +31,16 @@ from egopose.sim.reference import reference_features
 class EstimationStepper:
     """One simulated humanoid under the estimation policy and the fail-safe, advanced one frame at a time.
 
-    ``model``: an :class:`~egopose.infer.estimate.EstimationModel` (its ``policy`` may be ``None`` only with
-    ``action_scale=0`` and ``mode="none"``/``"fallen"``: PD control on F without values). ``head_z_min``: the
+    ``model``: an :class:`~egopose.infer.estimate.EstimationModel` with a policy. ``head_z_min``: the
     fall threshold's lowest head height (m; ``fallen`` = head below it minus the env's margin); ``None`` keeps a
     running minimum of the head height of the F estimates passed to :meth:`check` (streaming, where the
-    whole take is not known)."""
+    whole take is not known). ``policy``: another implementation of the model's policy (``act``, ``value``,
+    ``obs_dim``, ``path``; e.g. :class:`~egopose.stream.onnx.OnnxPolicy`)."""
 
     def __init__(self, model, mode: str = "value", kappa: float = 0.6, action_scale: float = 1.0, lift: bool = True,
-                 head_z_min: float | None = None):
-        self.h, self.layout, self.policy = model.humanoid, model.layout, model.policy
+                 head_z_min: float | None = None, policy=None):
+        self.h, self.layout = model.humanoid, model.layout
+        self.policy = model.policy if policy is None else policy
         if self.policy is None:
             raise InputError(model.path / "policy", "missing: this model has no estimation policy")
         self.mode, self.kappa, self.action_scale, self.lift = mode, kappa, float(action_scale), lift
@@ -75,12 +76,17 @@ class EstimationStepper:
         with ``lift``). Returns frame 0's qpos (nq,)."""
         self._check_dims(np.asarray(phi0))
         q0, v0 = pose_from_state(np.asarray(z0, float), self.layout, np.asarray(xy, float), np.asarray(heading, float))
-        # the env needs a reference; inference computes no reward, only the fall threshold (head_z_min) is used
-        self._ref = reference_features(self.h, "estimate", q0[None], v0[None])
-        self.env = ImitationBatch(self.h, [self._ref], 1, EnvConfig(horizon=1 << 30, obs_reference=False))
-        self.env.reset_to(0, q0, v0, lift=self.lift)
-        self.frame = 0
         self._note_head(z0, q0)
+        return self.start_state(q0, v0, self.lift)
+
+    def start_state(self, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> np.ndarray:
+        """Place the humanoid in (qpos (nq,), qvel (nv,)) as frame 0 (a forecast continuing an estimate).
+        Returns the qpos (nq,) it is in."""
+        # the env needs a reference; inference computes no reward, only the fall threshold (head_z_min) is used
+        self._ref = reference_features(self.h, "estimate", np.asarray(qpos, float)[None], np.asarray(qvel, float)[None])
+        self.env = ImitationBatch(self.h, [self._ref], 1, EnvConfig(horizon=1 << 30, obs_reference=False))
+        self.env.reset_to(0, qpos, qvel, lift=lift)
+        self.frame = 0
         self._prev_qpos = self.qpos
         return self._prev_qpos
 

@@ -10,6 +10,8 @@ command                    job
 ``demo``                   :func:`demo`
 ``estimate``               :func:`estimate_video`
 ``eval``                   :func:`evaluate`
+``stream``                 :func:`stream_video`
+``view``                   :func:`view_result`
 ``humanoid build / info``  :func:`build_humanoid`, :func:`humanoid_info`
 ``mocap import / show``    :func:`import_mocap`, :func:`show_mocap` (:func:`render_mocap_take` without output)
 ``data build / info``      :func:`build_data`, :func:`data_info`
@@ -31,9 +33,10 @@ from egopose.pipelines.data import (build_data, build_humanoid, compute_features
                                     import_mocap, import_videos, render_mocap_take, render_video, show_mocap,
                                     show_video)
 from egopose.pipelines.estimate import demo, estimate_video, evaluate
+from egopose.pipelines.stream import stream_video, view_result
 from egopose.pipelines.train import PPORun, train_encoder, train_estimator, train_regressor, train_tracker
 
 __all__ = ["PPORun", "build_data", "build_humanoid", "compute_features", "data_info", "default_model_dir", "demo",
            "ensure_video", "estimate_video", "evaluate", "humanoid_info", "import_mocap", "import_videos",
            "open_dataset", "read_frames", "render_mocap_take", "render_video", "show_mocap", "show_video",
-           "train_encoder", "train_estimator", "train_regressor", "train_tracker"]
+           "stream_video", "train_encoder", "train_estimator", "train_regressor", "train_tracker", "view_result"]

@@ -150,6 +150,12 @@ def _resize(bgr: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, tuple[i
     return cv2.cvtColor(cv2.resize(crop, size, interpolation=interp), cv2.COLOR_BGR2RGB), box
 
 
+def fit_frame(bgr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """One decoded BGR frame (h, w, 3) -> RGB (H, W, 3) uint8 at ``size`` = (W, H), cropped and resized as
+    :func:`read_video` does (streaming decodes frame by frame)."""
+    return _resize(bgr, size)[0]
+
+
 def read_video(path: str | Path, cfg: ImportConfig | None = None) -> tuple[np.ndarray, dict]:
     """Decode, resample and resize a video without writing anything.
 

@@ -1,0 +1,86 @@
+"""A small Chrome DevTools Protocol client for the viewer test: headless Chromium (Debian's ``chromium``), a page,
+screenshots. No Selenium or Playwright: Chromium's own ``--remote-debugging-port`` and the ``websockets`` package."""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+FLAGS = ["--headless=new", "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--mute-audio",
+         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--disable-extensions",
+         "--disable-background-networking", "--disable-dev-shm-usage"]
+
+
+def chromium_binary() -> str | None:
+    """The installed Chromium, if any."""
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+class Browser:
+    """Headless Chromium with one page driven over CDP."""
+
+    def __init__(self, profile: Path, size=(800, 600), timeout: float = 20.0):
+        from websockets.sync.client import connect
+
+        self.proc = subprocess.Popen([chromium_binary(), *FLAGS, f"--window-size={size[0]},{size[1]}",
+                                      "--remote-debugging-port=0", f"--user-data-dir={profile}", "about:blank"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        port_file = Path(profile) / "DevToolsActivePort"
+        t0 = time.time()
+        while not port_file.exists() or not port_file.read_text().strip():
+            if time.time() - t0 > timeout or self.proc.poll() is not None:
+                self.close()
+                raise RuntimeError("chromium did not start")
+            time.sleep(0.05)
+        port = int(port_file.read_text().split()[0])
+        pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=timeout).read())
+        ws = next(p["webSocketDebuggerUrl"] for p in pages if p["type"] == "page")
+        self.ws = connect(ws, max_size=64 << 20, open_timeout=timeout)
+        self._id = 0
+
+    def call(self, method: str, timeout: float = 30.0, **params) -> dict:
+        self._id += 1
+        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            msg = json.loads(self.ws.recv(timeout=timeout))
+            if msg.get("id") == self._id:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                return msg.get("result", {})
+        raise TimeoutError(method)
+
+    def evaluate(self, expr: str):
+        return self.call("Runtime.evaluate", expression=expr, returnByValue=True).get("result", {}).get("value")
+
+    def goto(self, url: str) -> None:
+        self.call("Page.enable")
+        self.call("Page.navigate", url=url)
+
+    def screenshot(self) -> np.ndarray:
+        """The page as RGB (H, W, 3) uint8."""
+        import cv2
+
+        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        try:
+            self.ws.close()
+        except Exception:
+            pass
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
