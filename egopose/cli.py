@@ -159,7 +159,7 @@ def cmd_eval(args) -> None:
     from egopose.pipelines import evaluate
 
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
-             command=args.command_line, progress=args.progress)
+             command=args.command_line, methods=args.methods, progress=args.progress)
 
 
 def cmd_stream(args) -> None:
@@ -350,7 +350,8 @@ def _eval_parser(sub) -> None:
     p = sub.add_parser("eval", help="estimation tables (paper Table 1) on a protocol of the dataset",
                        description="Run the estimation model on a protocol's test takes and write OUT/estimation.md, "
                        "OUT/estimation.csv, OUT/estimation_per_take.csv and a per-joint error plot per protocol: Ours, "
-                       "PoseReg, and the fail-safe ablations (no fail-safe, naive reset). Protocols "
+                       "PoseReg, the fail-safe ablations (no fail-safe, naive reset), PD on F without the policy, and "
+                       "the streaming modes of 'egopose stream' (look-ahead 10 and 0). Protocols "
                        "(egopose/data/protocols.py): single-subject (training subjects' last 20 %), cross-subject "
                        "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects).")
     p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],
@@ -360,6 +361,10 @@ def _eval_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", type=int, help="score only the first N frames of each take (quick runs)")
     p.add_argument("--no-ablation", action="store_true", help="only Ours and PoseReg")
+    p.add_argument("--methods", nargs="+", metavar="NAME",
+                   help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'Ours (no fail-safe)', "
+                        "'Ours (naive reset)', 'PD on F, no policy', 'Ours, streaming (look-ahead 10)', "
+                        "'Ours, streaming (causal, look-ahead 0)'; default: all)")
     p.set_defaults(func=cmd_eval)
 
 

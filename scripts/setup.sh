@@ -16,12 +16,14 @@ ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || need+=(libegl1)
 ls /usr/lib/*/dri/swrast_dri.so /usr/lib/*/dri/kms_swrast_dri.so >/dev/null 2>&1 || need+=(libgl1-mesa-dri)
 ldconfig -p 2>/dev/null | grep -q 'libOSMesa.so' || need+=(libosmesa6)
 ldconfig -p 2>/dev/null | grep -q 'libGL.so.1' || need+=(libgl1)
+# Headless Chromium for the viewer's test (tests/test_viewer.py drives it over the DevTools protocol).
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
 if [ ${#need[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    echo "installing system packages for headless rendering: ${need[*]}"
+    echo "installing system packages for headless rendering and the viewer test: ${need[*]}"
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
   else
-    echo "warning: missing ${need[*]} (headless rendering); install them with your package manager" >&2
+    echo "warning: missing ${need[*]} (headless rendering, the viewer test); install them with your package manager" >&2
   fi
 fi
 

@@ -3,7 +3,7 @@
 Layers, lowest first (a module may import its own layer and the ones below it, never one above)::
 
     errors, io, geometry, pretrained  <  mocap  <  humanoid  <  data  <  video  <  features  <  sim  <  rl  <  models
-    <  infer  <  eval  <  viz  <  pipelines  <  cli (and __main__)
+    <  infer  <  stream  <  eval  <  viz  <  pipelines  <  cli (and __main__)
 
 Notes on the order:
 
@@ -12,6 +12,8 @@ Notes on the order:
 * ``humanoid`` sits above ``mocap``: the humanoid is built from a mocap skeleton, and retargeting (which needs
   both) is ``humanoid/retarget.py``.
 * ``data`` holds the splits and protocols (``data/protocols.py``), so training never imports ``eval``.
+* ``stream`` sits after ``infer`` (it shares its per-frame step) and below ``eval``, whose streaming rows run
+  its look-ahead context; the live viewer is ``viz``'s, connected to a stream by ``pipelines``.
 * The package root ``egopose`` (``__init__``: the GL default, ``__version__``, the Gymnasium ids as
   entry-point strings) imports nothing of the package and may be imported from anywhere.
 * ``pretrained`` is the shipped models (package data) and ``pretrained_dir``: it imports nothing.
@@ -28,7 +30,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "egopose"
 LAYERS = (("errors", "io", "geometry", "pretrained"), ("mocap",), ("humanoid",), ("data",), ("video",), ("features",), ("sim",),
-          ("rl",), ("models",), ("infer",), ("eval",), ("viz",), ("pipelines",), ("cli", "__main__"))
+          ("rl",), ("models",), ("infer",), ("stream",), ("eval",), ("viz",), ("pipelines",), ("cli", "__main__"))
 RANK = {name: i for i, names in enumerate(LAYERS) for name in names}
 
 
@@ -184,7 +186,10 @@ def undocumented(path: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("module", ["humanoid/model.py", "rl/pool.py", "rl/checkpoint.py", "pipelines/common.py",
-                                    "pipelines/data.py", "pipelines/train.py", "pipelines/estimate.py"])
+                                    "pipelines/data.py", "pipelines/train.py", "pipelines/estimate.py",
+                                    "pipelines/stream.py", "infer/stepper.py", "stream/context.py", "stream/sources.py",
+                                    "stream/forecast.py", "stream/estimator.py", "stream/output.py", "stream/onnx.py",
+                                    "viz/viewer.py"])
 def test_public_api_has_docstrings(module):
     assert undocumented(PACKAGE / module) == []
 

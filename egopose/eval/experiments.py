@@ -23,9 +23,15 @@ from egopose.data.protocols import eval_set
 from egopose.eval import metrics as M
 from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 
-#: method -> (fail-safe mode, scale of the policy's correction); PoseReg has no simulation
+#: method -> (fail-safe mode, scale of the policy's correction[, streaming look-ahead]); PoseReg has no
+#: simulation. The streaming rows run F's BiLSTM as ``egopose stream`` does (:mod:`egopose.stream.context`:
+#: the backward direction over the next L frames only), then the same simulation.
 METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "Ours (no fail-safe)": ("none", 1.0),
-           "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0)}
+           "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0),
+           "Ours, streaming (look-ahead 10)": ("value", 1.0, 10), "Ours, streaming (causal, look-ahead 0)": ("value", 1.0, 0)}
+#: the offline methods (what ``egopose demo`` scores)
+OFFLINE_METHODS = tuple(k for k, v in METHODS.items() if v is None or len(v) == 2)
+STREAMING_METHODS = tuple(k for k in METHODS if k not in OFFLINE_METHODS)
 METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset", "E_pose†", "E_vel†", "A_accl†")
 #: The authors' released evaluation (``metrics.authors_scores``): averaged over takes, not frames.
 TAKE_MEAN = ("E_pose†", "E_vel†", "A_accl†")
@@ -87,11 +93,12 @@ def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, human
     return out
 
 
-def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS), frames: int | None = None,
+def evaluate_take(model, dataset, take: str, family: str, methods=OFFLINE_METHODS, frames: int | None = None,
                   keep_qpos: bool = False, modes: dict | None = None) -> TakeResult:
     """Score ``methods`` (names in ``modes``, default :data:`METHODS`) on one take (its first ``frames``)."""
     from egopose.infer.estimate import simulate_estimate
     from egopose.models.estimator import take_psi
+    from egopose.stream.estimator import stream_context
 
     t = dataset.take(take)
     take_dir = dataset.video_dir(family, take)
@@ -113,7 +120,8 @@ def evaluate_take(model, dataset, take: str, family: str, methods=tuple(METHODS)
             resets = None
         else:
             if mode not in cache:
-                cache[mode] = simulate_estimate(model, z_hat, phi, mode[0], start_xy=start_xy,
+                z_m, phi_m = (z_hat, phi) if len(mode) < 3 else stream_context(model.regressor, psi, mode[2])
+                cache[mode] = simulate_estimate(model, z_m, phi_m, mode[0], start_xy=start_xy,
                                                 start_heading=start_heading, action_scale=mode[1])
             est = cache[mode]
             q, resets = est.qpos, est.num_resets
@@ -143,7 +151,7 @@ def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
     return out
 
 
-def run_protocol(model, dataset, protocol: str, methods=tuple(METHODS), frames: int | None = None,
+def run_protocol(model, dataset, protocol: str, methods=OFFLINE_METHODS, frames: int | None = None,
                  takes: list[str] | None = None, progress: bool = False,
                  modes: dict | None = None) -> tuple[dict, list[TakeResult]]:
     es = eval_set(dataset, protocol, model.meta.get("held_out_subject"))

@@ -42,9 +42,13 @@ def estimate_video(video: str | Path, out: str | Path, model: str | Path | None 
 
 def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str | Path | None = None,
              data: str | Path | None = None, frames: int | None = None, ablation: bool = True,
-             command: str | None = None, progress: bool = True, echo: Echo = print) -> list[Path]:
+             command: str | None = None, methods: Sequence[str] | None = None, progress: bool = True,
+             echo: Echo = print) -> list[Path]:
     """``egopose eval``: Table 1 (estimation) on each protocol — ``estimation.md``, ``.csv``, per-take CSV and a
-    per-joint plot per protocol in ``out``. ``command`` is recorded in the tables (default: this process's)."""
+    per-joint plot per protocol in ``out``. ``methods``: names of :data:`~egopose.eval.experiments.METHODS`
+    (default: all of them, the streaming rows included; without ``ablation`` only Ours and PoseReg).
+    ``command`` is recorded in the tables (default: this process's)."""
+    from egopose.errors import InputError
     from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
     from egopose.infer.estimate import EstimationModel
 
@@ -52,7 +56,13 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
     m = EstimationModel.load(model or default_model_dir())
     ds = open_dataset(data, progress=progress)
     ensure_video(ds, protocols, m.meta.get("held_out_subject"), progress=progress)
-    methods = tuple(METHODS) if ablation else ("Ours", "PoseReg")
+    if methods:
+        unknown = [n for n in methods if n not in METHODS]
+        if unknown:
+            raise InputError(None, f"unknown method {unknown[0]!r}; choose from: {', '.join(METHODS)}")
+        methods = tuple(methods)
+    else:
+        methods = tuple(METHODS) if ablation else ("Ours", "PoseReg")
     out = Path(out)
     tables, per_take = {}, {}
     for proto in protocols:

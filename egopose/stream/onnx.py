@@ -50,12 +50,15 @@ def _session(path: Path, threads: int = 1):
 
 
 def _export(module, example, path: Path, names: tuple[str, str]) -> Path:
+    import warnings
+
     import torch
 
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp, torch.no_grad():
+    with atomic_path(path) as tmp, torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter: no extra dependencies
         torch.onnx.export(module.eval(), example, str(tmp), input_names=[names[0]], output_names=[names[1]],
                           dynamic_axes={names[0]: {0: "n"}, names[1]: {0: "n"}}, opset_version=17, dynamo=False)
     return path

@@ -84,6 +84,7 @@ class Body:
 
     @visible.setter
     def visible(self, v: bool) -> None:
+        """Show or hide every mesh."""
         for h in self.handles:
             h.visible = bool(v)
 
