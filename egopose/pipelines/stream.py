@@ -85,7 +85,9 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                 ego.append(frame)
             emit(se.push(frame, arrived), se.forecasts())
             n += 1
-        emit(se.finish(), se.forecasts(wait=True))
+        emit(se.finish(), [])
+        t_end = time.perf_counter()  # the estimate is complete; the last forecast may still be running
+        emit([], se.forecasts(wait=True))
     except BaseException:
         if lines:
             lines.close()  # what was streamed before the error stays
@@ -96,7 +98,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
         src.close()
         if se.worker is not None:
             se.worker.close(wait=False)
-    wall = time.perf_counter() - t_start
+    wall = t_end - t_start
     if not results:
         if lines:
             lines.close()
@@ -108,6 +110,8 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                "resets": sum(r.reset for r in results), "lookahead": lookahead,
                "forecaster": forecaster, "forecasts": len(forecasts),
                "forecasts_skipped": se.worker.skipped if se.worker else 0,
+               "forecast_ms_mean": (round(1e3 * se.worker.busy_seconds / se.worker.done, 2)
+                                    if se.worker and se.worker.done else None),
                "frames_per_s": round(len(results) / wall, 2), "seconds": round(wall, 3),
                "latency_ms_median": round(1e3 * float(np.median(lat)), 2) if lat.size else None,
                "stage_ms": {k: round(v, 3) for k, v in se.times.ms_per_frame().items()},
