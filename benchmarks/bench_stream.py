@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -34,6 +33,7 @@ import torch
 import egopose  # noqa: F401  (sets the headless GL default before MuJoCo loads)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_estimate import timed  # noqa: E402
 from bench_video import machine  # noqa: E402
 
 from egopose.data.build import build_embedded, default_dataset_dir  # noqa: E402
@@ -44,15 +44,6 @@ from egopose.infer.estimate import EstimationModel, simulate_estimate  # noqa: E
 from egopose.pipelines import default_model_dir, stream_video  # noqa: E402
 from egopose.stream import onnx as ox  # noqa: E402
 from egopose.stream.estimator import TorchCNN  # noqa: E402
-
-
-def timed(fn, repeats=3):
-    out, ts = None, []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return out, statistics.median(ts)
 
 
 def per_call(fn, n=300):

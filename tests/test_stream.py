@@ -318,3 +318,23 @@ def test_onnx_runtime_agrees_with_the_reference(model, frames):
     obs = np.random.default_rng(0).normal(size=(4, model.policy.obs_dim)) + model.policy.params.obs_mean
     np.testing.assert_allclose(pol.act(obs), model.policy.act(obs), atol=1e-4)
     np.testing.assert_allclose(pol.value(obs), model.policy.value(obs), atol=1e-3, rtol=1e-4)
+
+
+def test_stream_feeds_a_live_viewer_every_frame_with_its_image(tmp_path, frames, humanoid):
+    """``egopose stream --view``'s wiring, with the real viewer (its page is tested in test_viewer.py)."""
+    pytest.importorskip("viser")
+    from egopose.pipelines import stream_video
+    from egopose.viz.viewer import Viewer
+
+    v = Viewer(humanoid, port=0, live=True)
+    try:
+        s = stream_video(camera=0, viewer=v, forecaster="hold",
+                         forecast_every=5, horizon=8, opener=lambda i: FakeCamera(frames[:30], period=1 / 60),
+                         queue_size=8)
+        assert len(v.qpos) == s["frames"] and len(v.ego) == s["frames"] and len(v.forecasts) == s["forecasts"] > 0
+        np.testing.assert_array_equal(v.ego[5], frames[5])
+        time.sleep(0.2)  # the viewer's thread refreshes
+        v.show(len(v.qpos) - 1)
+        assert v.frame == len(v.qpos) - 1 and v.slider.max == len(v.qpos) - 1
+    finally:
+        v.close()

@@ -14,11 +14,13 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                  failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, realtime: bool = False,
                  queue_size: int = 2, backend: str = "auto", view: bool = False, port: int = 8080,
                  idle_timeout: float = 5.0, model: str | Path | None = None, max_frames: int | None = None,
-                 opener=None, viewer=None, echo: Echo = print, note: Echo = stderr) -> dict:
+                 opener=None, viewer=None, view_seconds: float | None = None, echo: Echo = print,
+                 note: Echo = stderr) -> dict:
     """``egopose stream``: estimate (and forecast) frame by frame from a video file, a camera, a folder frames are
     written into, an ``.npy`` or a take folder. Writes JSON lines to ``out`` (``"-"``: stdout) as it goes, and at
     the end ``npz`` (atomically) and ``mp4``. ``view``: a live viewer on ``port`` (or pass a ``viewer`` with
-    ``push(frame_result)`` / ``push_forecast(forecast)``). ``opener``: what opens a camera or video file (default
+    ``push(frame_result)`` / ``push_forecast(forecast)``); after the stream the viewer keeps serving for
+    ``view_seconds`` (``None``: until Ctrl-C) so the result can be scrubbed. ``opener``: what opens a camera or video file (default
     ``cv2.VideoCapture``; the tests pass a fake device). Returns the summary record."""
     import numpy as np
     import torch
@@ -48,6 +50,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     lines = JsonLines(out) if out else None
     feed = LiveFeed(src, queue_size) if src.live else None
     results, forecasts, ego = [], [], []
+    recent: dict = {}  # frame -> image, until its estimate is out (the viewer shows it beside the estimate)
     first_shape = None
     t_start = time.perf_counter()
 
@@ -57,7 +60,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
             if lines:
                 lines.frame(r)
             if viewer is not None:
-                viewer.push(r)
+                viewer.push(r, recent.pop(r.frame, None))
         for f in fs:
             forecasts.append(f)
             if lines:
@@ -83,6 +86,8 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                 raise InputError(src.name, f"frame size changed from {first_shape} to {frame.shape}", frame=n)
             if mp4:
                 ego.append(frame)
+            if viewer is not None:
+                recent[n] = frame
             emit(se.push(frame, arrived), se.forecasts())
             n += 1
         emit(se.finish(), [])
@@ -129,8 +134,16 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
         render_estimate_video(m.humanoid, np.array([r.qpos for r in results]), None, np.array(ego), mp4,
                               resets=[r.frame for r in results if r.reset], title="(stream)")
         written.append(str(mp4))
-    if viewer is not None and view:
-        viewer.finish()
+    if viewer is not None:
+        viewer.finish() if hasattr(viewer, "finish") else None
+    if view and view_seconds != 0:
+        note(f"stream over; the viewer stays at {viewer.url}" + (" — Ctrl-C stops it" if view_seconds is None else ""))
+        try:
+            t0 = time.time()
+            while view_seconds is None or time.time() - t0 < view_seconds:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
     echo(f"streamed {summary['frames']} frames from {src.name} at {summary['frames_per_s']} frames/s "
          f"(look-ahead {lookahead}, median latency {summary['latency_ms_median']} ms, {summary['dropped']} dropped, "
          f"{summary['resets']} fail-safe resets, {summary['forecasts']} forecasts, {summary['forecasts_skipped']} "

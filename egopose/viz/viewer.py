@@ -126,7 +126,7 @@ class Viewer:
         self.truth.visible = self.forecast.visible = False
         self.qpos: list[np.ndarray] = []
         self.qpos_truth: np.ndarray | None = None
-        self.ego: np.ndarray | None = None
+        self.ego: np.ndarray | list | None = None
         self.forecasts: list[tuple[int, np.ndarray]] = []   # (issued at frame, qpos (H, nq))
         self._lock = threading.RLock()
         self.frame = -1
@@ -169,10 +169,17 @@ class Viewer:
             self._extend()
             self.show(0, force=True)
 
-    def push(self, result) -> None:
-        """Live: append one estimated frame (a :class:`~egopose.stream.estimator.FrameResult`)."""
+    def push(self, result, image: np.ndarray | None = None) -> None:
+        """Live: append one estimated frame (a :class:`~egopose.stream.estimator.FrameResult`) and its egocentric
+        image (h, w, 3) uint8 when given (kept for scrubbing: 49 KB a frame at 128×128)."""
         with self._lock:
             self.qpos.append(np.asarray(result.qpos, float))
+            if image is not None:
+                if self.ego is None or isinstance(self.ego, np.ndarray):
+                    self.ego = [] if self.ego is None else list(self.ego)
+                while len(self.ego) < len(self.qpos) - 1:
+                    self.ego.append(np.asarray(image))  # frames before the first image: show it there too
+                self.ego.append(np.asarray(image))
             self._new = True
 
     def push_forecast(self, forecast) -> None:
