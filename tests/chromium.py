@@ -42,13 +42,37 @@ class Browser:
                 self.close()
                 raise RuntimeError("chromium did not start")
             time.sleep(0.05)
-        port = int(port_file.read_text().split()[0])
-        pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=timeout).read())
-        ws = next(p["webSocketDebuggerUrl"] for p in pages if p["type"] == "page")
-        self.ws = connect(ws, max_size=64 << 20, open_timeout=timeout)
+        self.port, self.timeout, self.url = int(port_file.read_text().split()[0]), timeout, None
+        self._connect = lambda ws: connect(ws, max_size=64 << 20, open_timeout=timeout)
+        self.ws = self._connect(self._pages()[0]["webSocketDebuggerUrl"])
         self._id = 0
 
+    def _pages(self) -> list[dict]:
+        got = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{self.port}/json", timeout=self.timeout).read())
+        return [p for p in got if p["type"] == "page"]
+
+    def _reattach(self) -> None:
+        """The page's target went away (a renderer swapped or restarted under load): attach to the page showing
+        our URL again, or open it anew."""
+        try:
+            self.ws.close()
+        except Exception:
+            pass
+        pages = [p for p in self._pages() if self.url and p.get("url", "").startswith(self.url)] or self._pages()
+        self.ws = self._connect(pages[0]["webSocketDebuggerUrl"])
+        if self.url and not pages[0].get("url", "").startswith(self.url):
+            self.goto(self.url)
+
     def call(self, method: str, timeout: float = 30.0, **params) -> dict:
+        try:
+            return self._call(method, timeout, **params)
+        except RuntimeError as e:
+            if "Not attached" not in str(e):
+                raise
+            self._reattach()
+            return self._call(method, timeout, **params)
+
+    def _call(self, method: str, timeout: float = 30.0, **params) -> dict:
         self._id += 1
         self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
         t0 = time.time()
@@ -64,8 +88,9 @@ class Browser:
         return self.call("Runtime.evaluate", expression=expr, returnByValue=True).get("result", {}).get("value")
 
     def goto(self, url: str) -> None:
-        self.call("Page.enable")
-        self.call("Page.navigate", url=url)
+        self.url = url
+        self._call("Page.enable")
+        self._call("Page.navigate", url=url)
 
     def screenshot(self) -> np.ndarray:
         """The page as RGB (H, W, 3) uint8."""
