@@ -1,7 +1,7 @@
 """Streaming estimation (``egopose stream``) on this machine: per-stage milliseconds, frames/s, latency, against the
 same stages run offline in the same process, and PyTorch/NumPy against ONNX Runtime.
 
-    .venv/bin/python benchmarks/bench_stream.py [--model models/estimator] [--frames 600] [--realtime-frames 300]
+    .venv/bin/python benchmarks/bench_stream.py [--model egopose/pretrained/estimator] [--frames 600] [--realtime-frames 300]
 
 Input: the lab video of the held-out subject's first take (rendered if missing) of the embedded dataset, at
 128x128, written to a temporary mp4 so that streaming decodes it frame by frame (the "decode" stage). Runs:

@@ -166,8 +166,9 @@ def cmd_stream(args) -> None:
     from egopose.pipelines import stream_video
 
     stream_video(args.source, args.out, args.npz, args.mp4, args.camera, args.lookahead, args.forecaster,
-                 args.forecast_every, args.horizon, args.failsafe, args.kappa, args.fps, args.realtime, args.queue,
-                 args.backend, args.view, args.port, args.idle_timeout, args.model, args.frames)
+                 args.forecast_every, args.horizon, args.forecast_worker, args.failsafe, args.kappa, args.fps,
+                 args.realtime, args.queue, args.backend, args.view, args.port, args.idle_timeout, args.model,
+                 args.frames)
 
 
 def cmd_view(args) -> None:
@@ -379,9 +380,11 @@ def _stream_parser(sub) -> None:
                        "named END or after --idle-timeout s); or --camera N. Live sources drop (and count) frames "
                        "that arrive while processing is behind. Writes JSON lines (--out), and at the end an npz "
                        "(--npz, readable by 'egopose view') and an mp4 (--mp4). See docs/stream.md.")
-    p.add_argument("source", nargs="?", metavar="SOURCE")
+    p.add_argument("source", nargs="?", metavar="SOURCE", help="a video file, an .npy, a take folder, or a folder "
+                   "image files are written into")
     p.add_argument("--camera", type=int, metavar="N", help="read camera N (OpenCV) instead of SOURCE")
-    p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped models/estimator)")
+    p.add_argument("--model", metavar="DIR",
+                   help="estimation model folder (default: the shipped egopose/pretrained/estimator)")
     p.add_argument("--out", metavar="FILE", help="JSON lines, one per frame and forecast, as they come ('-': stdout)")
     p.add_argument("--npz", metavar="FILE", help="the whole result at the end (egopose estimate's format + forecasts)")
     p.add_argument("--mp4", metavar="FILE", help="at the end, an mp4 of the egocentric input beside the estimate")
@@ -393,6 +396,8 @@ def _stream_parser(sub) -> None:
                         "policy continuing under physics with its last context; hold = PD holding the last pose")
     p.add_argument("--forecast-every", type=int, default=9, metavar="N", help="frames between forecasts (default 9: 0.3 s)")
     p.add_argument("--horizon", type=int, default=90, metavar="N", help="forecast length in frames (default 90: 3 s)")
+    p.add_argument("--forecast-worker", choices=["thread", "process"], default="thread",
+                   help="where forecasts run: a thread (default) or a child process (no shared interpreter lock)")
     p.add_argument("--failsafe", choices=["value", "none", "fallen"], default="value")
     p.add_argument("--kappa", type=float, default=0.6, help="fail-safe threshold (default 0.6)")
     p.add_argument("--fps", type=float, help="a video file's true frame rate, overriding its metadata")
@@ -415,7 +420,7 @@ def _view_parser(sub) -> None:
                        description="Serve an interactive 3D view of RESULT (an npz of 'egopose estimate' or 'egopose "
                        "stream'): the estimated humanoid, its forecasts (translucent), the ground truth and the "
                        "egocentric frames, with a timeline to scrub and play. Open the printed address in a browser.")
-    p.add_argument("result", metavar="RESULT")
+    p.add_argument("result", metavar="RESULT", help="a result .npz of 'egopose estimate' or 'egopose stream'")
     p.add_argument("--truth", metavar="TAKE", help="ground truth: a dataset take name (or an npz with qpos)")
     p.add_argument("--video", metavar="SRC", help="egocentric frames (video, .npy, take folder; default: the truth "
                    "take's lab video, else the result's source when readable)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
 import subprocess
 import time
@@ -32,9 +33,12 @@ class Browser:
     def __init__(self, profile: Path, size=(800, 600), timeout: float = 20.0):
         from websockets.sync.client import connect
 
+        # importing OpenCV points LD_LIBRARY_PATH at its bundled libraries (and MuJoCo sets PYOPENGL_PLATFORM):
+        # none of them is Chromium's, so it starts without them
+        env = {k: v for k, v in os.environ.items() if k not in ("LD_LIBRARY_PATH", "LD_PRELOAD", "PYOPENGL_PLATFORM")}
         self.proc = subprocess.Popen([chromium_binary(), *FLAGS, f"--window-size={size[0]},{size[1]}",
                                       "--remote-debugging-port=0", f"--user-data-dir={profile}", "about:blank"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         port_file = Path(profile) / "DevToolsActivePort"
         t0 = time.time()
         while not port_file.exists() or not port_file.read_text().strip():
@@ -64,13 +68,17 @@ class Browser:
             self.goto(self.url)
 
     def call(self, method: str, timeout: float = 30.0, **params) -> dict:
-        try:
-            return self._call(method, timeout, **params)
-        except RuntimeError as e:
-            if "Not attached" not in str(e):
-                raise
-            self._reattach()
-            return self._call(method, timeout, **params)
+        """A CDP command on the page; while a navigation swaps the page's renderer the target is briefly "not
+        attached": wait and try again (then re-attach)."""
+        for attempt in range(20):
+            try:
+                return self._call(method, timeout, **params)
+            except RuntimeError as e:
+                if "Not attached" not in str(e) or attempt == 19:
+                    raise
+                time.sleep(0.25)
+                if attempt % 5 == 4:
+                    self._reattach()
 
     def _call(self, method: str, timeout: float = 30.0, **params) -> dict:
         self._id += 1
@@ -87,10 +95,20 @@ class Browser:
     def evaluate(self, expr: str):
         return self.call("Runtime.evaluate", expression=expr, returnByValue=True).get("result", {}).get("value")
 
-    def goto(self, url: str) -> None:
+    def goto(self, url: str, timeout: float = 20.0) -> None:
+        """Navigate and wait until the page has loaded."""
         self.url = url
         self._call("Page.enable")
         self._call("Page.navigate", url=url)
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            try:
+                if self.evaluate("location.href.startsWith(%s) && document.readyState" % json.dumps(url)) == "complete":
+                    return
+            except RuntimeError:
+                pass
+            time.sleep(0.1)
+        raise TimeoutError(f"{url} did not load in {timeout} s")
 
     def screenshot(self) -> np.ndarray:
         """The page as RGB (H, W, 3) uint8."""

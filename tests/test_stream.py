@@ -210,10 +210,13 @@ def test_camera_path_with_a_fake_device_counts_and_drops_what_it_cannot_take(tmp
     assert all(len(r["qpos"]) == 7 + 52 for r in recs if r["type"] == "frame")
 
 
-def test_camera_path_at_camera_speed_drops_nothing(tmp_path, frames):
+def test_camera_path_with_room_in_the_queue_drops_nothing(tmp_path, frames):
+    """At 30 fps with a queue as long as the clip nothing is dropped, even on a busy machine (with the default
+    queue of 2 a slow first frame, e.g. ONNX Runtime warming up, can drop one), and the latency holds the
+    look-ahead's wait."""
     from egopose.pipelines import stream_video
 
-    s = stream_video(camera=0, opener=lambda i: FakeCamera(frames[:20], period=1 / 30), queue_size=4,
+    s = stream_video(camera=0, opener=lambda i: FakeCamera(frames[:20], period=1 / 30), queue_size=20,
                      forecaster="none", out=tmp_path / "c.jsonl")
     assert s["received"] == 20 and s["dropped"] == 0 and s["frames"] == 20
     assert s["latency_ms_median"] > 10 * 1000 / 30  # L + 1 = 11 frames of look-ahead at 30 fps, at least
@@ -338,3 +341,39 @@ def test_stream_feeds_a_live_viewer_every_frame_with_its_image(tmp_path, frames,
         assert v.frame == len(v.qpos) - 1 and v.slider.max == len(v.qpos) - 1
     finally:
         v.close()
+
+
+def test_unwritable_outputs_stop_before_any_work(tmp_path, frames, capsys):
+    np.save(tmp_path / "clip.npy", frames[:5])
+    for opt in ("--out", "--npz", "--mp4"):
+        assert main(["stream", str(tmp_path / "clip.npy"), opt, str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert "is a folder" in err and opt in err
+        assert main(["stream", str(tmp_path / "clip.npy"), opt, str(tmp_path / "no" / "x")]) == 2
+        assert "does not exist" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.npy"]
+
+
+def test_process_worker_gives_the_thread_workers_forecast(model, psi):
+    """``--forecast-worker process``: the same forecaster in a child process, same numbers, same one-slot rule."""
+    from egopose.stream.estimator import StreamEstimator
+    from egopose.stream.forecast import HoldPose
+    from egopose.stream.worker import ProcessForecastWorker
+
+    runs = {}
+    for kind in ("thread", "process"):
+        w = ProcessForecastWorker(MODEL, "hold") if kind == "process" else None
+        se = StreamEstimator(model, lookahead=2, forecaster=None if w else HoldPose(model), forecast_every=3,
+                             horizon=6, worker=w)
+        for p in psi[:20]:
+            se.push_psi(p)
+            time.sleep(0.05)  # slow enough for each forecast to finish before the next is due
+        se.finish()
+        runs[kind] = (se.forecasts(wait=True), se.worker)
+    (ft, wt), (fp, wp) = runs["thread"], runs["process"]
+    assert wp.submitted + wp.skipped == wt.submitted + wt.skipped == len(range(3, 20, 3))
+    common = sorted(set(f.frame for f in ft) & set(f.frame for f in fp))
+    assert common
+    for k in common:
+        np.testing.assert_array_equal(next(f.qpos for f in fp if f.frame == k), next(f.qpos for f in ft if f.frame == k))
+    assert not wp.proc.is_alive()

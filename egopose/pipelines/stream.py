@@ -11,6 +11,7 @@ from egopose.pipelines.common import Echo, default_model_dir, stderr
 def stream_video(source: str | Path | None = None, out: str | Path | None = None, npz: str | Path | None = None,
                  mp4: str | Path | None = None, camera: int | None = None, lookahead: int = 10,
                  forecaster: str = "rollforward", forecast_every: int = 9, horizon: int = 90,
+                 forecast_worker: str = "thread",
                  failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, realtime: bool = False,
                  queue_size: int = 2, backend: str = "auto", view: bool = False, port: int = 8080,
                  idle_timeout: float = 5.0, model: str | Path | None = None, max_frames: int | None = None,
@@ -32,16 +33,34 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     from egopose.stream.output import JsonLines, save_stream
     from egopose.stream.sources import LiveFeed, open_source
 
+    from egopose.io import check_output_path
+
     if lookahead < 0:
         raise InputError(None, f"--lookahead must be ≥ 0 frames, got {lookahead}")
     if forecast_every < 1 or horizon < 1:
         raise InputError(None, "--forecast-every and --horizon must be ≥ 1 frame")
+    if forecast_worker not in ("thread", "process"):
+        raise InputError(None, f"--forecast-worker must be thread or process, not {forecast_worker!r}")
+    for path, what in ((out, "--out"), (npz, "--npz"), (mp4, "--mp4")):
+        if path and str(path) != "-":
+            check_output_path(path, "file", what)
     torch.set_num_threads(1)  # one core for estimation, the other for the forecast worker
-    m = EstimationModel.load(model or default_model_dir())
     src = open_source(source, camera, fps=fps, realtime=realtime, idle_timeout=idle_timeout, opener=opener)
-    cnn, policy = backends(m, backend)
-    fc = None if forecaster == "none" else make_forecaster(forecaster, m)
-    se = StreamEstimator(m, lookahead, failsafe, kappa, fc, forecast_every, horizon, cnn=cnn, policy=policy)
+    try:
+        m = EstimationModel.load(model or default_model_dir())
+        cnn, policy = backends(m, backend)
+        fc, worker = None, None
+        if forecaster != "none" and forecast_worker == "process":
+            from egopose.stream.worker import ProcessForecastWorker
+
+            worker = ProcessForecastWorker(m.path, forecaster)
+        elif forecaster != "none":
+            fc = make_forecaster(forecaster, m)
+        se = StreamEstimator(m, lookahead, failsafe, kappa, fc, forecast_every, horizon, cnn=cnn, policy=policy,
+                             worker=worker)
+    except BaseException:
+        src.close()
+        raise
     if view and viewer is None:
         from egopose.viz.viewer import Viewer
 
@@ -113,7 +132,8 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     summary = {"type": "summary", "source": src.name, "frames": len(results),
                "received": feed.received if feed else len(results), "dropped": feed.dropped if feed else 0,
                "resets": sum(r.reset for r in results), "lookahead": lookahead,
-               "forecaster": forecaster, "forecasts": len(forecasts),
+               "forecaster": forecaster, "forecast_worker": forecast_worker if forecaster != "none" else None,
+               "forecasts": len(forecasts),
                "forecasts_skipped": se.worker.skipped if se.worker else 0,
                "forecast_ms_mean": (round(1e3 * se.worker.busy_seconds / se.worker.done, 2)
                                     if se.worker and se.worker.done else None),

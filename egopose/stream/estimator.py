@@ -83,17 +83,18 @@ class StreamEstimator:
     ``forecaster``: a :class:`~egopose.stream.forecast.Forecaster` run every ``forecast_every`` frames for
     ``horizon`` frames on a worker thread (``None``: no forecasts); :meth:`forecasts` collects them. ``cnn``:
     the ψ backend (default :class:`TorchCNN`; :class:`~egopose.stream.onnx.OnnxCNN` is the alternative);
-    ``policy``: the policy's implementation (default the model's NumPy one; :func:`backends` picks both)."""
+    ``policy``: the policy's implementation (default the model's NumPy one; :func:`backends` picks both).
+    ``worker``: a ready forecast worker instead (e.g. :class:`~egopose.stream.worker.ProcessForecastWorker`)."""
 
     def __init__(self, model, lookahead: int = 10, mode: str = "value", kappa: float = 0.6, forecaster=None,
                  forecast_every: int = 9, horizon: int = 90, cnn=None, policy=None, start_xy=(0.0, 0.0),
-                 start_heading: float = 0.0):
+                 start_heading: float = 0.0, worker=None):
         self.model = model
         self.flow = FlowEstimator(model.encoder.flow)
         self.cnn = cnn or TorchCNN(model.encoder.encoder)
         self.context = LookaheadContext(model.regressor, lookahead)
         self.stepper = EstimationStepper(model, mode, kappa, policy=policy)
-        self.worker = None if forecaster is None else ForecastWorker(forecaster)
+        self.worker = worker if worker is not None else None if forecaster is None else ForecastWorker(forecaster)
         self.forecast_every, self.horizon = int(forecast_every), int(horizon)
         self.start_xy, self.start_heading = start_xy, start_heading
         self.times = StageTimes()
