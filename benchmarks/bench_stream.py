@@ -9,7 +9,8 @@ Input: the lab video of the held-out subject's first take (rendered if missing) 
 * offline: ``egopose estimate``'s stages over the whole clip (flow, CNN in batches of 64, F, policy + physics);
 * streaming through ``egopose stream``'s job (:func:`egopose.pipelines.stream_video`), each from a fresh
   estimator: look-ahead 10 with the CNN in PyTorch, in ONNX Runtime, with the policy in ONNX Runtime too, then
-  with forecasts every 0.3 s (9 frames) for 3 s (90 frames) by each baseline forecaster on its worker thread;
+  with forecasts every 0.3 s (9 frames) for 3 s (90 frames) by each baseline forecaster, on a worker thread and
+  in a worker process;
 * latency: the mp4 played at 30 fps as a live camera (``--realtime``): arrival of a frame to its estimate, which
   includes the look-ahead's wait of L + 1 = 11 frames (367 ms);
 * per-call backends: the CNN on one frame, the policy + value on one observation.
@@ -106,7 +107,11 @@ def main() -> None:
     best = "auto" if ox.available() else "torch"
     runs += [("look-ahead 0 (causal), best backend", dict(backend=best, forecaster="none", lookahead=0)),
              ("look-ahead 10 + forecast every 0.3 s (roll-forward baseline)", dict(backend=best, forecaster="rollforward")),
-             ("look-ahead 10 + forecast every 0.3 s (PD hold baseline)", dict(backend=best, forecaster="hold"))]
+             ("look-ahead 10 + forecast every 0.3 s (PD hold baseline)", dict(backend=best, forecaster="hold")),
+             ("look-ahead 10 + forecast every 0.3 s (roll-forward, process worker)",
+              dict(backend=best, forecaster="rollforward", forecast_worker="process")),
+             ("look-ahead 10 + forecast every 0.3 s (PD hold, process worker)",
+              dict(backend=best, forecaster="hold", forecast_worker="process"))]
     results = [(name, stream_video(str(mp4), **kw, **quiet)) for name, kw in runs]
     rt = stream_video(str(mp4), backend=best, forecaster="rollforward", realtime=True,
                       max_frames=a.realtime_frames, **quiet)

@@ -21,19 +21,18 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     written into, an ``.npy`` or a take folder. Writes JSON lines to ``out`` (``"-"``: stdout) as it goes, and at
     the end ``npz`` (atomically) and ``mp4``. ``view``: a live viewer on ``port`` (or pass a ``viewer`` with
     ``push(frame_result)`` / ``push_forecast(forecast)``); after the stream the viewer keeps serving for
-    ``view_seconds`` (``None``: until Ctrl-C) so the result can be scrubbed. ``opener``: what opens a camera or video file (default
-    ``cv2.VideoCapture``; the tests pass a fake device). Returns the summary record."""
+    ``view_seconds`` (``None``: until Ctrl-C) so the result can be scrubbed. ``opener``: what opens a camera or
+    video file (default ``cv2.VideoCapture``; the tests pass a fake device). Returns the summary record."""
     import numpy as np
     import torch
 
     from egopose.errors import InputError
     from egopose.infer.estimate import EstimationModel
+    from egopose.io import check_output_path
     from egopose.stream.estimator import StreamEstimator, backends
     from egopose.stream.forecast import make_forecaster
     from egopose.stream.output import JsonLines, save_stream
     from egopose.stream.sources import LiveFeed, open_source
-
-    from egopose.io import check_output_path
 
     if lookahead < 0:
         raise InputError(None, f"--lookahead must be ≥ 0 frames, got {lookahead}")
@@ -46,10 +45,11 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
             check_output_path(path, "file", what)
     torch.set_num_threads(1)  # one core for estimation, the other for the forecast worker
     src = open_source(source, camera, fps=fps, realtime=realtime, idle_timeout=idle_timeout, opener=opener)
+    worker = None
     try:
         m = EstimationModel.load(model or default_model_dir())
         cnn, policy = backends(m, backend)
-        fc, worker = None, None
+        fc = None
         if forecaster != "none" and forecast_worker == "process":
             from egopose.stream.worker import ProcessForecastWorker
 
@@ -58,14 +58,17 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
             fc = make_forecaster(forecaster, m)
         se = StreamEstimator(m, lookahead, failsafe, kappa, fc, forecast_every, horizon, cnn=cnn, policy=policy,
                              worker=worker)
+        worker = se.worker
+        if view and viewer is None:
+            from egopose.viz.viewer import Viewer
+
+            viewer = Viewer(m.humanoid, port=port, live=True)
+            note(f"viewer at {viewer.url}")
     except BaseException:
         src.close()
+        if worker is not None:
+            worker.close(wait=False)
         raise
-    if view and viewer is None:
-        from egopose.viz.viewer import Viewer
-
-        viewer = Viewer(m.humanoid, port=port, live=True)
-        note(f"viewer at {viewer.url}")
     lines = JsonLines(out) if out else None
     feed = LiveFeed(src, queue_size) if src.live else None
     results, forecasts, ego = [], [], []
@@ -126,6 +129,8 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     if not results:
         if lines:
             lines.close()
+            if out != "-":
+                Path(out).unlink(missing_ok=True)  # nothing was streamed: leave no empty file behind
         raise InputError(src.name, "no frames came from this source", frame=0)
     lat = np.array([r.latency for r in results])
     lat = lat[np.isfinite(lat)]
@@ -154,8 +159,12 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
         render_estimate_video(m.humanoid, np.array([r.qpos for r in results]), None, np.array(ego), mp4,
                               resets=[r.frame for r in results if r.reset], title="(stream)")
         written.append(str(mp4))
-    if viewer is not None:
-        viewer.finish() if hasattr(viewer, "finish") else None
+    echo(f"streamed {summary['frames']} frames from {src.name} at {summary['frames_per_s']} frames/s "
+         f"(look-ahead {lookahead}, median latency {summary['latency_ms_median']} ms, {summary['dropped']} dropped, "
+         f"{summary['resets']} fail-safe resets, {summary['forecasts']} forecasts, {summary['forecasts_skipped']} "
+         "skipped)" + (f"; wrote {', '.join(written)}" if written else ""))
+    if viewer is not None and hasattr(viewer, "finish"):
+        viewer.finish()
     if view and view_seconds != 0:
         note(f"stream over; the viewer stays at {viewer.url}" + (" — Ctrl-C stops it" if view_seconds is None else ""))
         try:
@@ -164,10 +173,6 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                 time.sleep(0.2)
         except KeyboardInterrupt:
             pass
-    echo(f"streamed {summary['frames']} frames from {src.name} at {summary['frames_per_s']} frames/s "
-         f"(look-ahead {lookahead}, median latency {summary['latency_ms_median']} ms, {summary['dropped']} dropped, "
-         f"{summary['resets']} fail-safe resets, {summary['forecasts']} forecasts, {summary['forecasts_skipped']} "
-         "skipped)" + (f"; wrote {', '.join(written)}" if written else ""))
     return summary
 
 
