@@ -219,7 +219,10 @@ def test_camera_path_with_room_in_the_queue_drops_nothing(tmp_path, frames):
     s = stream_video(camera=0, opener=lambda i: FakeCamera(frames[:20], period=1 / 30), queue_size=20,
                      forecaster="none", out=tmp_path / "c.jsonl")
     assert s["received"] == 20 and s["dropped"] == 0 and s["frames"] == 20
-    assert s["latency_ms_median"] > 10 * 1000 / 30  # L + 1 = 11 frames of look-ahead at 30 fps, at least
+    # a frame with its full look-ahead waits for L + 1 = 11 more frames at 30 fps (367 ms); the last 11 are
+    # flushed when the camera stops
+    lat = [r["latency_ms"] for r in _lines(tmp_path / "c.jsonl") if r["type"] == "frame"]
+    assert min(lat[:20 - 11]) > 0.9 * 11 * 1000 / 30 and lat[-1] < 11 * 1000 / 30
 
 
 def test_folder_source_takes_frames_as_they_are_written(tmp_path, frames):
