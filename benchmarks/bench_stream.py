@@ -11,8 +11,9 @@ Input: the lab video of the held-out subject's first take (rendered if missing) 
   estimator: look-ahead 10 with the CNN in PyTorch, in ONNX Runtime, with the policy in ONNX Runtime too, then
   with forecasts every 0.3 s (9 frames) for 3 s (90 frames) by each baseline forecaster, on a worker thread and
   in a worker process;
-* latency: the mp4 played at 30 fps as a live camera (``--realtime``): arrival of a frame to its estimate, which
-  includes the look-ahead's wait of L + 1 = 11 frames (367 ms);
+* live: the mp4 played at 30 and 60 fps as a live camera (``--realtime FPS``), forecasts every 9 frames by each
+  baseline: frames dropped, forecasts skipped, and the latency from a frame's arrival to its estimate, which
+  includes the look-ahead's wait of L + 1 = 11 frames (367 ms at 30 fps);
 * per-call backends: the CNN on one frame, the policy + value on one observation.
 
 One torch thread for estimation (the second core is the forecast worker's). Numbers depend on the machine being
@@ -113,8 +114,9 @@ def main() -> None:
              ("look-ahead 10 + forecast every 0.3 s (PD hold, process worker)",
               dict(backend=best, forecaster="hold", forecast_worker="process"))]
     results = [(name, stream_video(str(mp4), **kw, **quiet)) for name, kw in runs]
-    rt = stream_video(str(mp4), backend=best, forecaster="rollforward", realtime=True,
-                      max_frames=a.realtime_frames, **quiet)
+    live = [(rate, name, stream_video(str(mp4), backend=best, forecaster=name, realtime=rate,
+                                      max_frames=a.realtime_frames, **quiet))
+            for rate in (30.0, 60.0) for name in ("rollforward", "hold")]
     load1 = os.getloadavg()
 
     print(machine())
@@ -137,9 +139,12 @@ def main() -> None:
         fms = "–" if s["forecast_ms_mean"] is None else f"{s['forecast_ms_mean']:.0f}"
         print(f"| {name} | {s['frames_per_s']:.0f} | {s['forecasts']} / {s['forecasts_skipped']} | {fms} | "
               f"{s['resets']} |")
-    print(f"\nlive (30 fps, {rt['frames']} frames, roll-forward forecasts): median latency {rt['latency_ms_median']:.0f} ms "
-          f"(look-ahead wait 367 ms included), {rt['dropped']} dropped, forecasts {rt['forecasts']} done / "
-          f"{rt['forecasts_skipped']} skipped")
+    print("\n| live source (mp4 played at a fixed rate), forecasts every 9 frames | frames in | dropped | forecasts done / "
+          "skipped | median latency ms |\n|---|---|---|---|---|")
+    for rate, name, r in live:
+        print(f"| {rate:.0f} fps, {name} | {r['received']} | {r['dropped']} | {r['forecasts']} / "
+              f"{r['forecasts_skipped']} | {r['latency_ms_median']:.0f} |")
+    print(f"(latency: the look-ahead's wait of L + 1 = 11 frames is 367 ms at 30 fps, 183 ms at 60 fps)")
     print("\n| per call | ms |\n|---|---|")
     for k, v in calls.items():
         print(f"| {k} | {v:.3f} |")

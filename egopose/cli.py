@@ -401,9 +401,10 @@ def _stream_parser(sub) -> None:
     p.add_argument("--failsafe", choices=["value", "none", "fallen"], default="value")
     p.add_argument("--kappa", type=float, default=0.6, help="fail-safe threshold (default 0.6)")
     p.add_argument("--fps", type=float, help="a video file's true frame rate, overriding its metadata")
-    p.add_argument("--realtime", action="store_true", help="play a file at 30 fps as a live source (frames dropped "
-                   "when processing falls behind)")
-    p.add_argument("--queue", type=int, default=2, metavar="N", help="frames a live source may queue (default 2)")
+    p.add_argument("--realtime", nargs="?", type=float, const=30.0, default=0.0, metavar="FPS",
+                   help="play a file at FPS (default 30) as a live source: frames are dropped when processing "
+                        "falls behind")
+    p.add_argument("--queue", type=int, default=4, metavar="N", help="frames a live source may queue (default 4)")
     p.add_argument("--backend", choices=["auto", "torch", "onnx"], default="auto",
                    help="auto: the CNN in ONNX Runtime when installed, else PyTorch; torch: the reference; onnx: "
                         "CNN and policy in ONNX Runtime")

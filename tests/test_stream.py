@@ -380,3 +380,13 @@ def test_process_worker_gives_the_thread_workers_forecast(model, psi):
     for k in common:
         np.testing.assert_array_equal(next(f.qpos for f in fp if f.frame == k), next(f.qpos for f in ft if f.frame == k))
     assert not wp.proc.is_alive()
+
+
+def test_realtime_plays_a_file_as_a_live_source(tmp_path, frames):
+    from egopose.pipelines import stream_video
+
+    np.save(tmp_path / "clip.npy", frames[:24])
+    t0 = time.perf_counter()
+    s = stream_video(str(tmp_path / "clip.npy"), realtime=60, forecaster="none", queue_size=24)
+    assert time.perf_counter() - t0 > 23 / 60  # paced, not read as fast as possible
+    assert s["received"] == 24 and s["frames"] + s["dropped"] == 24

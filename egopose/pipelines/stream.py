@@ -12,13 +12,14 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                  mp4: str | Path | None = None, camera: int | None = None, lookahead: int = 10,
                  forecaster: str = "rollforward", forecast_every: int = 9, horizon: int = 90,
                  forecast_worker: str = "thread",
-                 failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, realtime: bool = False,
-                 queue_size: int = 2, backend: str = "auto", view: bool = False, port: int = 8080,
+                 failsafe: str = "value", kappa: float = 0.6, fps: float | None = None, realtime: float = 0.0,
+                 queue_size: int = 4, backend: str = "auto", view: bool = False, port: int = 8080,
                  idle_timeout: float = 5.0, model: str | Path | None = None, max_frames: int | None = None,
                  opener=None, viewer=None, view_seconds: float | None = None, echo: Echo = print,
                  note: Echo = stderr) -> dict:
     """``egopose stream``: estimate (and forecast) frame by frame from a video file, a camera, a folder frames are
-    written into, an ``.npy`` or a take folder. Writes JSON lines to ``out`` (``"-"``: stdout) as it goes, and at
+    written into, an ``.npy`` or a take folder (``realtime``: played at that many frames/s as a live source).
+    Writes JSON lines to ``out`` (``"-"``: stdout) as it goes, and at
     the end ``npz`` (atomically) and ``mp4``. ``view``: a live viewer on ``port`` (or pass a ``viewer`` with
     ``push(frame_result)`` / ``push_forecast(forecast)``); after the stream the viewer keeps serving for
     ``view_seconds`` (``None``: until Ctrl-C) so the result can be scrubbed. ``opener``: what opens a camera or
@@ -43,7 +44,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     for path, what in ((out, "--out"), (npz, "--npz"), (mp4, "--mp4")):
         if path and str(path) != "-":
             check_output_path(path, "file", what)
-    torch.set_num_threads(1)  # one core for estimation, the other for the forecast worker
+    torch.set_num_threads(1)  # one core for estimation, the other for the forecast worker (PyTorch's CNN)
     src = open_source(source, camera, fps=fps, realtime=realtime, idle_timeout=idle_timeout, opener=opener)
     worker = None
     try:
@@ -90,6 +91,9 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
             if viewer is not None:
                 viewer.push_forecast(f)
 
+    from threadpoolctl import threadpool_limits
+
+    blas = threadpool_limits(limits=1, user_api="blas")  # estimation and a thread worker: one BLAS thread each
     try:
         it = iter(feed) if feed else ((f, None) for f in src.frames())
         n = 0
@@ -120,6 +124,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
             lines.close()  # what was streamed before the error stays
         raise
     finally:
+        blas.restore_original_limits()
         if feed is not None:
             feed.close()
         src.close()

@@ -237,12 +237,12 @@ class LiveFeed:
 
 
 def open_source(source: str | Path | None = None, camera: int | None = None, size: tuple[int, int] = (128, 128),
-                fps: float | None = None, realtime: bool = False, idle_timeout: float = 5.0,
+                fps: float | None = None, realtime: float = 0.0, idle_timeout: float = 5.0,
                 opener: Callable | None = None) -> FrameSource:
     """The :class:`FrameSource` for ``egopose stream``: ``camera`` N (``opener(N)``, default
     ``cv2.VideoCapture``), a folder of frames (a take folder with ``ego.npy`` is read as an array), an
-    ``.npy`` array, or a video file (``opener(path)``). ``realtime`` plays a file or array at 30 fps as a
-    live source."""
+    ``.npy`` array, or a video file (``opener(path)``). ``realtime``: play a file or array at this many frames
+    per second as a live source (``True``: 30; 0: off)."""
     import cv2
 
     if camera is not None:
@@ -265,4 +265,5 @@ def open_source(source: str | Path | None = None, camera: int | None = None, siz
         src = ArraySource(arr, str(path))
     else:
         src = CaptureSource((opener or cv2.VideoCapture)(str(path)), str(path), size, live=False, input_fps=fps)
-    return Paced(src) if realtime else src
+    rate = FPS if realtime is True else float(realtime or 0.0)
+    return Paced(src, rate) if rate > 0 else src

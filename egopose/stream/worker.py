@@ -19,8 +19,10 @@ from egopose.stream.forecast import Forecast, ForecastRequest
 def _serve(conn, model_dir: str, name: str) -> None:
     """The child: load the model, build the forecaster, answer requests until ``None``."""
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)
+    threadpool_limits(limits=1, user_api="blas")  # one core: its small matrix products gain nothing from more
     from egopose.infer.estimate import EstimationModel
     from egopose.stream.forecast import make_forecaster
 
