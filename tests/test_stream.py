@@ -390,3 +390,11 @@ def test_realtime_plays_a_file_as_a_live_source(tmp_path, frames):
     s = stream_video(str(tmp_path / "clip.npy"), realtime=60, forecaster="none", queue_size=24)
     assert time.perf_counter() - t0 > 23 / 60  # paced, not read as fast as possible
     assert s["received"] == 24 and s["frames"] + s["dropped"] == 24
+
+
+def test_stopping_early_counts_only_what_the_stream_was_offered(tmp_path, frames):
+    from egopose.pipelines import stream_video
+
+    s = stream_video(camera=0, opener=lambda i: FakeCamera(np.concatenate([frames] * 3), period=0.0005),
+                     queue_size=3, forecaster="none", max_frames=15)
+    assert s["frames"] == 15 and s["received"] == s["frames"] + s["dropped"]

@@ -116,6 +116,8 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
                 recent[n] = frame
             emit(se.push(frame, arrived), se.forecasts())
             n += 1
+        if feed is not None:
+            feed.stop()  # --frames reached or the source ended: what arrives later is not this stream's
         emit(se.finish(), [])
         t_end = time.perf_counter()  # the estimate is complete; the last forecast may still be running
         emit([], se.forecasts(wait=True))

@@ -198,6 +198,7 @@ class LiveFeed:
         self.received = self.dropped = 0
         self._error: BaseException | None = None
         self._stop = threading.Event()
+        self._count = threading.Lock()  # received/dropped against stop()'s discards
         self._thread = threading.Thread(target=self._run, name="egopose-feed", daemon=True)
         self._thread.start()
 
@@ -206,15 +207,22 @@ class LiveFeed:
             for frame in self.source.frames():
                 if self._stop.is_set():
                     break
-                self.received += 1
-                try:
-                    self.q.put_nowait((frame, self.clock()))
-                except queue.Full:
-                    self.dropped += 1
+                with self._count:
+                    self.received += 1
+                    try:
+                        self.q.put_nowait((frame, self.clock()))
+                    except queue.Full:
+                        self.dropped += 1
         except BaseException as e:  # handed to the consumer
             self._error = e
         finally:
-            self.q.put(self._END)
+            while True:  # the end marker must get in, also when the consumer stopped with a full queue
+                try:
+                    self.q.put(self._END, timeout=0.1)
+                    break
+                except queue.Full:
+                    if self._stop.is_set():
+                        break
 
     def __iter__(self):
         while True:
@@ -225,14 +233,25 @@ class LiveFeed:
                 return
             yield item
 
+    def stop(self) -> int:
+        """Stop taking frames (the consumer has had enough); the frames still queued are discarded and no longer
+        count as ``received``. Returns how many were discarded."""
+        self._stop.set()
+        left = 0
+        with self._count:
+            while True:
+                try:
+                    item = self.q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not self._END:
+                    left += 1
+            self.received -= left
+        return left
+
     def close(self) -> None:
         """Stop reading (the source is closed by its owner)."""
-        self._stop.set()
-        while True:  # unblock the reader's final put
-            try:
-                self.q.get_nowait()
-            except queue.Empty:
-                break
+        self.stop()
         self._thread.join(timeout=5.0)
 
 
