@@ -174,13 +174,18 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
         viewer.finish()
     if view and view_seconds != 0:
         note(f"stream over; the viewer stays at {viewer.url}" + (" — Ctrl-C stops it" if view_seconds is None else ""))
-        try:
-            t0 = time.time()
-            while view_seconds is None or time.time() - t0 < view_seconds:
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+        _serve_for(view_seconds)
     return summary
+
+
+def _serve_for(seconds: float | None) -> None:
+    """Let a viewer's server threads run for ``seconds`` (``None``: until Ctrl-C)."""
+    try:
+        t0 = time.time()
+        while seconds is None or time.time() - t0 < seconds:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
 
 
 def open_result(result: str | Path) -> dict:
@@ -249,11 +254,7 @@ def view_result(result: str | Path, truth: str | None = None, video: str | Path 
     echo(f"viewer of {result} ({len(r['qpos'])} frames, {len(forecasts)} forecasts"
          f"{', ground truth ' + str(truth) if truth else ''}) at {v.url} — Ctrl-C stops it")
     try:
-        t0 = time.time()
-        while seconds is None or time.time() - t0 < seconds:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        _serve_for(seconds)
     finally:
         if seconds is not None:
             v.close()
