@@ -31,7 +31,6 @@ METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "Ours (no fail-safe)": ("non
            "Ours, streaming (look-ahead 10)": ("value", 1.0, 10), "Ours, streaming (causal, look-ahead 0)": ("value", 1.0, 0)}
 #: the offline methods (what ``egopose demo`` scores)
 OFFLINE_METHODS = tuple(k for k, v in METHODS.items() if v is None or len(v) == 2)
-STREAMING_METHODS = tuple(k for k in METHODS if k not in OFFLINE_METHODS)
 METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset", "E_pose†", "E_vel†", "A_accl†")
 #: The authors' released evaluation (``metrics.authors_scores``): averaged over takes, not frames.
 TAKE_MEAN = ("E_pose†", "E_vel†", "A_accl†")
