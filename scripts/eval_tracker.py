@@ -29,35 +29,19 @@ def main() -> None:
     from egopose.rl.tracking import TRACKING_ENV, env_config_of, evaluate, held_out_references
 
     h = Humanoid.load()
-<<<<<<< HEAD
-    refs = load_references(ds, single_subject_takes(ds, "test"), h)
-    run = Path(args.run)
-    tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
-    policy, state = tracker.act, tracker.state
-    res = {
-        "no learning (PD targets = next reference pose)": evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)),
-                                                                   TRACKING_ENV, args.episodes_per_take),
-        f"PPO tracking policy (iteration {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)":
-            evaluate(h, refs, policy, TRACKING_ENV, args.episodes_per_take),
-    }
-    lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min |",
-             "| --- | --- | --- | --- | --- |"]
-    for name, r in res.items():
-=======
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
     refs = held_out_references(specs, h)
     frames = sum(r.num_frames for r in refs)
     rows = [("no learning (PD targets = next reference pose)",
              evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), TRACKING_ENV, args.episodes_per_take))]
     for run in map(Path, args.run):
-        tracker = load_policy(run)  # a training run, or models/tracker
+        tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
         state = tracker.state
         rows.append((f"{run.name} (it {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)",
                      evaluate(h, refs, tracker.act, env_config_of(tracker.config), args.episodes_per_take)))
     lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min | "
              "residual force (body weights) |", "| --- | --- | --- | --- | --- | --- |"]
     for name, r in rows:
->>>>>>> 32cb90b (data: big builds from folders of mocap (recursive, parallel, per-clip cache and resume, per-file failures in one summary, --strict), subjects from manifest.csv or CMU names, mapping files picked per rig, left/right mirroring; canonical up from the motion where the rest pose lies down (Bandai rig) and the rest pose stood up; tracker levers: KL-adaptive policy LR, half-angle pose reward, the authors' gains, residual force control; eval_tracker on held-out people)
         lines.append(f"| {name} | {r['reward']:.3f} | {r['episode_len']:.1f} | {r['E_pose_hinges']:.3f} | "
                      f"{r['falls_per_min']:.1f} | {r['force_bw']:.3f} |")
     table = "\n".join(lines)

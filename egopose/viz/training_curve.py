@@ -64,3 +64,38 @@ def plot_training_curve(log: str | Path | list, out_png: str | Path, title: str)
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return Path(out_png)
+
+
+#: The PPO health panels of :func:`plot_ppo_runs`: column of ``train_log.csv`` and its axis label.
+HEALTH_PANELS = (("reward", "reward per step (training)"), ("episode_len", "mean episode length (steps)"),
+                 ("falls_per_min", "falls per simulated minute"), ("approx_kl", "approx. KL per update"),
+                 ("clip_frac", "clip fraction"), ("policy_lr", "policy learning rate"))
+
+
+def plot_ppo_runs(logs: dict[str, str | Path], out_png: str | Path, title: str) -> Path:
+    """Several runs side by side against samples: reward, episode length, falls per minute, KL, clip
+    fraction and the (adapted) learning rate. ``logs``: label -> ``train_log.csv``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(14, 6.4))
+    for label, log in logs.items():
+        rows, _ = concat_stages([(log, None)])
+        x = _col(rows, "samples") / 1e6
+        for ax, (k, _) in zip(axes.ravel(), HEALTH_PANELS):
+            if rows and k in rows[-1]:
+                ax.plot(x, _col(rows, k), label=label, lw=1.0)
+    for ax, (k, name) in zip(axes.ravel(), HEALTH_PANELS):
+        ax.set_xlabel("samples (millions)")
+        ax.set_ylabel(name)
+        if k == "policy_lr":
+            ax.set_yscale("log")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(out_png) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return Path(out_png)
