@@ -58,10 +58,17 @@ def plot_training_curve(log: str | Path | list, out_png: str | Path, title: str)
         for b, label in bounds:
             ax[1].annotate(label, (b / 1e6, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
                            rotation=90, va="top", ha="left")
+    return _save(fig, title, out_png, 110)
+
+
+def _save(fig, title: str, out_png: str | Path, dpi: int) -> Path:
+    """Title, layout and an atomic PNG write; closes the figure."""
+    import matplotlib.pyplot as plt
+
     fig.suptitle(title)
     fig.tight_layout()
     with atomic_path(out_png) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=dpi)
     plt.close(fig)
     return Path(out_png)
 
@@ -93,9 +100,4 @@ def plot_ppo_runs(logs: dict[str, str | Path], out_png: str | Path, title: str) 
         if k == "policy_lr":
             ax.set_yscale("log")
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    with atomic_path(out_png) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    return Path(out_png)
+    return _save(fig, title, out_png, 100)
