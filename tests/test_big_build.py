@@ -224,3 +224,13 @@ def test_mirror_option_adds_mirrored_takes(mocap_folder, tmp_path, humanoid):
         m = ds.entry(f"{n}_mirror")
         assert m["mirror_of"] == n and m["subject"] == ds.entry(n)["subject"] and m["part"] == ds.entry(n)["part"]
         assert np.array_equal(ds.take(f"{n}_mirror").qpos, mir.qpos(ds.take(n).qpos))
+
+
+def test_joint_names_without_parsing_the_motion(bvh_dir, tmp_path):
+    from egopose.mocap.bvh import bvh_joint_names
+
+    for f in sorted(bvh_dir.glob("*.bvh")):
+        assert bvh_joint_names(f) == set(read_bvh(f).names)
+    bad = tmp_path / "bad.bvh"
+    bad.write_bytes(b"\xff\xfe not text")
+    assert bvh_joint_names(bad) == set()

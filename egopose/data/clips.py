@@ -206,9 +206,9 @@ def _pick_mapping(path: Path, mappings: list[tuple[str, dict]], force: bool = Fa
         return mappings[0]
     if not mappings or path.suffix.lower() != ".bvh":
         return None, None
-    from egopose.mocap.bvh import read_bvh
+    from egopose.mocap.bvh import bvh_joint_names
 
-    names = set(read_bvh(path).names)
+    names = bvh_joint_names(path)  # the hierarchy only: load_motions parses the whole file once, after
     for name, spec in mappings:
         if set(spec.get("joints", {})) <= names:
             return name, spec

@@ -57,6 +57,24 @@ def _floats(path, tokens, line_no, what):
     return vals
 
 
+def bvh_joint_names(path: str | Path) -> set[str]:
+    """The ROOT/JOINT names of a BVH file's hierarchy, read without parsing its motion (to choose a mapping
+    file before the strict :func:`read_bvh`); an unreadable file gives the empty set (``read_bvh`` then
+    reports what is wrong)."""
+    names = set()
+    try:
+        with open(path, encoding="utf-8", errors="strict") as f:
+            for line in f:
+                tok = line.split()
+                if tok and tok[0] == "MOTION":
+                    break
+                if len(tok) >= 2 and tok[0] in ("ROOT", "JOINT"):
+                    names.add(" ".join(tok[1:]))
+    except (OSError, UnicodeDecodeError):
+        return set()
+    return names
+
+
 def read_bvh(path: str | Path) -> BvhFile:
     """Parse a BVH file, strictly."""
     path = Path(path)
