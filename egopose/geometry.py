@@ -143,6 +143,51 @@ def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
     return e.reshape(q.shape[:-1] + (3,))
 
 
+def euler_branches(q: np.ndarray, order: str) -> tuple[np.ndarray, np.ndarray]:
+    """Both Euler-angle solutions of rotations ``q`` (..., 4) for three distinct intrinsic axes: the principal one
+    (middle angle in [-π/2, π/2]) and (a + π, π - b, c + π), which gives the same rotation. Shapes: (..., 3) each."""
+    e = quat_to_euler(q, order)
+    alt = e + np.array([np.pi, 0.0, np.pi])
+    alt[..., 1] = np.pi - e[..., 1]
+    return e, alt
+
+
+def _nearest_turn(x: float, ref: float) -> float:
+    """``x`` shifted by a whole number of turns to lie within π of ``ref``."""
+    return x - 2 * np.pi * round((x - ref) / (2 * np.pi))
+
+
+def continuous_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """Euler angles (T, 3) of a rotation sequence ``q`` (T, 4) that change as little as possible from frame to
+    frame: each frame takes whichever of its two solutions (:func:`euler_branches`), shifted by whole turns, is
+    nearest to the previous frame's angles. Frame 0 takes the principal solution. ``np.unwrap`` alone removes
+    2π jumps but not the π jumps where the principal solution switches branch (middle angle through ±π/2), which
+    made retargeted wrists and feet jump by up to 0.9π in one frame. Still exact: where a path passes close to
+    gimbal lock the two outer angles must spin fast, and they do (a damped solver that limits the spin was
+    tried: at 0.1 rad per frame it left rotation errors up to 78°)."""
+    e, alt = euler_branches(np.asarray(q, dtype=float).reshape(-1, 4), order)
+    out = np.empty_like(e)
+    out[0] = e[0]
+    prev = [float(v) for v in e[0]]
+    for t in range(1, len(e)):
+        best, best_d = None, np.inf
+        for cand in (e[t], alt[t]):
+            c = [_nearest_turn(float(v), p) for v, p in zip(cand, prev)]
+            d = sum((a - b) ** 2 for a, b in zip(c, prev))
+            if d < best_d:
+                best, best_d = c, d
+        out[t] = best
+        prev = best
+    return out.reshape(np.shape(q)[:-1] + (3,))
+
+
+def center_turns(angles: np.ndarray) -> np.ndarray:
+    """Shift each column of ``angles`` (T, K) by the whole number of turns that puts its mean in [-π, π): the
+    same rotations, without multi-turn offsets that no image can reveal."""
+    angles = np.asarray(angles, dtype=float)
+    return angles - 2 * np.pi * np.floor((angles.mean(axis=0) + np.pi) / (2 * np.pi))
+
+
 def twist_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """Angle of the twist of ``q`` about unit ``axis`` (swing-twist decomposition), in ``(-π, π]``."""
     proj = np.sum(q[..., 1:] * axis, axis=-1)

@@ -93,3 +93,14 @@ def test_axes_units_and_rate_do_not_change_the_result(bvh_dir, tmp_path, humanoi
     # near gimbal lock Euler angles amplify that, so compare where the bodies are
     n = len(hz60)
     np.testing.assert_allclose(humanoid.body_positions(hz60), humanoid.body_positions(base[:n]), atol=2e-3)
+
+
+def test_hinge_angles_have_no_turn_offsets_or_branch_jumps(bvh_refs, embedded_refs):
+    """Each hinge's mean lies within half a turn of 0 (whole turns removed per take), and cmu_131_01's right wrist,
+    whose Euler angles used to switch branch (a 2.9 rad jump in one frame, mean 4.9 rad), now moves continuously."""
+    refs = [r for _, r in embedded_refs] + [x[2] for x in bvh_refs.values()]
+    for ref in refs:
+        mean = ref.qpos[:, 7:].mean(axis=0)
+        assert np.all(mean >= -np.pi) and np.all(mean < np.pi), ref.source
+    q = bvh_refs["cmu_131_01.bvh"][2].qpos[:, 7:]
+    assert np.abs(np.diff(q, axis=0)).max() < 2.0

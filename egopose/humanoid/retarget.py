@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from egopose.geometry import (euler_to_quat, quat_between, quat_conj, quat_continuous, quat_from_axis_angle,
-                              quat_from_matrix, quat_mul, quat_rotate, quat_to_euler, twist_angle)
+from egopose.geometry import (center_turns, continuous_euler, euler_to_quat, quat_between, quat_conj, quat_continuous, quat_from_axis_angle,
+                              quat_from_matrix, quat_mul, quat_rotate, twist_angle)
 from egopose.humanoid.model import Humanoid
 from egopose.mocap.motion import Motion
 from egopose.mocap.naming import SIDES, Roles
@@ -166,11 +166,11 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS)
             continue
         L = quat_mul(quat_conj(achieved[h.parent(b)]), G[b])
         if len(hs) == 1:
-            ang = np.unwrap(twist_angle(L, hs[0].axis), axis=0)[:, None]
+            ang = center_turns(np.unwrap(twist_angle(L, hs[0].axis), axis=0)[:, None])
             L_got = quat_from_axis_angle(np.broadcast_to(hs[0].axis, (T, 3)), ang[:, 0])
         else:
             order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
-            ang = np.unwrap(quat_to_euler(L, order), axis=0)
+            ang = center_turns(continuous_euler(L, order))
             L_got = euler_to_quat(ang, order)
         achieved[b] = quat_mul(achieved[h.parent(b)], L_got)
         for k, x in enumerate(hs):
