@@ -81,12 +81,15 @@ class EnvConfig:
     gains: str = "builder"                # PD gains and torque limits: the humanoid's ("builder") or "authors"
     residual_force: float = 0.0           # RFC (not in the paper): root wrench per unit action, × body weight; 0 = off
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
+    min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.min_start, int) or isinstance(self.min_start, bool) or self.min_start < 0:
+            raise ValueError(f"min_start must be an integer >= 0, got {self.min_start!r}")
         for name in ("fall_margin", "init_noise", "init_from_guide", "residual_force", "residual_force_weight"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
@@ -211,8 +214,13 @@ class ImitationBatch:
         T = self.refs[k].num_frames
         horizon = min(self.cfg.horizon, T - 2)
         self.take[i] = k
-        self.start[i] = int(self.rng.integers(0, T - horizon - 1)) if T - horizon - 1 > 0 else 0
-        self.limit[i] = horizon
+        if self.cfg.min_start == 0:
+            self.start[i] = int(self.rng.integers(0, T - horizon - 1)) if T - horizon - 1 > 0 else 0
+            self.limit[i] = horizon
+        else:  # forecasting: frames before min_start are the context; a take too short for the horizon gets less
+            lo = min(self.cfg.min_start, T - 3)
+            self.start[i] = int(self.rng.integers(lo, T - horizon - 1)) if T - horizon - 1 > lo else lo
+            self.limit[i] = min(self.cfg.horizon, T - 2 - self.start[i])
         self.t[i] = 0
 
     def _set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> None:

@@ -1,0 +1,176 @@
+"""The forecasting policy's networks (paper Sec. 3.2): π(a_t | ν_t, φ) and its value, with a tracker warm start.
+
+* φ ∈ R^128, the visual context: a forward LSTM over ψ_{−f:0} of the past f = 30 frames (its last output); it is
+  computed once per rollout and kept fixed for every t (:meth:`ForecastPolicy.context`).
+* ν_t ∈ R^128: a forward LSTM over the state forecasts z_{1:t} so far — the simulated humanoid's own states in its
+  local heading frame (:func:`egopose.sim.features.state_vector`), z-filtered (:meth:`ForecastPolicy.step`).
+* The action (PD targets of every hinge) is Gaussian with a fixed σ, like the other policies. Its mean is built in
+  two stages, so that a trained *tracking* policy (π(a | s_t, z^ref_{t+1}), residual actions on the reference) can
+  initialise the second:
+
+      x̂_{t+1} = x_t + Δ(ν_t, φ)                          the forecast next target state (z-filtered units)
+      μ_t     = q_t + σ_q ⊙ Δ_q  +  T([x_t, x̂_{t+1}])     PD targets: the target's joint angles + the tracker's correction
+
+  with x_t the z-filtered z_t, q_t its raw hinge angles, Δ_q / σ_q the hinge rows of Δ / their fixed scale
+  (:attr:`ForecastPolicy.target_scale`), and T a (300, 200) ReLU MLP shaped like the tracker. Δ's last layer
+  starts at zero, so the untrained policy asks the tracker to hold the current state; :func:`warm_start_from_tracker`
+  copies the tracker's weights into T, folding the z-filter of its reference half into T's first layer.
+
+The value V(ν^V_t, φ^V, x_t, t/T) has its own two LSTMs (rsl_rl's recurrent actor-critic keeps separate memories
+too) and reads the forecast step t/T: the decayed reward of Eq. 7 depends on it. It is not part of the policy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from egopose.rl.networks import mlp
+
+
+@dataclass(frozen=True)
+class ForecastNetConfig:
+    """Sizes of the forecasting networks (paper: 128-d φ and ν; MLPs (300, 200))."""
+
+    psi_dim: int = 128
+    context_dim: int = 128              # φ
+    state_hidden: int = 128             # ν
+    head_hidden: tuple[int, ...] = (300, 200)     # Δ(ν, φ)
+    tracker_hidden: tuple[int, ...] = (300, 200)  # T(x_t, x̂_{t+1}); the tracker's own sizes for a warm start
+    value_hidden: tuple[int, ...] = (300, 200)
+
+    def __post_init__(self):
+        for name in ("psi_dim", "context_dim", "state_hidden"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("head_hidden", "tracker_hidden", "value_hidden"):
+            object.__setattr__(self, name, tuple(int(h) for h in getattr(self, name)))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ForecastNetConfig":
+        import dataclasses
+
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown network settings: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+Hidden = tuple[torch.Tensor, torch.Tensor]
+
+
+def context_vector(lstm: nn.LSTM, psi: torch.Tensor) -> torch.Tensor:
+    """φ: the last output of a forward LSTM over ψ_{−f:0}. psi (B, f, D) -> (B, C)"""
+    out, _ = lstm(psi)
+    return out[:, -1]
+
+
+class ForecastPolicy(nn.Module):
+    """π(a_t | ν_t, φ): see the module docstring. State size S, hinges H (``hinge_pos`` = the hinge rows of z)."""
+
+    def __init__(self, state_dim: int, num_hinges: int, hinge_start: int, cfg: ForecastNetConfig = ForecastNetConfig(),
+                 action_std: float = 0.1):
+        super().__init__()
+        self.cfg, self.state_dim, self.num_hinges, self.hinge_start = cfg, state_dim, num_hinges, hinge_start
+        self.ctx = nn.LSTM(cfg.psi_dim, cfg.context_dim, batch_first=True)
+        self.cell = nn.LSTMCell(state_dim, cfg.state_hidden)
+        self.head = mlp(cfg.state_hidden + cfg.context_dim, cfg.head_hidden, state_dim)
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)       # Δ = 0: the first target is the current state
+        self.tracker = mlp(2 * state_dim, cfg.tracker_hidden, num_hinges)
+        nn.init.zeros_(self.tracker[-1].bias)
+        self.tracker[-1].weight.data.mul_(0.1)   # like GaussianPolicy: start near the zero correction
+        self.register_buffer("log_std", torch.full((num_hinges,), math.log(action_std)))
+        self.register_buffer("target_scale", torch.ones(num_hinges))  # σ_q: raw radians per z-filtered unit
+
+    @property
+    def hinges(self) -> slice:
+        return slice(self.hinge_start, self.hinge_start + self.num_hinges)
+
+    def context(self, psi: torch.Tensor) -> torch.Tensor:
+        """φ of ψ_{−f:0}. psi (B, f, D) -> (B, C)"""
+        return context_vector(self.ctx, psi)
+
+    def initial_state(self, batch: int) -> Hidden:
+        """ν's LSTM state before z_1: zeros. Shapes: (B, 128) twice."""
+        z = torch.zeros(batch, self.cfg.state_hidden)
+        return z, z.clone()
+
+    def step(self, x: torch.Tensor, q: torch.Tensor, phi: torch.Tensor, hc: Hidden) -> tuple[torch.Tensor, Hidden]:
+        """One forecast step: ν_t = LSTM(x_t | hc), then the action mean μ_t.
+
+        x (B, S): z-filtered z_t; q (B, H): z_t's raw hinge angles; phi (B, C); hc: the LSTM state after
+        z_{1:t−1}. Returns (μ_t (B, H), the LSTM state after z_t)."""
+        h, c = self.cell(x, hc)
+        delta = self.head(torch.cat([h, phi], dim=-1))
+        target = x + delta
+        mean = q + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
+        return mean, (h, c)
+
+    def log_prob_of_mean(self, mean: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """log π(act) under N(mean, diag σ²). mean, act (..., H) -> (...)"""
+        z = (act - mean) / self.log_std.exp()
+        return (-0.5 * z.pow(2) - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+class ForecastValue(nn.Module):
+    """V(ν^V_t, φ^V, x_t, t/T): own context and state LSTMs, an MLP (300, 200). Shapes like :class:`ForecastPolicy`."""
+
+    def __init__(self, state_dim: int, cfg: ForecastNetConfig = ForecastNetConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.ctx = nn.LSTM(cfg.psi_dim, cfg.context_dim, batch_first=True)
+        self.cell = nn.LSTMCell(state_dim, cfg.state_hidden)
+        self.net = mlp(cfg.state_hidden + cfg.context_dim + state_dim + 1, cfg.value_hidden, 1)
+
+    def context(self, psi: torch.Tensor) -> torch.Tensor:
+        """φ^V of ψ_{−f:0}. psi (B, f, D) -> (B, C)"""
+        return context_vector(self.ctx, psi)
+
+    def initial_state(self, batch: int) -> Hidden:
+        z = torch.zeros(batch, self.cfg.state_hidden)
+        return z, z.clone()
+
+    def step(self, x: torch.Tensor, tau: torch.Tensor, phi: torch.Tensor, hc: Hidden) -> tuple[torch.Tensor, Hidden]:
+        """x (B, S), tau (B,) = t/T, phi (B, C) -> (V (B,), the LSTM state after x)."""
+        h, c = self.cell(x, hc)
+        return self.net(torch.cat([h, phi, x, tau[:, None]], dim=-1)).squeeze(-1), (h, c)
+
+    def peek(self, x: torch.Tensor, tau: torch.Tensor, phi: torch.Tensor, hc: Hidden) -> torch.Tensor:
+        """V of a next state without keeping the LSTM state (bootstrapping a cut episode). -> (B,)"""
+        return self.step(x, tau, phi, hc)[0]
+
+
+def warm_start_from_tracker(policy: ForecastPolicy, tracker: dict[str, torch.Tensor], mean: torch.Tensor,
+                            std: torch.Tensor, tracker_mean: torch.Tensor, tracker_std: torch.Tensor) -> None:
+    """Initialise T from a tracking policy's MLP (state dict ``net.<k>.*`` reading [z_t, z^ref_{t+1}], 2S inputs).
+
+    The tracker reads both halves through its own z-filter (``tracker_mean``, ``tracker_std``: (2S,)); ours reads
+    x_t and x̂_{t+1} through one filter (``mean``, ``std``: (S,)). Since (ẑ − m_ref)/s_ref = x̂ · s/s_ref +
+    (m − m_ref)/s_ref, the first layer becomes W' = W · diag(s/s_ref), b' = b + W (m − m_ref)/s_ref (both halves), so
+    T computes the tracker's correction for the target ẑ exactly (up to the ±5 clipping). The target's hinge scale
+    σ_q is set to s's hinge rows, so the PD base q_t + σ_q Δ_q is the joint angles of the target ẑ."""
+    S = policy.state_dim
+    sd = policy.tracker.state_dict()
+    keys = [k for k in tracker if k.startswith("net.") and k.endswith(".weight")]
+    if len(keys) != len(sd) // 2:
+        raise ValueError(f"the tracker has {len(keys)} layers, the forecaster's T {len(sd) // 2}")
+    for k in sd:
+        src = tracker["net." + k]
+        if tuple(src.shape) != tuple(sd[k].shape):
+            raise ValueError(f"tracker net.{k} has shape {tuple(src.shape)}, T needs {tuple(sd[k].shape)}")
+        sd[k] = src.detach().clone().float()
+    w, b = sd["0.weight"].double(), sd["0.bias"].double()
+    m2 = torch.cat([mean, mean]).double()
+    s2 = torch.cat([std, std]).double()
+    scale = s2 / tracker_std.double()
+    shift = (m2 - tracker_mean.double()) / tracker_std.double()
+    sd["0.bias"] = (b + w @ shift).float()
+    sd["0.weight"] = (w * scale[None, :]).float()
+    policy.tracker.load_state_dict(sd)
+    policy.target_scale.copy_(std[policy.hinges].float())
+    assert w.shape[1] == 2 * S

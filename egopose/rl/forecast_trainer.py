@@ -1,0 +1,258 @@
+"""Training the forecasting policy (paper Sec. 3.2, 4.4) with recurrent PPO: collect, update, log, checkpoint, resume.
+
+Episodes: 120-frame fragments of the training takes — the first 30 frames are the context (their ψ only), the
+humanoid starts in the ground-truth state of the 30th and is simulated for 90 frames; reward Eq. 2 with the
+forecasting weights (0.3, 0.5, 0.1, 0.1) times Eq. 7's β = (T − t)/T (:data:`FORECAST_ENV`); a fall ends the
+episode. Collection is one process, N envs stepped together (:mod:`egopose.rl.recurrent`).
+
+Checkpoints use :mod:`egopose.rl.checkpoint`'s format and transaction unchanged (``OUT/checkpoint/``: weights,
+Adam moments, z-filter, RNG states of the learner, the collector's env and noise, and torch; the log), so a
+run killed at any point resumes to the weights of an uninterrupted one.
+
+Warm start (``init_from``, a tracking run or model folder): the tracker's MLP becomes the policy's T network and
+its z-filter's state half our z-filter (:func:`~egopose.rl.forecast_nets.warm_start_from_tracker`); the value
+starts fresh (the tracker's value is of the undecayed tracking reward, with the reference as input).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from egopose.errors import InputError
+from egopose.io import reading, remove_stale_temps, write_text
+from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, CONFIG_FILE, LOG_FILE, NORMALIZER_FILE, STATE_FILE,
+                                   checkpoint_dir, load_checkpoint, read_config, read_log, read_normalizer,
+                                   read_state_dicts, recover_checkpoint, save_checkpoint)
+from egopose.rl.forecast_nets import ForecastNetConfig, ForecastPolicy, ForecastValue, warm_start_from_tracker
+from egopose.rl.normalizer import RunningNorm
+from egopose.rl.ppo import PPOConfig
+from egopose.rl.recurrent import ForecastCollector, recurrent_ppo_update
+from egopose.rl.trainlog import parse_log, render_log
+from egopose.sim.env import EnvConfig
+from egopose.sim.rewards import RewardWeights
+
+#: The forecasting protocol's context and horizon (equal to :mod:`egopose.infer.forecast`'s, which sits above rl).
+CONTEXT = 30
+HORIZON = 90
+#: Forecasting episodes: no reference in the observation, absolute PD targets, Eq. 7's decay, the forecasting
+#: weights (w_q, w_e, w_p, w_v) = (0.3, 0.5, 0.1, 0.1), starts after the context.
+FORECAST_ENV = EnvConfig(horizon=HORIZON, decay=True, obs_reference=False, residual_action=False,
+                         weights=RewardWeights(pose=0.3, end_effector=0.5, root_pose=0.1, root_velocity=0.1),
+                         min_start=CONTEXT - 1)
+#: PPO for forecasting: the paper's γ, clip and learning rates; σ = 0.1 (the tracker's); an adaptive policy rate.
+FORECAST_PPO = PPOConfig(action_std=0.1, epochs=5, minibatch=1024, desired_kl=0.01)
+
+
+@dataclass(frozen=True)
+class ForecastTrainConfig:
+    """One forecasting PPO run (``out``: its run folder; ``encoder``: the ψ encoder folder, recorded)."""
+
+    dataset: str
+    takes: tuple[str, ...]
+    out: str
+    encoder: str | None = None
+    iterations: int = 100
+    steps_per_iter: int = 4096
+    num_envs: int = 16
+    chunk: int = 30                        # sequence length of the minibatches (stored LSTM states at each start)
+    seed: int = 0
+    checkpoint_every: int = 1
+    time_limit_s: float | None = None      # stop (after a checkpoint) when exceeded
+    context_frames: int = CONTEXT
+    env: EnvConfig = FORECAST_ENV
+    ppo: PPOConfig = FORECAST_PPO
+    net: ForecastNetConfig = field(default_factory=ForecastNetConfig)
+    init_from: str | None = None           # warm start from a tracking policy (see the module docstring)
+
+
+def config_from_json(d: dict, path: str | Path | None = None) -> ForecastTrainConfig:
+    """The config of its ``dataclasses.asdict`` form (a checkpoint's ``config.json``), validated."""
+    with reading(path, "wrong forecasting config"):
+        known = {f.name for f in dataclasses.fields(ForecastTrainConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown settings: {', '.join(unknown)}")
+        d = dict(d)
+        d["takes"] = tuple(d["takes"])
+        d["env"] = EnvConfig.from_dict(d.get("env", {}))
+        ppo = d.get("ppo", {})
+        bad = set(ppo) - {f.name for f in dataclasses.fields(PPOConfig)}
+        if bad:
+            raise ValueError(f"unknown ppo settings: {', '.join(sorted(bad))}")
+        d["ppo"] = PPOConfig(**ppo)
+        d["net"] = ForecastNetConfig.from_dict(d.get("net", {}))
+        return ForecastTrainConfig(**d)
+
+
+def load_training_psi(dataset, takes: list[str], encoder: str | Path, family: str = "lab") -> list[np.ndarray]:
+    """ψ (T_k, 128) of each take's ``family`` video with the encoder in ``encoder`` (cached beside the video)."""
+    from egopose.features.cache import features_for_take
+
+    out = []
+    for n in takes:
+        d = dataset.video_dir(family, n)
+        if not (d / "ego.npy").exists():
+            raise InputError(d, f"no rendered {family} video for take {n}; run 'egopose video render' first")
+        psi = features_for_take(d, encoder)
+        if len(psi) != dataset.take(n).num_frames:
+            raise InputError(d, f"{len(psi)} video frames but {dataset.take(n).num_frames} poses")
+        out.append(np.asarray(psi, dtype=np.float32))
+    return out
+
+
+class ForecastTrainer:
+    """Recurrent PPO of the forecasting policy. ``psi``: ψ per take (default: computed with ``cfg.encoder``)."""
+
+    def __init__(self, cfg: ForecastTrainConfig, psi: list[np.ndarray] | None = None, progress: bool = True,
+                 callback=None):
+        from egopose.data.dataset import Dataset
+        from egopose.humanoid.model import Humanoid
+        from egopose.sim.env import ImitationBatch
+        from egopose.sim.features import StateLayout
+        from egopose.sim.reference import load_references
+
+        self.cfg, self.out, self.progress, self.callback = cfg, Path(cfg.out), progress, callback
+        torch.manual_seed(cfg.seed)
+        torch.use_deterministic_algorithms(True)
+        ds = Dataset(cfg.dataset)
+        if psi is None:
+            if cfg.encoder is None:
+                raise ValueError("ForecastTrainer needs psi or cfg.encoder")
+            psi = load_training_psi(ds, list(cfg.takes), cfg.encoder)
+        h = Humanoid.load()
+        self.layout = StateLayout(h.num_hinges)
+        env = ImitationBatch(h, load_references(ds, list(cfg.takes), h), cfg.num_envs, cfg.env, seed=cfg.seed)
+        self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
+        S, H = self.layout.size, h.num_hinges
+        self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)
+        self.value = ForecastValue(S, cfg.net)
+        self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
+        self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
+        self.norm = RunningNorm(S)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.iteration, self.samples = 0, 0
+        self.log_rows: list[dict] = []
+        self.warm_started_from: str | None = None
+        if recover_checkpoint(self.out) is not None:
+            self.load()
+        elif cfg.init_from is not None:
+            self.warm_start(cfg.init_from)
+
+    # ---- warm start, checkpoints ------------------------------------------------------------------------
+    def warm_start(self, source: str | Path) -> None:
+        """T ← the tracker's MLP, our z-filter ← its state half (count capped so it keeps adapting)."""
+        ck = checkpoint_dir(source)
+        env = read_config(ck).get("env", {})
+        if not (env.get("obs_reference", True) and env.get("residual_action", False)):
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: not a tracking policy (needs obs_reference and "
+                             "residual_action)")
+        pol, _ = read_state_dicts(ck)
+        nm = read_normalizer(ck)
+        S = self.layout.size
+        if nm["mean"].size != 2 * S:
+            raise InputError(ck / NORMALIZER_FILE, f"cannot warm-start: a z-filter of {nm['mean'].size} inputs, a "
+                             f"tracker of this humanoid reads {2 * S}")
+        self.norm.mean, self.norm.var = nm["mean"][:S].copy(), nm["var"][:S].copy()
+        self.norm.count = float(min(float(nm["count"].ravel()[0]), 2e5))
+        from egopose.rl.normalizer import std_from_var
+
+        tstd = torch.as_tensor(std_from_var(nm["var"]))
+        with reading(ck / "policy.safetensors", "cannot warm-start"):
+            warm_start_from_tracker(self.policy, pol, torch.as_tensor(self.norm.mean), torch.as_tensor(self.norm.std),
+                                    torch.as_tensor(nm["mean"]), tstd)
+        self.warm_started_from = str(ck)
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"pi": self.opt_pi, "v": self.opt_v}
+
+    def save(self) -> None:
+        save_checkpoint(self.out, self.policy, self.value, self._optimizers(), self.norm,
+                        {"iteration": self.iteration, "samples": self.samples,
+                         "learner_rng": self.rng.bit_generator.state, "worker_rng": [self.collector.get_rng_state()],
+                         "torch_rng": torch.get_rng_state().tolist(),
+                         "policy_lr": self.opt_pi.param_groups[0]["lr"],
+                         "warm_started_from": self.warm_started_from},
+                        dataclasses.asdict(self.cfg), log=render_log(self.log_rows))
+
+    def load(self) -> None:
+        """Resume from ``OUT/checkpoint``: weights, optimisers, z-filter, every RNG state, the log."""
+        ck = self.out / CHECKPOINT_SUBDIR
+        st = load_checkpoint(ck, self.policy, self.value, self._optimizers(), self.norm)
+        self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))
+        self.iteration, self.samples = st["iteration"], st["samples"]
+        self.rng.bit_generator.state = st["learner_rng"]
+        if len(st["worker_rng"]) != 1:
+            raise InputError(ck / STATE_FILE, f"{len(st['worker_rng'])} collector RNG states, a forecasting run has 1")
+        self.collector.set_rng_state(st["worker_rng"][0])
+        with reading(ck / STATE_FILE, "wrong torch_rng"):
+            torch.set_rng_state(torch.tensor(st["torch_rng"], dtype=torch.uint8))
+        if self.cfg.ppo.desired_kl > 0 and "policy_lr" in st:
+            for g in self.opt_pi.param_groups:
+                g["lr"] = float(st["policy_lr"])
+        self.warm_started_from = st.get("warm_started_from")
+        text = read_log(ck)
+        rows = parse_log(text, ck / LOG_FILE, repair=False) if text is not None else []
+        self.log_rows = [r for r in rows if int(r["iteration"]) <= self.iteration]
+
+    # ---- training ---------------------------------------------------------------------------------------
+    def collect(self) -> dict:
+        c = self.cfg
+        return self.collector.collect(self.policy, self.value, self.norm.mean, self.norm.std, self.norm.clip,
+                                      c.steps_per_iter, c.ppo.gamma, c.ppo.lam, c.chunk)
+
+    def iterate(self) -> dict:
+        t0 = time.time()
+        batch = self.collect()
+        t1 = time.time()
+        stats = recurrent_ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, self.cfg.ppo, self.rng)
+        t2 = time.time()
+        self.norm.update(batch["obs_raw"])  # z-filter: the states seen this iteration, used from the next one on
+        n = batch["samples"]
+        self.samples += n
+        self.iteration += 1
+        ep = batch["ep_len"]
+        return {"iteration": self.iteration, "samples": self.samples, "reward": float(batch["rew"].mean()),
+                **{f"r_{k}": v for k, v in batch["terms"].items()},
+                "episode_len": float(np.mean(ep)) if ep else float("nan"),
+                "stays_up": float(np.mean(batch["stayed_up"])) if ep else float("nan"),
+                "episodes": len(ep), "falls_per_min": batch["falls"] / (n / 30.0 / 60.0),
+                "collect_s": t1 - t0, "update_s": t2 - t1, "samples_per_s": n / (t2 - t0), **stats}
+
+    def train(self) -> list[dict]:
+        from tqdm import tqdm
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        log_path = self.out / LOG_FILE
+        remove_stale_temps(log_path)
+        if self.log_rows:
+            write_text(log_path, render_log(self.log_rows))
+        rows, start = [], time.time()
+        bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="forecast ppo", unit="it",
+                   disable=not self.progress)
+        try:
+            while self.iteration < self.cfg.iterations:
+                row = self.iterate()
+                rows.append(row)
+                self.log_rows.append(row)
+                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
+                    self.save()
+                write_text(log_path, render_log(self.log_rows))
+                bar.update(1)
+                bar.set_postfix(reward=f"{row['reward']:.3f}", len=f"{row['episode_len']:.0f}",
+                                up=f"{row['stays_up']:.2f}", sps=f"{row['samples_per_s']:.0f}")
+                if self.callback:
+                    self.callback(row)
+                if self.cfg.time_limit_s and time.time() - start > self.cfg.time_limit_s:
+                    self.save()
+                    break
+        finally:
+            bar.close()
+        return rows
+
