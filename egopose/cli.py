@@ -148,6 +148,15 @@ def cmd_train_estimator(args) -> None:
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress)
 
 
+def cmd_train_forecaster(args) -> None:
+    from egopose.pipelines import ForecastRun, train_forecaster
+
+    run = ForecastRun(iterations=args.iterations, steps=args.steps, envs=args.envs, chunk=args.chunk, seed=args.seed,
+                      minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
+                      minibatch=args.minibatch, policy_lr=args.policy_lr)
+    train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
+
+
 def cmd_estimate(args) -> None:
     from egopose.pipelines import estimate_video
 
@@ -327,6 +336,31 @@ def _train_parser(sub) -> None:
                    "truth (default 0: the paper's ground-truth starts)")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
+    p = tr.add_parser("forecaster", help="PPO forecasting policy pi(a | nu, phi) (recurrent, paper Sec. 3.2)",
+                      description="Train the forecasting policy with recurrent PPO on the cross-subject training takes "
+                      "(every subject's first 80 %%, the --held-out subject left out): 120-frame episodes, the first "
+                      "30 frames' psi are the context, the humanoid starts in the ground truth of frame 30 and is "
+                      "simulated for 90 frames; reward Eq. 2 (weights 0.3, 0.5, 0.1, 0.1) times Eq. 7's decay. "
+                      "Writes OUT/model.json and OUT/policy (checkpoint, train_log.csv); resumes from "
+                      "OUT/policy/checkpoint. See docs/forecasting.md.")
+    p.add_argument("--out", required=True, metavar="DIR", help="forecasting model folder to write")
+    p.add_argument("--data", metavar="DIR", help="dataset folder with rendered lab video (default: the embedded dataset)")
+    p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
+    p.add_argument("--init-from", metavar="DIR", help="warm start the correction network from a tracking policy "
+                   "(e.g. checkpoints/tracker-paper-scale/paper)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi (default: the shipped estimator's)")
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=4096, help="samples per iteration (default 4096; paper: 50k)")
+    p.add_argument("--envs", type=int, default=16, help="environments stepped together (default 16)")
+    p.add_argument("--chunk", type=int, default=30, help="sequence length of the PPO minibatches (default 30)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
+    p.add_argument("--action-std", type=float, metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
+    p.add_argument("--desired-kl", type=float, metavar="KL", help="adaptive policy learning rate target (default 0.01)")
+    p.add_argument("--epochs", type=int, help="PPO epochs per iteration (default 5)")
+    p.add_argument("--minibatch", type=int, help="PPO minibatch in samples (default 1024)")
+    p.add_argument("--policy-lr", type=float, help="policy learning rate (default 5e-5; the start with --desired-kl)")
+    p.set_defaults(func=cmd_train_forecaster)
 
 
 def _estimate_parser(sub) -> None:

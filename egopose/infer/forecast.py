@@ -26,12 +26,15 @@ class ForecastInput:
     """One forecasting query.
 
     ``psi_context`` (f, D): ψ_t of the past frames, oldest first; ``qpos0`` (nq,), ``qvel0`` (nv,): the state at
-    the last context frame (world frame, the humanoid's MuJoCo layout); ``horizon``: frames to forecast."""
+    the last context frame (world frame, the humanoid's MuJoCo layout); ``horizon``: frames to forecast;
+    ``head_z_min``: the fall check's lowest head height (m; the control method's ``fell_at`` fires when the head is
+    below it minus the trained margin; training uses the take's lowest head height), ``None``: the start state's."""
 
     psi_context: np.ndarray
     qpos0: np.ndarray
     qvel0: np.ndarray
     horizon: int = HORIZON_FRAMES
+    head_z_min: float | None = None
 
     def __post_init__(self):
         if self.psi_context.ndim != 2 or len(self.psi_context) < 1:

@@ -22,6 +22,7 @@ command                    job
 ``train tracker``          :func:`train_tracker`
 ``train regressor``        :func:`train_regressor`
 ``train estimator``        :func:`train_estimator`
+``train forecaster``       :func:`train_forecaster`
 =========================  ===============================================================================
 
 Shared helpers (:mod:`egopose.pipelines.common`): :func:`default_model_dir`, :func:`open_dataset`,
@@ -34,9 +35,10 @@ from egopose.pipelines.data import (build_data, build_humanoid, compute_features
                                     show_video)
 from egopose.pipelines.estimate import demo, estimate_video, evaluate
 from egopose.pipelines.stream import stream_video, view_result
-from egopose.pipelines.train import PPORun, train_encoder, train_estimator, train_regressor, train_tracker
+from egopose.pipelines.train import (ForecastRun, PPORun, train_encoder, train_estimator, train_forecaster,
+                                    train_regressor, train_tracker)
 
-__all__ = ["PPORun", "build_data", "build_humanoid", "compute_features", "data_info", "default_model_dir", "demo",
+__all__ = ["ForecastRun", "PPORun", "build_data", "build_humanoid", "compute_features", "data_info", "default_model_dir", "demo",
            "ensure_video", "estimate_video", "evaluate", "humanoid_info", "import_mocap", "import_videos",
            "open_dataset", "read_frames", "render_mocap_take", "render_video", "show_mocap", "show_video",
-           "stream_video", "train_encoder", "train_estimator", "train_regressor", "train_tracker", "view_result"]
+           "stream_video", "train_encoder", "train_estimator", "train_forecaster", "train_regressor", "train_tracker", "view_result"]

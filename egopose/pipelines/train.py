@@ -1,4 +1,4 @@
-"""Jobs of ``egopose train`` (tracker, regressor, estimator) and ``egopose features train-encoder``."""
+"""Jobs of ``egopose train`` (tracker, regressor, estimator, forecaster) and ``egopose features train-encoder``."""
 
 from __future__ import annotations
 
@@ -161,4 +161,69 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
+    return rows
+
+
+@dataclass(frozen=True)
+class ForecastRun:
+    """The options of ``egopose train forecaster`` (see its ``--help``); ``None`` keeps
+    :data:`~egopose.rl.forecast_trainer.FORECAST_PPO`'s value."""
+
+    iterations: int = 1000
+    steps: int = 4096
+    envs: int = 16
+    chunk: int = 30
+    seed: int = 0
+    minutes: float | None = None
+    action_std: float | None = None
+    desired_kl: float | None = None
+    epochs: int | None = None
+    minibatch: int | None = None
+    policy_lr: float | None = None
+
+
+def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
+                     init_from: str | Path | None = None, encoder: str | Path | None = None,
+                     run: ForecastRun = ForecastRun(), progress: bool = True, echo: Echo = print) -> list[dict]:
+    """``egopose train forecaster``: the forecasting policy (paper Sec. 3.2) with recurrent PPO on the cross-subject
+    training takes (every subject's first 80 % but ``held_out``'s), ψ from their lab video with ``encoder`` (default:
+    the shipped estimator's), optionally warm-started from a tracker (``init_from``). Writes ``out/model.json`` and
+    ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
+    import dataclasses
+
+    from egopose.data.protocols import held_out_subject, training_takes
+    from egopose.features.flow import file_sha256
+    from egopose.models.forecaster import MODEL_FILE, POLICY_SUBDIR, read_model_meta, write_model_meta
+    from egopose.pretrained import pretrained_dir
+    from egopose.rl.forecast_trainer import CONTEXT, FORECAST_PPO, HORIZON, ForecastTrainConfig, ForecastTrainer
+
+    model = check_output_path(out, "dir", "--out")
+    ds = open_dataset(data, progress=progress)
+    s0 = held_out_subject(ds, held_out)
+    takes = training_takes(ds, s0)
+    enc = Path(encoder) if encoder is not None else pretrained_dir("estimator") / "encoder"
+    if not (enc / "encoder.safetensors").exists():
+        raise InputError(enc / "encoder.safetensors", "missing: not a flow encoder folder")
+    meta = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
+            "encoder": str(enc), "encoder_sha256": file_sha256(enc / "encoder.safetensors"),
+            "context_frames": CONTEXT, "horizon": HORIZON,
+            "init_from": None if init_from is None else str(init_from)}
+    if (model / MODEL_FILE).exists():  # a resume must continue the same run
+        old = read_model_meta(model)
+        for k in ("dataset", "held_out_subject", "training_takes", "encoder_sha256"):
+            if old.get(k) != meta[k]:
+                raise InputError(model / MODEL_FILE, f"this model was trained with {k} = {old.get(k)!r}, the "
+                                 f"command asks for {meta[k]!r}; use another --out")
+    write_model_meta(model, meta)
+    ppo = FORECAST_PPO
+    for k in ("action_std", "desired_kl", "epochs", "minibatch", "policy_lr"):
+        if getattr(run, k) is not None:
+            ppo = dataclasses.replace(ppo, **{k: getattr(run, k)})
+    cfg = ForecastTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(model / POLICY_SUBDIR),
+                              encoder=str(enc), iterations=run.iterations, steps_per_iter=run.steps,
+                              num_envs=run.envs, chunk=run.chunk, seed=run.seed, ppo=ppo,
+                              time_limit_s=None if run.minutes is None else 60 * run.minutes,
+                              init_from=None if init_from is None else str(init_from))
+    rows = ForecastTrainer(cfg, progress=progress).train()
+    _trained(rows, f"{model}/model.json, {model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
     return rows
