@@ -425,8 +425,8 @@ def _stream_parser(sub) -> None:
     p.add_argument("--lookahead", type=int, default=10, metavar="L",
                    help="frames after t that the BiLSTM's backward direction reads (default 10, the paper's; 0: "
                         "fully causal). Latency: L + 1 frames plus processing")
-    p.add_argument("--forecaster", choices=["rollforward", "hold", "none"], default="rollforward",
-                   help="forecast baseline (the forecasting policy is not trained yet): rollforward = the estimation "
+    p.add_argument("--forecaster", choices=["rollforward", "hold", "policy", "none"], default="rollforward",
+                   help="forecaster: policy = the forecasting policy (egopose/pretrained/forecaster); rollforward = the estimation "
                         "policy continuing under physics with its last context; hold = PD holding the last pose")
     p.add_argument("--forecast-every", type=int, default=9, metavar="N", help="frames between forecasts (default 9: 0.3 s)")
     p.add_argument("--horizon", type=int, default=90, metavar="N", help="forecast length in frames (default 90: 3 s)")

@@ -16,11 +16,13 @@ Every ``forecast_every`` frames (9 = 0.3 s) the estimated state is handed to a
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from egopose.features.flow import FlowEstimator, normalise
+from egopose.infer.forecast import CONTEXT_FRAMES
 from egopose.infer.stepper import EstimationStepper
 from egopose.stream.context import LookaheadContext
 from egopose.stream.forecast import Forecast, ForecastRequest, ForecastWorker
@@ -101,6 +103,7 @@ class StreamEstimator:
         self.actions: list[np.ndarray] = []
         self._arrived: dict[int, float] = {}
         self._last = None   # (k, ẑ_k, φ_k) of the newest context
+        self._psi: deque = deque(maxlen=CONTEXT_FRAMES + lookahead + 2)  # (frame, ψ) of the newest frames
         self._pushed = 0
         self._done = False
 
@@ -125,6 +128,7 @@ class StreamEstimator:
         if self._done:
             raise RuntimeError("the stream has finished")
         self._arrived[self._pushed] = time.perf_counter() if arrived is None else arrived
+        self._psi.append((self._pushed, np.asarray(psi)))
         self._pushed += 1
         self.times.frames += 1
         t0 = time.perf_counter()
@@ -177,8 +181,10 @@ class StreamEstimator:
         if self.worker is None or k == 0 or k % self.forecast_every:
             return
         t0 = time.perf_counter()
+        ctx = [p for f, p in self._psi if f <= k][-CONTEXT_FRAMES:]
         self.worker.submit(ForecastRequest(k, self.stepper.qpos, self.stepper.qvel, np.asarray(z_next).copy(),
-                                           np.asarray(phi_next).copy(), self.horizon))
+                                           np.asarray(phi_next).copy(), self.horizon,
+                                           np.array(ctx, dtype=np.float32) if ctx else None))
         self.times.seconds["forecast"] += time.perf_counter() - t0
 
     def _result(self, k: int, value: float, reset: bool, z: np.ndarray) -> FrameResult:

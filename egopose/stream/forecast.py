@@ -1,7 +1,9 @@
 """Forecasts while streaming (paper Sec. 3.2/3.3): every 0.3 s a 3 s forecast on a separate worker.
 
-The paper's forecasting policy (π(a | ν, φ) from the past frames' context) is not trained yet; the scheduling
-takes any :class:`Forecaster`, and two **baselines** are provided, named as such:
+The scheduling takes any :class:`Forecaster`. :class:`PolicyForecaster` (``"policy"``) is the paper's forecasting
+policy π(a | ν, φ) (:mod:`egopose.models.forecaster`, default the shipped ``egopose/pretrained/forecaster``): its ψ
+context is the last 30 ψ of the stream up to the forecast's start frame, its start state the current estimate.
+Two **baselines** are provided too, named as such:
 
 * :class:`PolicyRollForward` (``"rollforward"``): the *estimation* policy continues from the current simulated
   state under physics with its last visual context (ẑ_{t+1}, φ_{t+1} held fixed), no fail-safe;
@@ -28,7 +30,8 @@ from egopose.sim.features import state_vector
 
 @dataclass
 class ForecastRequest:
-    """The estimate at ``frame``: qpos (nq,), qvel (nv,), F's output for the next frame ẑ (S,), φ (C,)."""
+    """The estimate at ``frame``: qpos (nq,), qvel (nv,), F's output for the next frame ẑ (S,), φ (C,);
+    ``psi_context`` (f, D): ψ of the last f ≤ 30 frames up to ``frame`` (the forecasting policy's context)."""
 
     frame: int
     qpos: np.ndarray
@@ -36,6 +39,7 @@ class ForecastRequest:
     z_next: np.ndarray
     phi_next: np.ndarray
     horizon: int = 90
+    psi_context: np.ndarray | None = None
 
 
 @dataclass
@@ -97,7 +101,37 @@ class HoldPose:
         return out
 
 
-FORECASTERS = {"rollforward": PolicyRollForward, "hold": HoldPose}
+class PolicyForecaster:
+    """The paper's forecasting policy (:class:`~egopose.models.forecaster.ControlForecaster`) on a stream's
+    requests. ``forecaster_dir``: a forecasting model folder (default: the shipped one). Its ψ must come from the
+    estimation model's encoder (checked by the encoder weights' sha256 both record)."""
+
+    name = "policy"
+
+    def __init__(self, model, forecaster_dir=None):
+        from egopose.errors import InputError
+        from egopose.models.forecaster import MODEL_FILE, load_forecaster
+        from egopose.pretrained import pretrained_dir
+
+        folder = pretrained_dir("forecaster") if forecaster_dir is None else forecaster_dir
+        self.forecaster = load_forecaster(folder)
+        want = self.forecaster.meta.get("encoder_sha256")
+        have = getattr(getattr(model, "encoder", None), "weights_sha256", None)
+        if want and have and want != have:
+            raise InputError(f"{folder}/{MODEL_FILE}", f"the forecaster was trained on psi of encoder {want[:12]}, "
+                             f"the estimation model's encoder is {have[:12]}")
+
+    def forecast(self, request: ForecastRequest) -> np.ndarray:
+        """(horizon, nq) — the policy's mean action under physics from the request's state."""
+        from egopose.infer.forecast import ForecastInput
+
+        if request.psi_context is None:
+            raise ValueError("the policy forecaster needs the request's psi_context")
+        return self.forecaster.forecast(ForecastInput(np.asarray(request.psi_context), request.qpos, request.qvel,
+                                                      request.horizon)).qpos
+
+
+FORECASTERS = {"rollforward": PolicyRollForward, "hold": HoldPose, "policy": PolicyForecaster}
 
 
 def make_forecaster(name: str, model) -> Forecaster:

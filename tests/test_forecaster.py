@@ -1,0 +1,234 @@
+"""The forecasting policy (paper Sec. 3.2): Eq. 7 by hand, the context starts, recurrent PPO's replay of the
+collection, determinism, exact resume, the tracker warm start, the model folder and its forecasts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from egopose.errors import InputError
+from egopose.rl.forecast_trainer import CONTEXT, FORECAST_ENV, HORIZON, ForecastTrainConfig, ForecastTrainer
+
+TRACKER = "checkpoints/tracker-paper-scale/paper"
+
+
+@pytest.fixture()
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _psi(ds, takes, dim=128):
+    """Synthetic ψ per take (the test dataset has no rendered video): fixed random features."""
+    return [np.random.default_rng(k).standard_normal((ds.take(n).num_frames, dim)).astype(np.float32)
+            for k, n in enumerate(takes)]
+
+
+def _takes(ds):
+    return [n for n in ds.take_names if ds.take(n).num_frames >= CONTEXT + HORIZON + 2][:2]
+
+
+def _cfg(ds, out, **kw):
+    base = dict(dataset=str(ds.path), takes=tuple(_takes(ds)), out=str(out), steps_per_iter=96, num_envs=4, chunk=7,
+                iterations=2, seed=5,
+                ppo=dataclasses.replace(ForecastTrainConfig.__dataclass_fields__["ppo"].default, epochs=2, minibatch=64))
+    base.update(kw)
+    return ForecastTrainConfig(**base)
+
+
+def _trainer(ds, out, **kw):
+    cfg = _cfg(ds, out, **kw)
+    return ForecastTrainer(cfg, psi=_psi(ds, cfg.takes), progress=False)
+
+
+def test_protocol_constants_match_the_contract():
+    from egopose.infer import forecast
+
+    assert (CONTEXT, HORIZON) == (forecast.CONTEXT_FRAMES, forecast.HORIZON_FRAMES)
+    w = FORECAST_ENV.weights
+    assert (w.pose, w.end_effector, w.root_pose, w.root_velocity) == (0.3, 0.5, 0.1, 0.1)
+    assert FORECAST_ENV.decay and not FORECAST_ENV.obs_reference and not FORECAST_ENV.residual_action
+
+
+def test_forecast_episodes_start_after_the_context_and_last_the_horizon(embedded_dataset, humanoid):
+    from egopose.sim.env import ImitationBatch
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    env = ImitationBatch(humanoid, refs, 8, FORECAST_ENV, seed=1)
+    starts = []
+    for _ in range(5):
+        env.reset()
+        starts += list(env.start)
+        assert (env.start >= CONTEXT - 1).all() and (env.limit == HORIZON).all()
+        assert (env.start + env.limit <= np.array([refs[k].num_frames - 2 for k in env.take])).all()
+    assert len(set(starts)) > 5  # random starts, not always the first allowed one
+    with pytest.raises(ValueError, match="min_start"):
+        dataclasses.replace(FORECAST_ENV, min_start=-1)
+
+
+def test_decayed_reward_by_hand(embedded_dataset, humanoid):
+    """Eq. 7: r̃_t = (T − t)/T · Eq. 2 with the forecasting weights, t = 0, 1, 2 … steps since the start."""
+    from egopose.sim.env import ImitationBatch
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    env = ImitationBatch(humanoid, refs, 2, FORECAST_ENV, seed=0)
+    env.reset()
+    for t in range(4):
+        rows = env._rows(env.frame() + 1)
+        _, rew, term, trunc, info = env.step(env._ref["qpos"][rows, 7:])  # PD targets: the next true pose
+        assert not term.any() and not trunc.any()
+        e = info["terms"]
+        r2 = 0.3 * e["pose"] + 0.5 * e["end_effector"] + 0.1 * e["root_pose"] + 0.1 * e["root_velocity"]
+        np.testing.assert_allclose(rew, r2 * (90 - t) / 90, rtol=1e-12)
+
+
+def test_segments_cut_at_episode_ends_and_chunks_with_their_first_states():
+    from egopose.rl.recurrent import SEQ_KEYS, STATE_KEYS, segments
+
+    T, n = 7, 1
+    arr = {k: np.arange(T, dtype=float).reshape(T, n) for k in SEQ_KEYS}
+    for k in STATE_KEYS:
+        arr[k] = np.arange(T, dtype=float).reshape(T, n, 1) * 10
+    arr["end"] = np.array([0, 0, 1, 0, 0, 0, 0], bool).reshape(T, n)
+    arr["ep"] = np.array([0, 0, 0, 1, 1, 1, 1]).reshape(T, n)
+    out = segments(arr, 3)
+    # spans: [0,3) ends an episode; [3,6) a full chunk; [6,7) the iteration's end
+    np.testing.assert_array_equal(out["mask"].sum(1), [3, 3, 1])
+    np.testing.assert_array_equal(out["x"][:, 0], [0, 3, 6])
+    np.testing.assert_array_equal(out["hp"][:, 0], [0, 30, 60])
+    np.testing.assert_array_equal(out["ep"], [0, 1, 1])
+    assert out["x"][2, 1] == 0 and not out["mask"][2, 1]
+
+
+def test_replay_gives_the_stored_log_probs_and_needs_the_stored_states(embedded_dataset, tmp_path, one_thread):
+    from egopose.rl.recurrent import recompute_log_probs
+
+    tr = _trainer(embedded_dataset, tmp_path / "run")
+    with torch.no_grad():  # a policy whose memory matters (the untrained head's last layer is zero: Δ = 0)
+        torch.nn.init.normal_(tr.policy.head[-1].weight, std=0.05)
+    b = tr.collect()
+    got = recompute_log_probs(tr.policy, b)
+    np.testing.assert_allclose(got, b["logp"] * b["mask"], atol=1e-5)
+    # sequences that start inside an episode replay from their stored LSTM states; zero states would differ
+    later = b["mask"].all(1) & (np.abs(b["hp"]).sum(1) > 0)
+    assert later.any()
+    zeroed = {**b, "hp": np.zeros_like(b["hp"]), "cp": np.zeros_like(b["cp"])}
+    diff = np.abs(recompute_log_probs(tr.policy, zeroed) - got)[later]
+    assert diff.max() > 1e-3
+
+
+def test_first_minibatch_ratio_is_one_and_the_update_moves_the_policy(embedded_dataset, tmp_path, one_thread):
+    tr = _trainer(embedded_dataset, tmp_path / "run")
+    before = {k: v.clone() for k, v in tr.policy.state_dict().items()}
+    row = tr.iterate()
+    assert row["ratio0"] <= 1e-5
+    for k in ("reward", "episode_len", "stays_up", "kl", "clip_frac"):
+        assert np.isfinite(row[k]), k
+    moved = max(float((tr.policy.state_dict()[k] - before[k]).abs().max()) for k in before)
+    assert moved > 0
+
+
+def test_same_seed_same_first_update(embedded_dataset, tmp_path, one_thread):
+    a = _trainer(embedded_dataset, tmp_path / "a")
+    b = _trainer(embedded_dataset, tmp_path / "b")
+    ra, rb = a.iterate(), b.iterate()
+    assert ra["reward"] == rb["reward"] and ra["policy_loss"] == rb["policy_loss"]
+    for k, v in a.policy.state_dict().items():
+        assert torch.equal(v, b.policy.state_dict()[k]), k
+    c = _trainer(embedded_dataset, tmp_path / "c", seed=6)
+    assert c.iterate()["reward"] != ra["reward"]
+
+
+def test_resumed_run_repeats_the_uninterrupted_one(embedded_dataset, tmp_path, one_thread):
+    from safetensors.numpy import load_file
+
+    straight = _trainer(embedded_dataset, tmp_path / "straight")
+    straight.train()
+    first = _trainer(embedded_dataset, tmp_path / "broken", iterations=1)
+    first.train()  # as if killed after iteration 1's checkpoint
+    resumed = _trainer(embedded_dataset, tmp_path / "broken")
+    assert resumed.iteration == 1
+    resumed.train()
+    for f in ("policy.safetensors", "value.safetensors", "optim.safetensors"):
+        a = load_file(str(tmp_path / "straight" / "checkpoint" / f))
+        b = load_file(str(tmp_path / "broken" / "checkpoint" / f))
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f} {k}")
+    log = (tmp_path / "broken" / "train_log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in log[1:]] == ["1", "2"] and "stays_up" in log[0]
+
+
+def test_warm_start_computes_the_trackers_correction(embedded_dataset, tmp_path, one_thread):
+    """With Δ = 0 (the head's start) the policy's mean is q_t + T([x_t, x_t]) = q_t + tracker([z_t, z_t]) through
+    the tracker's own z-filter."""
+    from egopose.rl.checkpoint import load_policy
+
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=TRACKER)
+    tracker = load_policy(TRACKER)
+    assert tr.warm_started_from and tr.norm.mean.size * 2 == tracker.obs_dim
+    # states well inside both z-filters' ±5 clipping (where the fold is exact): near the reference half's mean
+    S = tr.norm.mean.size
+    m_ref, s_ref = tracker.params.obs_mean[S:], tracker.params.obs_std[S:]
+    z = m_ref + 0.2 * np.minimum(s_ref, tr.norm.std) * np.random.default_rng(0).standard_normal((6, S))
+    assert np.abs((z - tr.norm.mean) / tr.norm.std).max() < 5 and np.abs((z - m_ref) / s_ref).max() < 5
+    x = torch.as_tensor(tr.norm.normalize(z), dtype=torch.float32)
+    q = torch.as_tensor(z[:, tr.policy.hinges], dtype=torch.float32)
+    phi = tr.policy.context(torch.zeros(len(z), CONTEXT, 128))
+    with torch.no_grad():
+        mean, _ = tr.policy.step(x, q, phi, tr.policy.initial_state(len(z)))
+    want = z[:, tr.policy.hinges] + tracker.act(np.concatenate([z, z], axis=1))
+    np.testing.assert_allclose(mean.numpy(), want, atol=2e-4)
+    fresh = _trainer(embedded_dataset, tmp_path / "fresh")
+    assert not torch.equal(fresh.policy.tracker[0].weight, tr.policy.tracker[0].weight)
+
+
+def test_warm_start_from_a_non_tracker_is_refused(embedded_dataset, tmp_path, one_thread):
+    with pytest.raises(InputError, match="config.json"):
+        _trainer(embedded_dataset, tmp_path / "run", init_from="egopose/pretrained/estimator/policy")
+
+
+def test_model_folder_loads_and_forecasts_deterministically(embedded_dataset, tmp_path, one_thread):
+    from egopose.infer.forecast import ForecastInput
+    from egopose.models.forecaster import load_forecaster, write_model_meta
+
+    model = tmp_path / "model"
+    _trainer(embedded_dataset, model / "policy", iterations=1).train()
+    write_model_meta(model, {"dataset": str(embedded_dataset.path), "held_out_subject": "x",
+                             "training_takes": list(_takes(embedded_dataset)), "context_frames": CONTEXT})
+    fc = load_forecaster(model)
+    assert fc.name == "ours" and callable(fc.forecast)
+    t = embedded_dataset.take(_takes(embedded_dataset)[0])
+    inp = ForecastInput(_psi(embedded_dataset, _takes(embedded_dataset))[0][10:40], t.qpos[39], t.qvel[39], horizon=12)
+    a, b = fc.forecast(inp), fc.forecast(inp)
+    assert a.qpos.shape == (12, t.qpos.shape[1]) and np.isfinite(a.qpos).all()
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    assert a.fell_at == b.fell_at and (a.fell_at is None or 0 <= a.fell_at < 12)
+    assert not np.allclose(a.qpos[-1], t.qpos[39])  # the humanoid moved under physics
+    # a very high fall threshold: the first frame already counts as fallen, the simulation goes on
+    low = fc.forecast(dataclasses.replace(inp, head_z_min=10.0))
+    assert low.fell_at == 0 and low.qpos.shape == (12, t.qpos.shape[1])
+
+
+def test_damaged_model_files_name_the_file(embedded_dataset, tmp_path, one_thread):
+    from egopose.models.forecaster import load_forecaster
+
+    run = tmp_path / "run"
+    _trainer(embedded_dataset, run, iterations=1).train()
+    ck = run / "checkpoint"
+    (ck / "policy.safetensors").write_bytes(b"not a tensor file")
+    with pytest.raises(InputError, match="policy.safetensors"):
+        load_forecaster(run)
+    (ck / "config.json").unlink()
+    with pytest.raises(InputError, match="config.json"):
+        load_forecaster(run)
+    with pytest.raises(InputError, match="model.json"):
+        from egopose.models.forecaster import read_model_meta
+
+        read_model_meta(tmp_path)
