@@ -3,6 +3,8 @@
 * ``tracker/``    the PPO tracking policy (issue 4): policy, value, z-filter, config, training log
 * ``estimator/``  the estimation model: flow encoder, state regressor F, estimation policy (model folder
   layout of :mod:`egopose.models.estimator`)
+* ``forecaster/`` the forecasting model: model.json and the recurrent forecasting policy (model folder layout of
+  :mod:`egopose.models.forecaster`)
 
 Each folder has a README.md with the command that trained it. Find them with :func:`pretrained_dir`,
 never through paths relative to a checkout.
@@ -13,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator")
+NAMES = ("tracker", "estimator", "forecaster")
 
 
 def pretrained_dir(name: str) -> Path:
