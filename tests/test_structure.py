@@ -17,6 +17,10 @@ Notes on the order:
 * The package root ``egopose`` (``__init__``: the GL default, ``__version__``, the Gymnasium ids as
   entry-point strings) imports nothing of the package and may be imported from anywhere.
 * ``pretrained`` is the shipped models (package data) and ``pretrained_dir``: it imports nothing.
+* :data:`CONTRACTS` are boundary contracts — data types and protocols only, importing nothing of the package —
+  that lower layers implement: ``infer/forecast.py`` (ForecastInput, ForecastOutput, PoseForecaster) is
+  implemented by ``models`` (the control forecaster and the kinematic baselines) and used by ``infer`` and above.
+  They may be imported from any layer.
 
 Every import counts, also those inside functions (a lazy import is still a dependency).
 """
@@ -32,6 +36,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "egopose"
 LAYERS = (("errors", "io", "geometry", "pretrained"), ("mocap",), ("humanoid",), ("data",), ("video",), ("features",), ("sim",),
           ("rl",), ("models",), ("infer",), ("stream",), ("eval",), ("viz",), ("pipelines",), ("cli", "__main__"))
 RANK = {name: i for i, names in enumerate(LAYERS) for name in names}
+#: Contract modules (see the docstring): importable from every layer, so they must import nothing of the package.
+CONTRACTS = ("egopose.infer.forecast",)
 
 
 def module_name(path: Path, root: Path = PACKAGE) -> str:
@@ -90,7 +96,7 @@ def against_the_flow(g: dict[str, set[str]]) -> list[str]:
             lm, ld = layer(mod), layer(dep)
             if lm is None and ld is not None:
                 bad.append(f"{mod} (the package root) imports {dep}")
-            elif ld is not None and ld > lm:
+            elif ld is not None and ld > lm and dep not in CONTRACTS:
                 bad.append(f"{mod} (layer {LAYERS[lm][0]}) imports {dep} (layer {LAYERS[ld][0]}, higher)")
     return bad
 
@@ -137,6 +143,12 @@ def test_no_import_cycles():
 
 def test_no_import_against_the_flow():
     assert against_the_flow(graph()) == []
+
+
+def test_contracts_import_nothing_of_the_package():
+    g = graph()
+    for c in CONTRACTS:
+        assert c in g and g[c] == set(), f"{c} is a contract: it may import nothing of egopose, imports {g.get(c)}"
 
 
 def test_the_checks_catch_what_they_are_for(tmp_path):
