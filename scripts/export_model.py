@@ -1,12 +1,14 @@
 """Copy what inference needs from a trained estimation model folder into a small shippable one.
 
     .venv/bin/python scripts/export_model.py runs/estimator egopose/pretrained/estimator [--earlier RUN ...]
+    .venv/bin/python scripts/export_model.py runs/forecaster egopose/pretrained/forecaster   # a forecasting model
 
 SRC is a training run (its ``policy/checkpoint``) or a folder this script wrote (a run's checkpoint
 exported mid-run, to keep an iteration that later ones overwrite).
 
 Keeps encoder/, regressor/, model.json and the policy's weights, value, z-filter, config, state and
-training log; leaves out the optimiser moments, TensorBoard events and the training guides.
+training log; leaves out the optimiser moments, TensorBoard events and the training guides. A forecasting model
+(``egopose train forecaster``: model.json + policy/, no regressor) keeps model.json and the same policy files.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ def export(src: Path, dst: Path, earlier: list[Path] = ()) -> None:
     """``earlier``: the runs this one was warm-started from, oldest first; their training logs are kept as
     ``policy/history/<n>_<run>.csv``."""
     ck = checkpoint_dir(src / "policy")  # a run's policy/checkpoint, or SRC is itself an exported folder
+    forecaster = not (src / "regressor").exists()
     with atomic_dir(dst) as tmp:
-        for sub in ("encoder", "regressor"):
+        for sub in () if forecaster else ("encoder", "regressor"):
             shutil.copytree(src / sub, tmp / sub)
         shutil.copy2(src / "model.json", tmp / "model.json")
         (tmp / "policy").mkdir()

@@ -73,7 +73,7 @@ OUTPUT_COMMANDS = {
     ("demo",): [], ("estimate",): ["VIDEO"], ("eval",): [], ("humanoid", "build"): ["--bvh", "IN"],
     ("mocap", "import"): ["IN"], ("mocap", "show"): ["IN"], ("data", "build"): [], ("video", "render"): ["IN"],
     ("video", "import"): ["IN"], ("video", "show"): ["IN"], ("features", "train-encoder"): ["IN"],
-    ("train", "tracker"): [], ("train", "regressor"): [], ("train", "estimator"): [],
+    ("train", "tracker"): [], ("train", "regressor"): [], ("train", "estimator"): [], ("train", "forecaster"): [],
 }
 
 
