@@ -65,7 +65,13 @@ def main() -> None:
     fcs = {str(m): load_forecaster(m) for m in a.models}
     meta = next(iter(fcs.values())).meta if fcs else {}
     ds = Dataset(meta.get("dataset") or Path.home() / ".cache/egopose/datasets/cmu-embedded")
-    enc = meta.get("encoder") or pretrained_dir("estimator") / "encoder"
+    enc = Path(meta.get("encoder") or pretrained_dir("estimator") / "encoder")
+    if not enc.is_dir():  # a record of where it was at training (a shipped model: the shipped estimator's)
+        enc = pretrained_dir("estimator") / "encoder"
+    from egopose.features.flow import file_sha256
+
+    if meta.get("encoder_sha256") and file_sha256(enc / "encoder.safetensors") != meta["encoder_sha256"]:
+        raise SystemExit(f"{enc} is not the encoder the forecaster was trained with")
     names = sorted({n for n, _ in windows(ds, a.subject)})
     psi = dict(zip(names, load_training_psi(ds, names, enc)))
     h = Humanoid.load()
