@@ -338,7 +338,7 @@ def _train_parser(sub) -> None:
     p.set_defaults(func=cmd_train_estimator)
     p = tr.add_parser("forecaster", help="PPO forecasting policy pi(a | nu, phi) (recurrent, paper Sec. 3.2)",
                       description="Train the forecasting policy with recurrent PPO on the cross-subject training takes "
-                      "(every subject's first 80 %%, the --held-out subject left out): 120-frame episodes, the first "
+                      "(every subject's first 80 %, the --held-out subject left out): 120-frame episodes, the first "
                       "30 frames' psi are the context, the humanoid starts in the ground truth of frame 30 and is "
                       "simulated for 90 frames; reward Eq. 2 (weights 0.3, 0.5, 0.1, 0.1) times Eq. 7's decay. "
                       "Writes OUT/model.json and OUT/policy (checkpoint, train_log.csv); resumes from "
