@@ -232,3 +232,24 @@ def test_damaged_model_files_name_the_file(embedded_dataset, tmp_path, one_threa
         from egopose.models.forecaster import read_model_meta
 
         read_model_meta(tmp_path)
+
+
+def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dataset, tmp_path, capsys):
+    from egopose.cli import main
+
+    out = tmp_path / "model"
+    assert main(["train", "forecaster", "--data", str(embedded_dataset.path), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no rendered lab video" in err[0] and "egopose video render" in err[0]
+    assert not out.exists()  # nothing written
+
+
+def test_a_resume_with_other_data_is_refused(embedded_dataset, tmp_path, capsys):
+    from egopose.cli import main
+    from egopose.models.forecaster import write_model_meta
+
+    out = tmp_path / "model"
+    write_model_meta(out, {"dataset": "/elsewhere", "held_out_subject": "16", "training_takes": ["a"],
+                           "context_frames": 30, "encoder_sha256": "x"})
+    assert main(["train", "forecaster", "--data", str(embedded_dataset.path), "--out", str(out), "--quiet"]) == 2
+    assert "model.json" in capsys.readouterr().err

@@ -214,7 +214,6 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
             if old.get(k) != meta[k]:
                 raise InputError(model / MODEL_FILE, f"this model was trained with {k} = {old.get(k)!r}, the "
                                  f"command asks for {meta[k]!r}; use another --out")
-    write_model_meta(model, meta)
     ppo = FORECAST_PPO
     for k in ("action_std", "desired_kl", "epochs", "minibatch", "policy_lr"):
         if getattr(run, k) is not None:
@@ -224,6 +223,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               num_envs=run.envs, chunk=run.chunk, seed=run.seed, ppo=ppo,
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
                               init_from=None if init_from is None else str(init_from))
-    rows = ForecastTrainer(cfg, progress=progress).train()
+    trainer = ForecastTrainer(cfg, progress=progress)  # reads ψ of every take first: bad input stops here
+    write_model_meta(model, meta)
+    rows = trainer.train()
     _trained(rows, f"{model}/model.json, {model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
     return rows

@@ -154,7 +154,6 @@ def warm_start_from_tracker(policy: ForecastPolicy, tracker: dict[str, torch.Ten
     (m − m_ref)/s_ref, the first layer becomes W' = W · diag(s/s_ref), b' = b + W (m − m_ref)/s_ref (both halves), so
     T computes the tracker's correction for the target ẑ exactly (up to the ±5 clipping). The target's hinge scale
     σ_q is set to s's hinge rows, so the PD base q_t + σ_q Δ_q is the joint angles of the target ẑ."""
-    S = policy.state_dim
     sd = policy.tracker.state_dict()
     keys = [k for k in tracker if k.startswith("net.") and k.endswith(".weight")]
     if len(keys) != len(sd) // 2:
@@ -173,4 +172,3 @@ def warm_start_from_tracker(policy: ForecastPolicy, tracker: dict[str, torch.Ten
     sd["0.weight"] = (w * scale[None, :]).float()
     policy.tracker.load_state_dict(sd)
     policy.target_scale.copy_(std[policy.hinges].float())
-    assert w.shape[1] == 2 * S

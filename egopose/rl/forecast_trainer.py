@@ -5,6 +5,9 @@ humanoid starts in the ground-truth state of the 30th and is simulated for 90 fr
 forecasting weights (0.3, 0.5, 0.1, 0.1) times Eq. 7's β = (T − t)/T (:data:`FORECAST_ENV`); a fall ends the
 episode. Collection is one process, N envs stepped together (:mod:`egopose.rl.recurrent`).
 
+Logs: ``OUT/train_log.csv`` (reward, each Eq. 2 term, episode length, stays-up share, falls/min, KL, clip fraction,
+the first minibatch's ratio deviation, losses, rates) and TensorBoard events in ``OUT/tb``.
+
 Checkpoints use :mod:`egopose.rl.checkpoint`'s format and transaction unchanged (``OUT/checkpoint/``: weights,
 Adam moments, z-filter, RNG states of the learner, the collector's env and noise, and torch; the log), so a
 run killed at any point resumes to the weights of an uninterrupted one.
@@ -226,6 +229,9 @@ class ForecastTrainer:
                 "collect_s": t1 - t0, "update_s": t2 - t1, "samples_per_s": n / (t2 - t0), **stats}
 
     def train(self) -> list[dict]:
+        """Iterate to ``cfg.iterations`` (or the time limit): log (``OUT/train_log.csv``, TensorBoard in ``OUT/tb``),
+        checkpoint, report each row to ``callback``. Returns this call's rows."""
+        from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
         self.out.mkdir(parents=True, exist_ok=True)
@@ -233,6 +239,7 @@ class ForecastTrainer:
         remove_stale_temps(log_path)
         if self.log_rows:
             write_text(log_path, render_log(self.log_rows))
+        writer = SummaryWriter(str(self.out / "tb"), purge_step=self.iteration + 1)
         rows, start = [], time.time()
         bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="forecast ppo", unit="it",
                    disable=not self.progress)
@@ -241,6 +248,9 @@ class ForecastTrainer:
                 row = self.iterate()
                 rows.append(row)
                 self.log_rows.append(row)
+                for k, v in row.items():
+                    if k != "iteration":
+                        writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
                 if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
                     self.save()
                 write_text(log_path, render_log(self.log_rows))
@@ -254,5 +264,6 @@ class ForecastTrainer:
                     break
         finally:
             bar.close()
+            writer.close()
         return rows
 
