@@ -253,3 +253,55 @@ def test_a_resume_with_other_data_is_refused(embedded_dataset, tmp_path, capsys)
                            "context_frames": 30, "encoder_sha256": "x"})
     assert main(["train", "forecaster", "--data", str(embedded_dataset.path), "--out", str(out), "--quiet"]) == 2
     assert "model.json" in capsys.readouterr().err
+
+
+_RUN = """
+import sys, dataclasses, numpy as np, torch
+torch.set_num_threads(1)
+from egopose.data.dataset import Dataset
+from egopose.rl.forecast_trainer import FORECAST_PPO, ForecastTrainConfig, ForecastTrainer
+ds = Dataset(sys.argv[1])
+takes = [n for n in ds.take_names if ds.take(n).num_frames >= 122][:2]
+psi = [np.random.default_rng(k).standard_normal((ds.take(n).num_frames, 128)).astype(np.float32)
+       for k, n in enumerate(takes)]
+cfg = ForecastTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=sys.argv[2], steps_per_iter=96, num_envs=4,
+                          chunk=7, iterations=int(sys.argv[3]), seed=5,
+                          ppo=dataclasses.replace(FORECAST_PPO, epochs=2, minibatch=64))
+ForecastTrainer(cfg, psi=psi, progress=False).train()
+"""
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_weights(embedded_dataset, tmp_path):
+    """SIGKILL after the first checkpoint (a real process), then the same command again."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from safetensors.numpy import load_file
+
+    def run(out, its):
+        return subprocess.Popen([sys.executable, "-c", _RUN, str(embedded_dataset.path), str(out), str(its)],
+                                stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+    p = run(tmp_path / "straight", 3)
+    assert p.wait(timeout=600) == 0, p.stderr.read()
+    p = run(tmp_path / "broken", 3)
+    state = tmp_path / "broken" / "checkpoint" / "state.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and not state.exists():
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert 1 <= json.loads(state.read_text())["iteration"] <= 3
+    p = run(tmp_path / "broken", 3)
+    assert p.wait(timeout=600) == 0, p.stderr.read()
+    for f in ("policy.safetensors", "value.safetensors", "normalizer.safetensors"):
+        a = load_file(str(tmp_path / "straight" / "checkpoint" / f))
+        b = load_file(str(tmp_path / "broken" / "checkpoint" / f))
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f} {k}")
+    rows = (tmp_path / "broken" / "train_log.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == ["1", "2", "3"]
