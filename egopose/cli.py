@@ -148,6 +148,13 @@ def cmd_train_estimator(args) -> None:
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress)
 
 
+def cmd_train_forecast_baseline(args) -> None:
+    from egopose.pipelines import train_forecast_baseline
+
+    train_forecast_baseline(args.out, args.method, args.data, args.held_out, args.minutes, args.seed,
+                            args.estimator, progress=args.progress)
+
+
 def cmd_estimate(args) -> None:
     from egopose.pipelines import estimate_video
 
@@ -327,6 +334,23 @@ def _train_parser(sub) -> None:
                    "truth (default 0: the paper's ground-truth starts)")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
+    p = tr.add_parser("forecast-baseline", help="ERD or acLSTM forecasting baseline (paper Table 1, 3)",
+                      description="Train a kinematic forecasting baseline (docs/forecasting.md, 'Baselines and "
+                      "evaluation') on the cross-subject training takes (every subject but --held-out: their first "
+                      "80 %, lab video): windows of 120 frames, the psi of 30 past frames and the start state in, 90 "
+                      "frames of pose out. ERD: encoder MLP, LSTM, decoder MLP, teacher-forced with noisy inputs; "
+                      "acLSTM: 2-layer LSTM, auto-conditioned (5 ground-truth / 5 own inputs). The free-running "
+                      "validation loss on the last 15 % of the long training takes picks the checkpoint. Writes "
+                      "OUT/baseline.json and OUT/baseline.safetensors.")
+    p.add_argument("--method", required=True, choices=["erd", "aclstm"])
+    p.add_argument("--out", required=True, metavar="DIR", help="model folder to write")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--held-out", metavar="SUBJECT", help="subject never trained on (default: the estimation model's)")
+    p.add_argument("--minutes", type=float, default=9.0, help="wall-time budget (default 9, on one core)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--estimator", metavar="DIR", help="estimation model whose flow encoder gives psi "
+                   "(default: the shipped egopose/pretrained/estimator)")
+    p.set_defaults(func=cmd_train_forecast_baseline)
 
 
 def _estimate_parser(sub) -> None:

@@ -22,6 +22,9 @@ command                    job
 ``train tracker``          :func:`train_tracker`
 ``train regressor``        :func:`train_regressor`
 ``train estimator``        :func:`train_estimator`
+``train forecast-baseline`` :func:`train_forecast_baseline`
+``eval --task forecast``   :func:`evaluate_forecast`
+``forecast``               :func:`forecast_video`
 =========================  ===============================================================================
 
 Shared helpers (:mod:`egopose.pipelines.common`): :func:`default_model_dir`, :func:`open_dataset`,
@@ -33,10 +36,11 @@ from egopose.pipelines.data import (build_data, build_humanoid, compute_features
                                     import_mocap, import_videos, render_mocap_take, render_video, show_mocap,
                                     show_video)
 from egopose.pipelines.estimate import demo, estimate_video, evaluate
+from egopose.pipelines.forecast import evaluate_forecast, forecast_video, train_forecast_baseline
 from egopose.pipelines.stream import stream_video, view_result
 from egopose.pipelines.train import PPORun, train_encoder, train_estimator, train_regressor, train_tracker
 
 __all__ = ["PPORun", "build_data", "build_humanoid", "compute_features", "data_info", "default_model_dir", "demo",
-           "ensure_video", "estimate_video", "evaluate", "humanoid_info", "import_mocap", "import_videos",
+           "ensure_video", "estimate_video", "evaluate", "evaluate_forecast", "forecast_video", "humanoid_info", "import_mocap", "import_videos",
            "open_dataset", "read_frames", "render_mocap_take", "render_video", "show_mocap", "show_video",
-           "stream_video", "train_encoder", "train_estimator", "train_regressor", "train_tracker", "view_result"]
+           "stream_video", "train_encoder", "train_estimator", "train_forecast_baseline", "train_regressor", "train_tracker", "view_result"]

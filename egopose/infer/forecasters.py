@@ -1,0 +1,105 @@
+"""The forecasting methods behind the contract of :mod:`egopose.infer.forecast`, found and loaded by name.
+
+* ``ours``: the forecasting policy (:func:`egopose.models.forecaster.load_forecaster`, shipped in
+  ``egopose/pretrained/forecaster/`` once trained — loaded only when that module and folder exist);
+* ``erd``, ``acLSTM``: the kinematic baselines (:mod:`egopose.models.forecast_baselines`), shipped in
+  ``egopose/pretrained/forecast_baselines/{erd,aclstm}/``.
+
+Also the start state of a forecast: :func:`estimate_past` runs the estimator over past frames (the paper's
+"ego-pose estimation on V_{−f:0}") and gives its last frame's qpos and a finite-difference qvel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from egopose.errors import InputError
+from egopose.infer.forecast import ForecastInput, ForecastOutput
+
+#: the method names as tables print them, in table order
+METHODS = ("ours", "erd", "aclstm")
+LABELS = {"ours": "Ours", "erd": "ERD", "aclstm": "acLSTM"}
+
+
+class BaselinePoseForecaster:
+    """ERD or acLSTM (a :class:`~egopose.models.forecast_baselines.BaselineForecaster`) as a PoseForecaster."""
+
+    def __init__(self, model):
+        self.model, self.name = model, model.name
+
+    def forecast(self, inp: ForecastInput) -> ForecastOutput:
+        """(horizon, nq) poses; ``fell_at`` ``None`` (no physics)."""
+        return ForecastOutput(self.model.predict(inp.psi_context, inp.qpos0, inp.qvel0, inp.horizon), None)
+
+
+def default_method_dir(method: str) -> Path:
+    """Where the shipped model of ``method`` lives (it may not exist yet for ``ours``)."""
+    from egopose.pretrained import pretrained_dir
+
+    if method == "ours":
+        return pretrained_dir("estimator").parent / "forecaster"
+    if method in ("erd", "aclstm"):
+        return pretrained_dir("estimator").parent / "forecast_baselines" / method
+    raise InputError(None, f"unknown forecasting method {method!r}; choose from: {', '.join(METHODS)}")
+
+
+def load_method(method: str, folder: str | Path | None = None):
+    """The forecaster of ``method`` from ``folder`` (default: the shipped one). InputError when it is missing,
+    damaged, or (``ours``) when this egopose has no forecasting policy code."""
+    d = Path(folder) if folder is not None else default_method_dir(method)
+    if method == "ours":
+        try:
+            from egopose.models.forecaster import load_forecaster
+        except ImportError:
+            raise InputError(d, "the forecasting policy ('ours') is not part of this egopose (no "
+                             "egopose.models.forecaster); use --method erd or aclstm") from None
+        if not d.is_dir():
+            raise InputError(d, "missing: no forecasting policy here (train one with 'egopose train forecaster')")
+        return load_forecaster(d)
+    from egopose.models.forecast_baselines import load_baseline
+
+    default_method_dir(method)  # checks the name
+    if not d.is_dir():
+        raise InputError(d, f"missing: no {method} model here (train one with 'egopose train forecast-baseline "
+                         f"--method {method} --out DIR')")
+    return BaselinePoseForecaster(load_baseline(d))
+
+
+def available_methods() -> list[str]:
+    """The methods whose shipped model exists (and, for ``ours``, whose code is installed), in table order."""
+    out = []
+    for m in METHODS:
+        if not default_method_dir(m).is_dir():
+            continue
+        if m == "ours":
+            try:
+                import egopose.models.forecaster  # noqa: F401
+            except ImportError:
+                continue
+        out.append(m)
+    return out
+
+
+def finite_difference_qvel(model, qpos_prev: np.ndarray, qpos: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """qvel (nv,) that moves ``qpos_prev`` to ``qpos`` (nq,) in 1/fps s (MuJoCo's tangent space)."""
+    v = np.zeros(model.nv)
+    mujoco.mj_differentiatePos(model, v, 1.0 / fps, np.asarray(qpos_prev, float), np.asarray(qpos, float))
+    return v
+
+
+def estimate_past(est_model, psi: np.ndarray, start_xy=(0.0, 0.0), start_heading: float = 0.0,
+                  fps: float = 30.0):
+    """Estimate frames with ψ (f, D) (f ≥ 2) with the estimator (value fail-safe), the humanoid starting at
+    ``start_xy``/``start_heading``. Returns (Estimate, qpos0 (nq,), qvel0 (nv,)): the estimate and its last
+    frame's state, the velocity by finite differences of the last two frames."""
+    from egopose.infer.estimate import simulate_estimate
+
+    if len(psi) < 2:
+        raise ValueError(f"need at least 2 frames to estimate a start state, got {len(psi)}")
+    z_hat, phi = est_model.regressor.predict(np.asarray(psi, np.float32))
+    est = simulate_estimate(est_model, z_hat, phi, "value", start_xy=start_xy, start_heading=start_heading)
+    q = est.qpos
+    return est, q[-1].copy(), finite_difference_qvel(est_model.humanoid.model, q[-2], q[-1], fps)
