@@ -163,10 +163,25 @@ def cmd_estimate(args) -> None:
 
 
 def cmd_eval(args) -> None:
-    from egopose.pipelines import evaluate
+    from egopose.pipelines import evaluate, evaluate_forecast
 
+    if args.task == "forecast":
+        if args.no_ablation:
+            raise InputError(None, "--no-ablation is for --task estimate")
+        evaluate_forecast(args.out, args.protocol, args.methods, args.start, args.frames, args.model, args.data,
+                          command=args.command_line, progress=args.progress)
+        return
+    if args.start != "estimate":
+        raise InputError(None, "--start is for --task forecast")
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
              command=args.command_line, methods=args.methods, progress=args.progress)
+
+
+def cmd_forecast(args) -> None:
+    from egopose.pipelines import forecast_video
+
+    forecast_video(args.video, args.at, args.out, args.bvh, args.method, args.model, args.estimator, args.mp4,
+                   args.truth, args.data, args.fps, progress=args.progress)
 
 
 def cmd_stream(args) -> None:
@@ -372,13 +387,19 @@ def _estimate_parser(sub) -> None:
 
 
 def _eval_parser(sub) -> None:
-    p = sub.add_parser("eval", help="estimation tables (paper Table 1) on a protocol of the dataset",
-                       description="Run the estimation model on a protocol's test takes and write OUT/estimation.md, "
+    p = sub.add_parser("eval", help="estimation or forecasting tables (paper Table 1, 3) on a protocol of the dataset",
+                       description="--task estimate (default): run the estimation model on a protocol's test takes "
+                       "and write OUT/estimation.md, "
                        "OUT/estimation.csv, OUT/estimation_per_take.csv and a per-joint error plot per protocol: Ours, "
                        "PoseReg, the fail-safe ablations (no fail-safe, naive reset), PD on F without the policy, and "
                        "the streaming modes of 'egopose stream' (look-ahead 10 and 0). Protocols "
                        "(egopose/data/protocols.py): single-subject (training subjects' last 20 %), cross-subject "
-                       "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects).")
+                       "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects). --task "
+                       "forecast: every 1 s window of each test take (start s = 30, 60, ...), each method forecasts 3 s "
+                       "from the 30 past frames' psi and the start state at s - 1; writes OUT/forecast.md, "
+                       "OUT/forecast.csv, OUT/forecast_per_window.csv, OUT/forecast_horizons.md/.csv/.png (Table 3) "
+                       "and per-joint plots (docs/forecasting.md).")
+    p.add_argument("--task", choices=["estimate", "forecast"], default="estimate")
     p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],
                    default=["single-subject", "cross-subject", "wild"])
     p.add_argument("--model", metavar="DIR", help="estimation model folder (default: the shipped egopose/pretrained/estimator)")
@@ -389,8 +410,36 @@ def _eval_parser(sub) -> None:
     p.add_argument("--methods", nargs="+", metavar="NAME",
                    help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'Ours (no fail-safe)', "
                         "'Ours (naive reset)', 'PD on F, no policy', 'Ours, streaming (look-ahead 10)', "
-                        "'Ours, streaming (causal, look-ahead 0)'; default: all)")
+                        "'Ours, streaming (causal, look-ahead 0)'; default: all); with --task forecast: ours, erd, "
+                        "aclstm (default: the shipped ones)")
+    p.add_argument("--start", choices=["estimate", "truth"], default="estimate",
+                   help="--task forecast: the start state at s - 1 from the estimator on the 30 context frames "
+                        "(default, the paper's protocol) or the ground truth")
     p.set_defaults(func=cmd_eval)
+
+
+def _forecast_parser(sub) -> None:
+    p = sub.add_parser("forecast", help="forecast the wearer's next 3 s of motion from an egocentric video",
+                       description="Estimate the frames of VIDEO before --at seconds (the estimation model, value "
+                       "fail-safe), then forecast the next 3 s (90 frames) from the last 30 frames' psi and the "
+                       "estimate's last state with --method. Writes OUT (.npz: past (a, nq) estimate, forecast "
+                       "(90, nq), fps, method, fell_at (-1: stayed up), at_frame, resets, source[, truth]); "
+                       "optionally a BVH of the past estimate followed by the forecast and a Fig. 1-style mp4 (past "
+                       "solid, forecast translucent, the ground truth beside it with --truth).")
+    p.add_argument("video", metavar="VIDEO", help="a video file, a rendered or imported take folder, or an ego.npy")
+    p.add_argument("--at", type=float, required=True, metavar="SECONDS",
+                   help="where the forecast starts (at least 1 s into the video)")
+    p.add_argument("--out", required=True, metavar="FILE", help="result .npz")
+    p.add_argument("--bvh", metavar="FILE", help="also write past estimate + forecast as BVH (cm, Y up)")
+    p.add_argument("--mp4", metavar="FILE", help="also render the Fig. 1-style video")
+    p.add_argument("--method", choices=["ours", "erd", "aclstm"], default="erd",
+                   help="forecasting method (default erd; ours: the forecasting policy, when installed)")
+    p.add_argument("--model", metavar="DIR", help="the method's model folder (default: the shipped one)")
+    p.add_argument("--estimator", metavar="DIR", help="estimation model (default: the shipped egopose/pretrained/estimator)")
+    p.add_argument("--truth", metavar="TAKE", help="a dataset take whose ground truth the mp4 shows beside")
+    p.add_argument("--data", metavar="DIR", help="dataset for --truth (default: the embedded dataset)")
+    p.add_argument("--fps", type=float, help="the video file's true frame rate, overriding its metadata")
+    p.set_defaults(func=cmd_forecast)
 
 
 def _stream_parser(sub) -> None:
@@ -561,7 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"egopose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_demo_parser, _humanoid_parser, _mocap_parser, _train_parser, _estimate_parser, _eval_parser,
-                _stream_parser, _view_parser, _video_parser, _features_parser, _data_parser):
+                _forecast_parser, _stream_parser, _view_parser, _video_parser, _features_parser, _data_parser):
         add(sub)
     for p in _leaf_parsers(ap):
         p.add_argument("-q", "--quiet", action="store_true",

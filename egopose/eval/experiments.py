@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -58,8 +59,9 @@ def align_root_to(qpos: np.ndarray, qpos_gt: np.ndarray) -> np.ndarray:
     return out
 
 
-def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
-    """Keypoints of poses ``qpos`` (T, nq) through the side camera of a rendered take. -> (T, K, 2) pixels"""
+def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path, start: int = 0) -> np.ndarray:
+    """Keypoints of poses ``qpos`` (T, nq) through the side camera of a rendered take, frames ``start`` …
+    ``start + T − 1`` of its camera path. -> (T, K, 2) pixels"""
     from egopose.io import read_json, read_npz, reading
     from egopose.video.camera import Pinhole, keypoint_sources, keypoints_world, project
 
@@ -78,9 +80,9 @@ def side_keypoints(humanoid, qpos: np.ndarray, take_dir: Path) -> np.ndarray:
         fovy = float(np.rad2deg(2.0 * np.arctan(size[1] / (2.0 * float(meta["side"]["focal_px"])))))
     T = len(qpos)
     with reading(take_dir / "side_camera.npz", "wrong side camera"):
-        if cam["pos"].shape[0] < T or cam["xmat"].shape[0] < T:
-            raise ValueError(f"{cam['pos'].shape[0]} frames of camera poses for {T} frames")
-        uv, _ = project(kp, Pinhole(cam["pos"][:T], cam["xmat"][:T], fovy, size))
+        if cam["pos"].shape[0] < start + T or cam["xmat"].shape[0] < start + T:
+            raise ValueError(f"{cam['pos'].shape[0]} frames of camera poses for frames {start} to {start + T - 1}")
+        uv, _ = project(kp, Pinhole(cam["pos"][start:start + T], cam["xmat"][start:start + T], fovy, size))
     return uv
 
 
@@ -173,48 +175,59 @@ def _fmt(v: float, k: str) -> str:
     return f"{v:.0f}" if k == "N_reset" else f"{v:.3f}"
 
 
-def table_markdown(table: dict[str, dict[str, float]], title: str) -> str:
-    lines = [f"**{title}**", "", "| method | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+AUTHORS_NOTE = ("† as the authors' released evaluation computes it: velocities of the full qpos (root included, "
+                "58 dimensions), 10 frames skipped at each end, the mean over takes.")
+
+
+def table_markdown(table: dict[str, dict[str, float]], title: str, metrics: Sequence[str] = METRICS,
+                   note: str | None = AUTHORS_NOTE) -> str:
+    """One markdown table: a row per method, a column per metric (``–`` for NaN), then ``note``."""
+    lines = [f"**{title}**", "", "| method | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
     for name, row in table.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(row[k], k) for k in METRICS) + " |")
-    lines += ["", "† as the authors' released evaluation computes it: velocities of the full qpos (root included, "
-              "58 dimensions), 10 frames skipped at each end, the mean over takes."]
+        lines.append(f"| {name} | " + " | ".join(_fmt(row[k], k) for k in metrics) + " |")
+    if note:
+        lines += ["", note]
     return "\n".join(lines) + "\n"
 
 
-def write_tables(out_dir: str | Path, tables: dict[str, dict], per_take: dict[str, list[TakeResult]], info: dict) -> list[Path]:
-    """``estimation.md`` / ``estimation.csv`` (one row per protocol and method) and per-take CSV."""
+ESTIMATION_UNITS = ("E_pose, E_vel in radians (per s); A_accl radians / s²; E_key unitless (side-view keypoints, hip "
+                    "at the origin, shoulder–hip height 0.5); N_reset: fail-safe resets over all test frames.")
+
+
+def write_tables(out_dir: str | Path, tables: dict[str, dict], per_take: dict[str, list[TakeResult]], info: dict,
+                 stem: str = "estimation", metrics: Sequence[str] = METRICS, heading: str = "Ego-pose estimation results",
+                 units: str = ESTIMATION_UNITS, per: str = "take", note: str | None = AUTHORS_NOTE) -> list[Path]:
+    """``<stem>.md`` / ``<stem>.csv`` (one row per protocol and method) and ``<stem>_per_<per>.csv`` (one row per
+    :class:`TakeResult` — a take, or a forecasting window — and method). Estimation: the defaults."""
     from egopose.io import atomic_path, write_text
 
     out_dir = Path(out_dir)
-    md = ["# Ego-pose estimation results", "",
-          "E_pose, E_vel in radians (per s); A_accl radians / s²; E_key unitless (side-view keypoints, hip at "
-          "the origin, shoulder–hip height 0.5); N_reset: fail-safe resets over all test frames.", ""]
+    md = [f"# {heading}", "", units, ""]
     for k, v in info.items():
         md.append(f"- {k}: {v}")
     md.append("")
     for proto, table in tables.items():
         frames = sum(r.frames for r in per_take[proto])
-        md.append(table_markdown(table, f"{proto} ({len(per_take[proto])} takes, {frames} frames)"))
-    write_text(out_dir / "estimation.md", "\n".join(md))
-    paths = [out_dir / "estimation.md"]
-    with atomic_path(out_dir / "estimation.csv") as tmp:
+        md.append(table_markdown(table, f"{proto} ({len(per_take[proto])} {per}s, {frames} frames)", metrics, note))
+    write_text(out_dir / f"{stem}.md", "\n".join(md))
+    paths = [out_dir / f"{stem}.md"]
+    with atomic_path(out_dir / f"{stem}.csv") as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["protocol", "method", *METRICS])
+            w.writerow(["protocol", "method", *metrics])
             for proto, table in tables.items():
                 for name, row in table.items():
-                    w.writerow([proto, name, *[f"{row[k]:.6g}" for k in METRICS]])
-    paths.append(out_dir / "estimation.csv")
-    with atomic_path(out_dir / "estimation_per_take.csv") as tmp:
+                    w.writerow([proto, name, *[f"{row[k]:.6g}" for k in metrics]])
+    paths.append(out_dir / f"{stem}.csv")
+    with atomic_path(out_dir / f"{stem}_per_{per}.csv") as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["protocol", "take", "frames", "method", *METRICS])
+            w.writerow(["protocol", per, "frames", "method", *metrics])
             for proto, results in per_take.items():
                 for r in results:
                     for name, row in r.metrics.items():
-                        w.writerow([proto, r.take, r.frames, name, *[f"{row[k]:.6g}" for k in METRICS]])
-    paths.append(out_dir / "estimation_per_take.csv")
+                        w.writerow([proto, r.take, r.frames, name, *[f"{row[k]:.6g}" for k in metrics]])
+    paths.append(out_dir / f"{stem}_per_{per}.csv")
     return paths
 
 

@@ -27,6 +27,8 @@ LABELS = {"ours": "Ours", "erd": "ERD", "aclstm": "acLSTM"}
 class BaselinePoseForecaster:
     """ERD or acLSTM (a :class:`~egopose.models.forecast_baselines.BaselineForecaster`) as a PoseForecaster."""
 
+    kinematic = True  # no physics: it cannot fall
+
     def __init__(self, model):
         self.model, self.name = model, model.name
 
@@ -42,7 +44,7 @@ def default_method_dir(method: str) -> Path:
     if method == "ours":
         return pretrained_dir("estimator").parent / "forecaster"
     if method in ("erd", "aclstm"):
-        return pretrained_dir("estimator").parent / "forecast_baselines" / method
+        return pretrained_dir("forecast_baselines") / method
     raise InputError(None, f"unknown forecasting method {method!r}; choose from: {', '.join(METHODS)}")
 
 

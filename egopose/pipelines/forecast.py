@@ -78,9 +78,136 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     return tb
 
 
-def evaluate_forecast(*a, **k):  # placeholder, replaced below
-    raise NotImplementedError
+
+def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = None) -> list:
+    """The forecasters of ``methods`` (default: every shipped one, ``ours`` only when its model exists)."""
+    from egopose.infer.forecasters import METHODS, available_methods, load_method
+
+    if methods:
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            raise InputError(None, f"unknown forecasting method {unknown[0]!r}; choose from: {', '.join(METHODS)}")
+    names = list(dict.fromkeys(methods or available_methods()))
+    if not names:
+        raise InputError(None, "no forecasting model is shipped; train one with 'egopose train forecast-baseline'")
+    return [load_method(n, (model_dirs or {}).get(n)) for n in names]
 
 
-def forecast_video(*a, **k):  # placeholder, replaced below
-    raise NotImplementedError
+def evaluate_forecast(out: str | Path, protocols: Sequence[str] = ("single-subject", "cross-subject", "wild"),
+                      methods: Sequence[str] | None = None, start: str = "estimate", frames: int | None = None,
+                      model: str | Path | None = None, data: str | Path | None = None,
+                      model_dirs: dict | None = None, command: str | None = None, progress: bool = True,
+                      echo: Echo = print) -> list[Path]:
+    """``egopose eval --task forecast``: Table 1 (forecasting) and Table 3 on each protocol — ``forecast.md``,
+    ``.csv``, ``forecast_per_window.csv``, ``forecast_horizons.md``/``.csv``/``.png`` and a per-joint plot per
+    protocol in ``out``. ``methods``: ``ours``, ``erd``, ``aclstm`` (default: the shipped ones); ``model``: the
+    estimation model (start states, ψ); ``model_dirs``: method -> model folder overrides."""
+    from egopose.eval.forecasting import STARTS, ForecastEvalConfig, forecast_markdown, run_protocol, write_forecast_tables
+    from egopose.infer.estimate import EstimationModel
+    from egopose.models.estimator import check_model_dataset
+
+    if start not in STARTS:
+        raise InputError(None, f"--start must be one of {', '.join(STARTS)}, not {start!r}")
+    if frames is not None and frames < 120:
+        raise InputError(None, f"--frames {frames} holds no forecasting window (30 context + 90 forecast frames)")
+    out = check_output_path(out, "dir", "--out")
+    forecasters = load_forecasters(methods, model_dirs)
+    m = EstimationModel.load(model or default_model_dir())
+    ds = open_dataset(data, progress=progress)
+    check_model_dataset(m.path, m.meta, ds)
+    held = m.meta.get("held_out_subject")
+    ensure_video(ds, protocols, held, progress=progress)
+    cfg = ForecastEvalConfig(start=start, frames=frames)
+    tables, per_window = {}, {}
+    for proto in protocols:
+        tables[proto], per_window[proto] = run_protocol(forecasters, ds, proto, m, cfg, held, progress=progress)
+        if not per_window[proto]:
+            raise InputError(ds.path, f"no {proto} test take has the 120 frames of one forecasting window")
+        echo(forecast_markdown(tables[proto], f"{proto} ({len(per_window[proto])} windows)"))
+    if command is None:
+        command = "egopose eval " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "egopose eval --task forecast"
+    info = {"estimation model": str(m.path), "dataset": str(ds.path), "held-out subject": held,
+            "methods": ", ".join(f"{f.name} ({getattr(getattr(f, 'model', None), 'path', None) or 'policy'})"
+                                 for f in forecasters),
+            "start state": "the estimator on the 30 context frames" if start == "estimate" else "ground truth",
+            "frames per take": frames or "all", "command": command}
+    paths = write_forecast_tables(out, tables, per_window, info, m.humanoid)
+    echo("wrote " + ", ".join(str(p) for p in paths))
+    return paths
+
+
+def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Path | None = None,
+                   method: str = "erd", model: str | Path | None = None, estimator: str | Path | None = None,
+                   mp4: str | Path | None = None, truth: str | None = None, data: str | Path | None = None,
+                   fps: float | None = None, progress: bool = True, echo: Echo = print, note: Echo = stderr):
+    """``egopose forecast``: estimate the frames before ``at`` seconds of ``video`` (all of them, the estimator
+    with the value fail-safe), forecast the next 3 s with ``method`` from the last 30 frames' ψ and the
+    estimate's last state; write ``out`` (.npz) atomically, and optionally a BVH (past then forecast) and a
+    Fig. 1-style mp4 (``truth``: a dataset take name whose ground truth is shown beside). Returns a dict of
+    the arrays written."""
+    import numpy as np
+
+    from egopose.infer.estimate import EstimationModel, write_estimate_bvh
+    from egopose.infer.forecast import CONTEXT_FRAMES, HORIZON_FRAMES, ForecastInput
+    from egopose.infer.forecasters import estimate_past, load_method
+    from egopose.io import atomic_path, write_npz
+
+    check_output_path(out, "file", "--out")
+    if bvh:
+        check_output_path(bvh, "file", "--bvh")
+    if mp4:
+        check_output_path(mp4, "file", "--mp4")
+    if not np.isfinite(at):
+        raise InputError(None, f"--at must be a number of seconds, got {at}")
+    t0 = time.time()
+    forecaster = load_method(method, model)
+    m = EstimationModel.load(estimator or default_model_dir())
+    src = Path(video)
+    frames = read_frames(src, fps)
+    T = len(frames)
+    a = int(round(at * 30.0))
+    if at < 0 or a > T:
+        raise InputError(src, f"--at {at:g} s is outside the video (0 to {T / 30.0:.2f} s, {T} frames)")
+    if a < CONTEXT_FRAMES:
+        raise InputError(src, f"--at {at:g} s leaves {a} frames before it; a forecast needs {CONTEXT_FRAMES} "
+                         f"({CONTEXT_FRAMES / 30.0:g} s) of past video", frame=a)
+    gt = None
+    if truth:
+        ds = open_dataset(data, progress=progress)
+        gt = ds.take(truth).qpos
+        if len(gt) < a:
+            raise InputError(ds.path, f"take {truth} has {len(gt)} frames, fewer than the {a} before --at")
+    psi = m.psi(frames[:a], src, progress)
+    bad = np.flatnonzero(~np.isfinite(psi).all(1))
+    if len(bad):
+        raise InputError(src, "the features of this frame are not finite (a broken frame?)", frame=int(bad[0]))
+    start_xy = gt[0, :2] if gt is not None else (0.0, 0.0)
+    from egopose.geometry import heading_angle
+
+    start_heading = float(heading_angle(gt[0, 3:7])) if gt is not None else 0.0
+    est, q0, v0 = estimate_past(m, psi, start_xy, start_heading)
+    res = forecaster.forecast(ForecastInput(psi[a - CONTEXT_FRAMES:a], q0, v0, HORIZON_FRAMES))
+    fq = np.asarray(res.qpos, float)
+    if fq.shape != (HORIZON_FRAMES, m.humanoid.nq) or not np.isfinite(fq).all():
+        raise InputError(getattr(getattr(forecaster, "model", None), "path", None),
+                         f"the {method} forecast is {fq.shape} or not finite")
+    arrays = {"past": est.qpos, "forecast": fq, "fps": np.array(30.0), "method": np.array(forecaster.name),
+              "fell_at": np.array(-1 if res.fell_at is None else int(res.fell_at)), "at_frame": np.array(a),
+              "resets": np.array(est.resets, dtype=np.int64), "source": np.array(str(src))}
+    if gt is not None:
+        arrays["truth"] = gt[:a + HORIZON_FRAMES]
+    with atomic_path(out, suffix=".npz") as tmp:  # the npz, the BVH and the mp4 land together, or none does
+        write_npz(tmp, **arrays)
+        if bvh:
+            with atomic_path(bvh) as tmp_bvh:
+                write_estimate_bvh(tmp_bvh, m.humanoid, np.concatenate([est.qpos, fq]))
+        if mp4:
+            from egopose.viz.forecast_video import render_forecast_video
+
+            render_forecast_video(m.humanoid, est.qpos, fq, mp4, truth=gt, ego=frames[:a],
+                                  title=f"({forecaster.name})", fell_at=res.fell_at, progress=progress)
+    fell = "stayed up" if res.fell_at is None else f"fell at forecast frame {res.fell_at}"
+    extra = "".join(f" and {p}" for p in (bvh, mp4) if p)
+    echo(f"wrote {out}{extra} ({a} past frames estimated, {HORIZON_FRAMES} forecast by {forecaster.name}, {fell}, "
+         f"{time.time() - t0:.1f} s)")
+    return arrays

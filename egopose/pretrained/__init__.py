@@ -3,6 +3,7 @@
 * ``tracker/``    the PPO tracking policy (issue 4): policy, value, z-filter, config, training log
 * ``estimator/``  the estimation model: flow encoder, state regressor F, estimation policy (model folder
   layout of :mod:`egopose.models.estimator`)
+* ``forecast_baselines/{erd,aclstm}/``  the kinematic forecasting baselines (:mod:`egopose.models.forecast_baselines`)
 
 Each folder has a README.md with the command that trained it. Find them with :func:`pretrained_dir`,
 never through paths relative to a checkout.
@@ -13,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator")
+NAMES = ("tracker", "estimator", "forecast_baselines")
 
 
 def pretrained_dir(name: str) -> Path:
