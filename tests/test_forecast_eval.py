@@ -1,0 +1,148 @@
+"""The forecasting evaluation (egopose.eval.forecasting) with tiny fake forecasters and hand-computed numbers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from egopose.eval import forecasting as F
+from egopose.infer.forecast import ForecastOutput
+
+SLOPE = 0.01  # rad per frame of the fake take's one moving hinge
+
+
+def fake_gt(nq: int, T: int) -> np.ndarray:
+    """Standing upright, walking along x, hinge 0 = SLOPE · frame, every other joint still."""
+    q = np.zeros((T, nq))
+    q[:, 0] = 0.04 * np.arange(T)
+    q[:, 2] = 0.9
+    q[:, 3] = 1.0
+    q[:, 7] = SLOPE * np.arange(T)
+    return q
+
+
+@dataclass
+class FakeTake:
+    qpos: np.ndarray
+    qvel: np.ndarray
+
+
+class FakeDataset:
+    fps = 30.0
+
+    def __init__(self, root: Path, takes: dict):
+        self.root, self.takes = root, takes
+
+    def take(self, name):
+        return self.takes[name]
+
+    def video_dir(self, family, take):
+        return self.root / family / take
+
+
+class Truth:
+    """Knows the whole take; finds the window from the start state (the truth's frame s − 1)."""
+
+    name = "truth"
+
+    def __init__(self, gt):
+        self.gt = gt
+
+    def forecast(self, inp):
+        s = int(np.argmin(np.abs(self.gt - inp.qpos0).sum(1))) + 1
+        return ForecastOutput(self.gt[s:s + inp.horizon].copy(), None)
+
+
+class Hold:
+    """Holds the start pose; ``fell_at`` as given."""
+
+    def __init__(self, name="hold", fell_at=None):
+        self.name, self.fell_at = name, fell_at
+
+    def forecast(self, inp):
+        return ForecastOutput(np.repeat(inp.qpos0[None], inp.horizon, 0), self.fell_at)
+
+
+class Kinematic(Hold):
+    kinematic = True
+
+
+@pytest.fixture
+def setup(humanoid, tmp_path, monkeypatch):
+    import egopose.models.estimator
+
+    T = 209
+    gt = fake_gt(humanoid.nq, T)
+    ds = FakeDataset(tmp_path, {"a": FakeTake(gt, np.zeros((T, humanoid.model.nv)))})
+    monkeypatch.setattr(egopose.models.estimator, "take_psi", lambda d, fam, take, enc: np.zeros((T, 128), np.float32))
+
+    class Est:
+        encoder = None
+
+    Est.humanoid = humanoid
+    return ds, gt, Est()
+
+
+def test_windows_every_second_that_fit_3_s():
+    assert F.window_starts(209) == [30, 60, 90]
+    assert F.window_starts(120) == [30] and F.window_starts(119) == []
+    assert F.window_starts(240) == [30, 60, 90, 120, 150]
+
+
+def test_the_truth_scores_zero_and_holding_still_scores_by_hand(setup):
+    ds, gt, est = setup
+    cfg = F.ForecastEvalConfig(start="truth")
+    res = F.evaluate_take([Truth(gt), Hold("hold", None), Hold("falls", 10), Kinematic("kin")], ds, "a", "lab", est, cfg)
+    assert [r.take for r in res] == ["a@30", "a@60", "a@90"]
+    table = F.combine(res)
+    t = table["truth"]
+    assert t["E_pose"] == 0 and t["E_pose(3s)"] == 0 and t["E_vel"] == 0 and t["stayed up"] == 1.0
+    assert all(t[h] == 0 for h in F.HORIZONS)
+    h = table["hold"]
+    # forecast frame k (0-based) is off by SLOPE · (k + 1) in one hinge: the mean over the first n frames is
+    # SLOPE · (n + 1) / 2
+    assert h["E_pose"] == pytest.approx(SLOPE * 15.5) and h["E_pose(3s)"] == pytest.approx(SLOPE * 45.5)
+    for name, n in {"1/3 s": 10, "2/3 s": 20, "1 s": 30, "2 s": 60, "3 s": 90}.items():
+        assert h[name] == pytest.approx(SLOPE * (n + 1) / 2)
+    assert h["E_vel"] == pytest.approx(SLOPE * 30)  # the truth moves 0.3 rad/s, the forecast not at all
+    assert h["A_accl"] == 0 and np.isnan(h["E_key"])
+    assert table["falls"]["stayed up"] == 0.0 and np.isnan(table["kin"]["stayed up"])
+
+
+def test_a_wrong_forecast_shape_is_refused(setup):
+    ds, gt, est = setup
+
+    class Short(Hold):
+        def forecast(self, inp):
+            return ForecastOutput(np.repeat(inp.qpos0[None], 10, 0))
+
+    with pytest.raises(ValueError, match="'hold'.*frame 30"):
+        F.evaluate_take([Short()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
+
+
+def test_frames_caps_the_windows(setup):
+    ds, gt, est = setup
+    res = F.evaluate_take([Hold()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth", frames=150))
+    assert [r.take for r in res] == ["a@30", "a@60"]
+
+
+def test_the_tables_have_the_estimation_writers_outputs(setup, tmp_path, humanoid):
+    ds, gt, est = setup
+    res = F.evaluate_take([Truth(gt), Hold()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
+    tables = {"cross-subject": F.combine(res)}
+    paths = F.write_forecast_tables(tmp_path / "out", tables, {"cross-subject": res}, {"command": "test"}, humanoid)
+    names = sorted(p.name for p in paths)
+    assert names == sorted(["forecast.md", "forecast.csv", "forecast_per_window.csv", "forecast_horizons.md",
+                            "forecast_horizons.csv", "forecast_horizons.png", "per_joint_forecast_cross-subject.png"])
+    rows = (tmp_path / "out" / "forecast.csv").read_text().splitlines()
+    assert rows[0] == "protocol,method,E_pose,E_pose(3s),E_vel,A_accl,E_key,stayed up" and len(rows) == 3
+    assert rows[2].startswith("cross-subject,hold,0.155,0.455,0.3,0,")
+    per = (tmp_path / "out" / "forecast_per_window.csv").read_text().splitlines()
+    assert per[0].startswith("protocol,window,frames,method") and len(per) == 1 + 3 * 2
+    hz = (tmp_path / "out" / "forecast_horizons.csv").read_text().splitlines()
+    assert hz[0] == "protocol,method,1/3 s,2/3 s,1 s,2 s,3 s" and hz[2].startswith("cross-subject,hold,0.055,0.105,0.155")
+    md = (tmp_path / "out" / "forecast_horizons.md").read_text()
+    assert "| hold | 0.055 | 0.105 | 0.155 | 0.305 | 0.455 |" in md
