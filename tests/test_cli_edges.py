@@ -74,6 +74,7 @@ OUTPUT_COMMANDS = {
     ("mocap", "import"): ["IN"], ("mocap", "show"): ["IN"], ("data", "build"): [], ("video", "render"): ["IN"],
     ("video", "import"): ["IN"], ("video", "show"): ["IN"], ("features", "train-encoder"): ["IN"],
     ("train", "tracker"): [], ("train", "regressor"): [], ("train", "estimator"): [],
+    ("train", "forecast-baseline"): ["--method", "erd"], ("forecast",): ["VIDEO", "--at", "1"],
 }
 
 

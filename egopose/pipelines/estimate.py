@@ -140,5 +140,8 @@ def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frame
                                 progress=progress)
     echo(f"wrote {out}/estimation.md, {out}/estimation.csv, {out}/per_joint_cross-subject.png and {mp4} "
          "(egocentric input | estimate | ground truth)")
+    from egopose.pipelines.forecast import demo_forecast
+
+    demo_forecast(out, m, ds, es, frames, progress=progress, echo=echo)
     echo(f"demo done in {time.time() - t0:.1f} s")
     return out

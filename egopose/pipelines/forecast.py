@@ -211,3 +211,58 @@ def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Pat
     echo(f"wrote {out}{extra} ({a} past frames estimated, {HORIZON_FRAMES} forecast by {forecaster.name}, {fell}, "
          f"{time.time() - t0:.1f} s)")
     return arrays
+
+
+def demo_forecast(out: Path, m, ds, es, frames: int | None = None, progress: bool = True, echo: Echo = print) -> list[Path]:
+    """``egopose demo``'s forecasting part: the shipped forecasters (ERD, acLSTM, and ours when its model exists)
+    on every 1 s window of the held-out subject's takes (with ``frames``: of their first max(frames, 120)
+    frames), the start state from the estimator; prints and writes ``forecast.md``/``.csv`` (and Table 3's
+    files), and a Fig. 1-style mp4 of the first window."""
+    import numpy as np
+
+    from egopose.eval.forecasting import ForecastEvalConfig, combine, evaluate_take, forecast_markdown, write_forecast_tables
+    from egopose.infer.forecast import CONTEXT_FRAMES, HORIZON_FRAMES, ForecastInput
+    from egopose.infer.forecasters import LABELS, available_methods, estimate_past
+    from egopose.geometry import heading_angle
+
+    methods = available_methods()
+    if not methods:
+        echo("\nno forecasting model is shipped: the forecasting table is left out")
+        return []
+    forecasters = load_forecasters(methods)
+    cap = None if frames is None else max(frames, CONTEXT_FRAMES + HORIZON_FRAMES)
+    cfg = ForecastEvalConfig(start="estimate", frames=cap)
+    echo(f"\nforecasting 3 s from every 1 s window of {', '.join(es.takes)} "
+         f"({'all frames' if cap is None else f'first {cap} frames'}) with {', '.join(LABELS[n] for n in methods)}; "
+         "start state: the estimator on the 30 context frames ...")
+    t0 = time.time()
+    results = [r for n in es.takes for r in evaluate_take(forecasters, ds, n, es.family, m, cfg)]
+    if not results:
+        echo("no take is long enough for a forecasting window (120 frames)")
+        return []
+    table = combine(results)
+    echo(forecast_markdown(table, f"cross-subject forecasting ({len(results)} windows; {time.time() - t0:.1f} s)"))
+    paths = write_forecast_tables(out, {"cross-subject": table}, {"cross-subject": results},
+                                  {"estimation model": str(m.path), "dataset": str(ds.path),
+                                   "methods": ", ".join(methods), "start state": "the estimator on the 30 context frames",
+                                   "frames per take": cap or "all", "command": "egopose demo"}, m.humanoid)
+    # the Fig. 1-style video of the first window: ours when shipped, else the first baseline
+    from egopose.models.estimator import take_psi
+    from egopose.viz.forecast_video import render_forecast_video
+
+    take = results[0].take.split("@")[0]
+    s = int(results[0].take.split("@")[1])
+    psi = take_psi(ds, es.family, take, m.encoder)
+    gt = ds.take(take).qpos
+    a = s - CONTEXT_FRAMES
+    est, q0, v0 = estimate_past(m, psi[a:s], gt[a, :2], float(heading_angle(gt[a, 3:7])), ds.fps)
+    f = forecasters[0]
+    res = f.forecast(ForecastInput(psi[a:s], q0, v0, HORIZON_FRAMES))
+    from egopose.features.flow import load_frames
+
+    ego = np.asarray(load_frames(ds.video_dir(es.family, take))[a:s])
+    mp4 = render_forecast_video(m.humanoid, est.qpos, res.qpos, out / f"{take}_forecast.mp4", truth=gt[a:s + HORIZON_FRAMES],
+                                ego=ego, title=f"({LABELS.get(f.name, f.name)})", fell_at=res.fell_at, progress=progress)
+    echo("wrote " + ", ".join(str(p) for p in paths[:2]) + f", Table 3's forecast_horizons.* and {mp4} (the estimate of "
+         f"frames {a}-{s - 1} solid, the {LABELS.get(f.name, f.name)} forecast translucent, the ground truth beside)")
+    return paths + [mp4]
