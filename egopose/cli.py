@@ -361,7 +361,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="model folder to write")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject never trained on (default: the estimation model's)")
-    p.add_argument("--minutes", type=float, default=9.0, help="wall-time budget (default 9, on one core)")
+    p.add_argument("--minutes", type=float, default=6.0, help="wall-time budget of the training steps (default 6, on one core; estimating the start states takes 2-3 min more)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--estimator", metavar="DIR", help="estimation model whose flow encoder gives psi "
                    "(default: the shipped egopose/pretrained/estimator)")
@@ -411,7 +411,7 @@ def _eval_parser(sub) -> None:
                    help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'Ours (no fail-safe)', "
                         "'Ours (naive reset)', 'PD on F, no policy', 'Ours, streaming (look-ahead 10)', "
                         "'Ours, streaming (causal, look-ahead 0)'; default: all); with --task forecast: ours, erd, "
-                        "aclstm (default: the shipped ones)")
+                        "aclstm, hold (default: the shipped ones and hold, the zero-velocity reference)")
     p.add_argument("--start", choices=["estimate", "truth"], default="estimate",
                    help="--task forecast: the start state at s - 1 from the estimator on the 30 context frames "
                         "(default, the paper's protocol) or the ground truth")

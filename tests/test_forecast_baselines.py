@@ -146,7 +146,7 @@ def test_aclstm_conditions_on_its_own_outputs_erd_on_the_truth(humanoid):
     for m, changed in (("erd", True), ("aclstm", False)):
         net = B.BaselineNet(B.BaselineNetConfig.for_method(m, pose_dim=B.pose_dim(H), state_dim=11 + 2 * H, hidden=8,
                                                            context_dim=8, encoder=(8,) if m == "erd" else (),
-                                                           decoder=(8,) if m == "erd" else ()))
+                                                           decoder=(8,) if m == "erd" else ())).eval()
         cfg = B.BaselineTrainConfig(method=m, input_noise=0.0, gt_frames=1, self_frames=89)
         psi, z0, x = torch.randn(2, 30, 128), torch.randn(2, 11 + 2 * H), torch.randn(2, 91, B.pose_dim(H))
         x2 = x.clone()

@@ -19,9 +19,9 @@ import numpy as np
 from egopose.errors import InputError
 from egopose.infer.forecast import ForecastInput, ForecastOutput
 
-#: the method names as tables print them, in table order
-METHODS = ("ours", "erd", "aclstm")
-LABELS = {"ours": "Ours", "erd": "ERD", "aclstm": "acLSTM"}
+#: the method names as tables print them, in table order; ``hold`` is the zero-velocity reference (no model)
+METHODS = ("ours", "erd", "aclstm", "hold")
+LABELS = {"ours": "Ours", "erd": "ERD", "aclstm": "acLSTM", "hold": "Hold start pose"}
 
 
 class BaselinePoseForecaster:
@@ -37,13 +37,25 @@ class BaselinePoseForecaster:
         return ForecastOutput(self.model.predict(inp.psi_context, inp.qpos0, inp.qvel0, inp.horizon), None)
 
 
+class HoldStartPose:
+    """The zero-velocity reference of motion forecasting: every forecast frame is the start pose (no model,
+    kinematic). Not in the paper; tables show it so that a learned forecaster can be judged against it."""
+
+    name = "hold"
+    kinematic = True
+
+    def forecast(self, inp: ForecastInput) -> ForecastOutput:
+        """(horizon, nq): qpos0 repeated."""
+        return ForecastOutput(np.repeat(np.asarray(inp.qpos0, float)[None], inp.horizon, 0), None)
+
+
 def default_method_dir(method: str) -> Path:
     """Where the shipped model of ``method`` lives (it may not exist yet for ``ours``)."""
     from egopose.pretrained import pretrained_dir
 
     if method == "ours":
         return pretrained_dir("estimator").parent / "forecaster"
-    if method in ("erd", "aclstm"):
+    if method in ("erd", "aclstm", "hold"):
         return pretrained_dir("forecast_baselines") / method
     raise InputError(None, f"unknown forecasting method {method!r}; choose from: {', '.join(METHODS)}")
 
@@ -51,6 +63,8 @@ def default_method_dir(method: str) -> Path:
 def load_method(method: str, folder: str | Path | None = None):
     """The forecaster of ``method`` from ``folder`` (default: the shipped one). InputError when it is missing,
     damaged, or (``ours``) when this egopose has no forecasting policy code."""
+    if method == "hold":
+        return HoldStartPose()
     d = Path(folder) if folder is not None else default_method_dir(method)
     if method == "ours":
         try:
@@ -71,9 +85,13 @@ def load_method(method: str, folder: str | Path | None = None):
 
 
 def available_methods() -> list[str]:
-    """The methods whose shipped model exists (and, for ``ours``, whose code is installed), in table order."""
+    """The methods whose shipped model exists (and, for ``ours``, whose code is installed), in table order, and
+    ``hold`` (always)."""
     out = []
     for m in METHODS:
+        if m == "hold":
+            out.append(m)
+            continue
         if not default_method_dir(m).is_dir():
             continue
         if m == "ours":

@@ -21,7 +21,12 @@ and outputs x_{t+1} = x_t + decoder(h_t) (standardised units).
 * **acLSTM** (Li et al. 2018): a 2-layer LSTM with linear in/out, trained auto-conditioned: the inputs
   alternate ``gt_frames`` ground-truth frames and ``self_frames`` frames of its own output (5 / 5).
 
-At test time both run on their own outputs for the whole horizon. Model folder: ``baseline.json`` (format,
+Training regularisers for the small data: noise on ψ, dropout on its summary, validation-based checkpoint
+selection. At test time the start state comes from the estimator, whose states differ from the ground truth
+(the humanoid is lifted out of the floor, its velocities are damped); the training windows therefore start
+in the estimator's state at frame s − 1 for a share ``estimate_start`` of them (and every validation window),
+computed on the same 30 context frames as at test time (:attr:`Sequence_.start_qpos`), the others in the
+ground truth. At test time both run on their own outputs for the whole horizon. Model folder: ``baseline.json`` (format,
 configs, training history, data record) and ``baseline.safetensors`` (weights and the standardisers).
 """
 
@@ -110,6 +115,7 @@ class BaselineNetConfig:
     lstm_layers: int = 1
     encoder: tuple[int, ...] = (128,)   # ERD's encoder MLP (empty: one linear layer)
     decoder: tuple[int, ...] = (128,)   # ERD's decoder MLP (empty: one linear layer)
+    dropout: float = 0.2           # on the ψ summary, while training
 
     @classmethod
     def for_method(cls, method: str, **kw) -> "BaselineNetConfig":
@@ -137,6 +143,7 @@ class BaselineNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.context = nn.LSTM(cfg.psi_dim, cfg.context_dim, batch_first=True)
+        self.drop = nn.Dropout(cfg.dropout)
         self.init = nn.Linear(cfg.context_dim + cfg.state_dim, 2 * cfg.lstm_layers * cfg.hidden)
         d_in = cfg.encoder[-1] if cfg.encoder else cfg.hidden
         self.encoder = _mlp(cfg.pose_dim, cfg.encoder[:-1], d_in) if cfg.encoder else nn.Linear(cfg.pose_dim, d_in)
@@ -145,7 +152,7 @@ class BaselineNet(nn.Module):
 
     def start(self, psi: torch.Tensor, z0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(h0, c0), each (layers, B, hidden), from ψ (B, f, psi_dim) and z0 (B, state_dim)."""
-        ctx = self.context(psi)[0][:, -1]
+        ctx = self.drop(self.context(psi)[0][:, -1])
         hc = torch.tanh(self.init(torch.cat([ctx, z0], -1)))
         L, B, Hd = self.cfg.lstm_layers, len(z0), self.cfg.hidden
         hc = hc.view(B, 2, L, Hd).permute(1, 2, 0, 3).contiguous()
@@ -227,13 +234,15 @@ class BaselineForecaster:
 class BaselineTrainConfig:
     method: str = "erd"
     steps: int = 20000             # Adam steps at most (``minutes`` usually ends training first)
-    minutes: float = 9.0           # wall-time budget
+    minutes: float = 6.0           # wall-time budget
     batch: int = 32
     lr: float = 1e-3
     weight_decay: float = 1e-4
     context: int = CONTEXT_FRAMES
     horizon: int = HORIZON_FRAMES
     input_noise: float = 0.1       # ERD: std of the noise on the teacher-forced inputs (standardised units)
+    psi_noise: float = 0.1         # std of the noise on the standardised ψ context while training
+    estimate_start: float = 0.5    # share of training windows that start in the estimator's state (where known)
     gt_frames: int = 5             # acLSTM: ground-truth inputs per cycle
     self_frames: int = 5           # acLSTM: own-output inputs per cycle
     val_fraction: float = 0.15     # validation: the last part of each training take long enough to hold it
@@ -245,12 +254,27 @@ class BaselineTrainConfig:
 
 @dataclass
 class Sequence_:
-    """One take's frames for training: ψ (T, D), qpos (T, nq), qvel (T, nv)."""
+    """One take's frames for training: ψ (T, D), qpos (T, nq), qvel (T, nv); optionally the estimator's state
+    at frame s − 1 for the windows starting at s (``start_qpos`` (T, nq), ``start_qvel`` (T, nv), NaN rows
+    where not computed): the start states a forecaster meets at test time."""
 
     name: str
     psi: np.ndarray
     qpos: np.ndarray
     qvel: np.ndarray
+    start_qpos: np.ndarray | None = None
+    start_qvel: np.ndarray | None = None
+
+    def cut(self, a: int, b: int, name: str) -> "Sequence_":
+        """Frames a … b − 1."""
+        sl = slice(a, b)
+        return Sequence_(name, self.psi[sl], self.qpos[sl], self.qvel[sl],
+                         None if self.start_qpos is None else self.start_qpos[sl],
+                         None if self.start_qvel is None else self.start_qvel[sl])
+
+    def has_estimate(self, s: int) -> bool:
+        """Whether the window starting at s has an estimated start state."""
+        return self.start_qpos is not None and bool(np.isfinite(self.start_qpos[s - 1]).all())
 
 
 def split_train_val(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig) -> tuple[list[Sequence_], list[Sequence_]]:
@@ -263,8 +287,8 @@ def split_train_val(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig) -> tupl
         n_val = max(int(np.ceil(cfg.val_fraction * T)), win)
         if T >= cfg.val_min_take and T - n_val >= win:
             cut = T - n_val
-            train.append(Sequence_(s.name, s.psi[:cut], s.qpos[:cut], s.qvel[:cut]))
-            val.append(Sequence_(s.name + ":val", s.psi[cut:], s.qpos[cut:], s.qvel[cut:]))
+            train.append(s.cut(0, cut, s.name))
+            val.append(s.cut(cut, T, s.name + ":val"))
         elif T >= win:
             train.append(s)
     if not train:
@@ -272,10 +296,11 @@ def split_train_val(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig) -> tupl
     return train, val
 
 
-def windows(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, stride: int = 1):
-    """Every (sequence index, start s) with context s − f … s − 1 and target s … s + horizon − 1."""
+def windows(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, stride: int = 1, estimated: bool = False):
+    """Every (sequence index, start s) with context s − f … s − 1 and target s … s + horizon − 1 (``estimated``:
+    only those with an estimated start state)."""
     return [(k, s) for k, q in enumerate(seqs)
-            for s in range(cfg.context, len(q.qpos) - cfg.horizon + 1, stride)]
+            for s in range(cfg.context, len(q.qpos) - cfg.horizon + 1, stride) if not estimated or q.has_estimate(s)]
 
 
 class _Batcher:
@@ -288,25 +313,42 @@ class _Batcher:
         self.cfg = cfg
         self.psi = [scalers["psi"].encode(q.psi).astype(np.float32) for q in seqs]
         self.z = [scalers["state"].encode(state_vector(q.qpos, q.qvel)).astype(np.float32) for q in seqs]
-        self.x, self.x_start = [], []
-        for q in seqs:
-            x = encode_poses(q.qpos, q.qvel[0], fps)
-            lin, ang = root_velocities(q.qpos, q.qvel)
-            xs = x.copy()
-            xs[:, -3:-1], xs[:, -1] = lin[:, :2] / fps, ang[:, 2] / fps
-            self.x.append(scalers["pose"].encode(x).astype(np.float32))
-            self.x_start.append(scalers["pose"].encode(xs).astype(np.float32))
+        self.x, self.x_start, self.z_est, self.x_est = [], [], [], []
 
-    def get(self, idx: Sequence[tuple[int, int]]):
+        def start_rows(qp, qv):
+            x = encode_poses(qp, qv[0], fps)
+            lin, ang = root_velocities(qp, qv)
+            x[:, -3:-1], x[:, -1] = lin[:, :2] / fps, ang[:, 2] / fps
+            return scalers["pose"].encode(x).astype(np.float32)
+
+        for q in seqs:
+            self.x.append(scalers["pose"].encode(encode_poses(q.qpos, q.qvel[0], fps)).astype(np.float32))
+            self.x_start.append(start_rows(q.qpos, q.qvel))
+            if q.start_qpos is not None:
+                ok = np.isfinite(q.start_qpos).all(1) & np.isfinite(q.start_qvel).all(1)
+                qp = np.where(ok[:, None], q.start_qpos, q.qpos)  # rows without an estimate are never read
+                qv = np.where(ok[:, None], q.start_qvel, q.qvel)
+                self.x_est.append(start_rows(qp, qv))
+                self.z_est.append(scalers["state"].encode(state_vector(qp, qv)).astype(np.float32))
+            else:
+                self.x_est.append(None)
+                self.z_est.append(None)
+
+    def get(self, idx: Sequence[tuple[int, int]], estimated: Sequence[bool] | None = None):
+        """``estimated[i]``: window i starts in the estimator's state (else the ground truth's)."""
         f, h = self.cfg.context, self.cfg.horizon
+        est = estimated if estimated is not None else [False] * len(idx)
         psi = np.stack([self.psi[k][s - f:s] for k, s in idx])
-        z0 = np.stack([self.z[k][s - 1] for k, s in idx])
-        x = np.stack([np.concatenate([self.x_start[k][s - 1:s], self.x[k][s:s + h]]) for k, s in idx])
+        z0 = np.stack([(self.z_est if e else self.z)[k][s - 1] for (k, s), e in zip(idx, est)])
+        x = np.stack([np.concatenate([(self.x_est if e else self.x_start)[k][s - 1:s], self.x[k][s:s + h]])
+                      for (k, s), e in zip(idx, est)])
         return torch.as_tensor(psi), torch.as_tensor(z0), torch.as_tensor(x)
 
 
 def _loss(net: BaselineNet, psi, z0, x, cfg: BaselineTrainConfig, training: bool) -> torch.Tensor:
     """Mean squared error (summed over pose dimensions) of the next-pose predictions over the horizon."""
+    if training and cfg.psi_noise > 0:
+        psi = psi + cfg.psi_noise * torch.randn_like(psi)
     state = net.start(psi, z0)
     target = x[:, 1:]
     if not training:
@@ -355,7 +397,11 @@ def train_baseline(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, fps: flo
     net = BaselineNet(net_cfg)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     tr_b, va_b = _Batcher(train, scalers, cfg, fps), _Batcher(val, scalers, cfg, fps)
-    tr_w, va_w = windows(train, cfg), windows(val, cfg, cfg.val_stride)
+    has_est = any(q.start_qpos is not None for q in seqs)
+    tr_w = windows(train, cfg, estimated=has_est)
+    va_w = windows(val, cfg, 1 if has_est else cfg.val_stride, estimated=has_est)
+    if not tr_w:
+        raise ValueError("no training window (with an estimated start state)")
     history, best = [], (float("inf"), None, 0)
     t0 = time.time()
 
@@ -364,14 +410,15 @@ def train_baseline(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, fps: flo
             return float("nan")
         net.eval()
         with torch.no_grad():
-            v = float(_loss(net, *va_b.get(va_w), cfg, training=False))
+            v = float(_loss(net, *va_b.get(va_w, [has_est] * len(va_w)), cfg, training=False))
         net.train()
         return v
 
     net.train()
     for step in range(cfg.steps):
         idx = [tr_w[i] for i in rng.integers(0, len(tr_w), cfg.batch)]
-        loss = _loss(net, *tr_b.get(idx), cfg, training=True)
+        est = list(has_est & (rng.random(cfg.batch) < cfg.estimate_start))
+        loss = _loss(net, *tr_b.get(idx, est), cfg, training=True)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
@@ -390,7 +437,7 @@ def train_baseline(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, fps: flo
     if best[1] is not None:
         net.load_state_dict(best[1])
         history.append({"best_step": best[2], "best_val": best[0]})
-    data = {"train_windows": len(tr_w), "val_windows": len(va_w), "train": [s.name for s in train],
+    data = {"train_windows": len(tr_w), "val_windows": len(va_w), "estimated_starts": bool(has_est), "train": [s.name for s in train],
             "val": [s.name for s in val], "train_frames": int(sum(len(s.qpos) for s in train)),
             "val_frames": int(sum(len(s.qpos) for s in val))}
     return TrainedBaseline(BaselineForecaster(net, scalers, fps), cfg, history, data)

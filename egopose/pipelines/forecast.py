@@ -25,8 +25,31 @@ def _training_psi(ds, takes: Sequence[str], encoder_dir: Path, progress: bool, n
     return {n: features_for_take(ds.video_dir("lab", n), encoder_dir, progress=progress) for n in takes}
 
 
+#: the training windows whose start state is estimated: every START_STRIDE-th start offset
+START_STRIDE = 3
+
+
+def start_states(est_model, psi, qpos, fps: float, context: int, horizon: int, stride: int, progress: bool = False,
+                 name: str = ""):
+    """The estimator's state at frame s − 1 from the context frames s − context … s − 1 (as at test time) for
+    the windows s = context, context + stride, …; NaN rows elsewhere. -> (T, nq), (T, nv)"""
+    import numpy as np
+    from tqdm import tqdm
+
+    from egopose.geometry import heading_angle
+    from egopose.infer.forecasters import estimate_past
+
+    T = len(qpos)
+    sq = np.full((T, qpos.shape[1]), np.nan)
+    sv = np.full((T, est_model.humanoid.model.nv), np.nan)
+    for s in tqdm(range(context, T - horizon + 1, stride), desc=f"start states {name}", disable=not progress):
+        a = s - context
+        _, sq[s - 1], sv[s - 1] = estimate_past(est_model, psi[a:s], qpos[a, :2], float(heading_angle(qpos[a, 3:7])), fps)
+    return sq, sv
+
+
 def train_forecast_baseline(out: str | Path, method: str, data: str | Path | None = None,
-                            held_out: str | None = None, minutes: float = 9.0, seed: int = 0,
+                            held_out: str | None = None, minutes: float = 6.0, seed: int = 0,
                             estimator: str | Path | None = None, progress: bool = True, echo: Echo = print,
                             note: Echo = stderr):
     """``egopose train forecast-baseline``: ERD or acLSTM on the cross-subject training takes (every subject but
@@ -34,6 +57,7 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     import torch
 
     from egopose.data.protocols import held_out_subject, training_takes
+    from egopose.infer.estimate import EstimationModel
     from egopose.models.estimator import read_model_meta
     from egopose.models.forecast_baselines import (METHODS, BaselineTrainConfig, Sequence_, save_baseline,
                                                    train_baseline)
@@ -45,22 +69,24 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     out = check_output_path(out, "dir", "--out")
     est_dir = Path(estimator) if estimator else default_model_dir()
     enc = est_dir / "encoder"
-    if not enc.is_dir():
-        raise InputError(enc, "missing: the estimation model has no flow encoder")
     ds = open_dataset(data, progress=progress)
     meta = read_model_meta(est_dir)
     held = held_out_subject(ds, held_out or meta.get("held_out_subject"))
     takes = training_takes(ds, held)
     torch.set_num_threads(1)  # the budget is one core
     psi = _training_psi(ds, takes, enc, progress, note)
+    cfg = BaselineTrainConfig(method=method, minutes=minutes, seed=seed)
     seqs = []
+    est_model = EstimationModel.load(est_dir)
+    t_est = time.time()
     for n in takes:
         t = ds.take(n)
         p = psi[n]
         if len(p) != len(t.qpos):
             raise InputError(ds.video_dir("lab", n), f"{len(p)} frames of ψ for {len(t.qpos)} frames of motion")
-        seqs.append(Sequence_(n, p, t.qpos, t.qvel))
-    cfg = BaselineTrainConfig(method=method, minutes=minutes, seed=seed)
+        sq, sv = start_states(est_model, p, t.qpos, ds.fps, cfg.context, cfg.horizon, START_STRIDE, progress, n)
+        seqs.append(Sequence_(n, p, t.qpos, t.qvel, sq, sv))
+    note(f"estimated the start states of every {START_STRIDE}rd window in {time.time() - t_est:.0f} s")
     t0 = time.time()
 
     def report(rec: dict) -> None:
@@ -88,7 +114,7 @@ def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = No
         if unknown:
             raise InputError(None, f"unknown forecasting method {unknown[0]!r}; choose from: {', '.join(METHODS)}")
     names = list(dict.fromkeys(methods or available_methods()))
-    if not names:
+    if not methods and names == ["hold"]:
         raise InputError(None, "no forecasting model is shipped; train one with 'egopose train forecast-baseline'")
     return [load_method(n, (model_dirs or {}).get(n)) for n in names]
 
@@ -226,7 +252,7 @@ def demo_forecast(out: Path, m, ds, es, frames: int | None = None, progress: boo
     from egopose.geometry import heading_angle
 
     methods = available_methods()
-    if not methods:
+    if not [n for n in methods if n != "hold"]:
         echo("\nno forecasting model is shipped: the forecasting table is left out")
         return []
     forecasters = load_forecasters(methods)
@@ -256,7 +282,7 @@ def demo_forecast(out: Path, m, ds, es, frames: int | None = None, progress: boo
     gt = ds.take(take).qpos
     a = s - CONTEXT_FRAMES
     est, q0, v0 = estimate_past(m, psi[a:s], gt[a, :2], float(heading_angle(gt[a, 3:7])), ds.fps)
-    f = forecasters[0]
+    f = forecasters[0]  # ours, else ERD (hold comes last)
     res = f.forecast(ForecastInput(psi[a:s], q0, v0, HORIZON_FRAMES))
     from egopose.features.flow import load_frames
 
