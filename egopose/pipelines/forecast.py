@@ -106,9 +106,13 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
 
 
 def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = None) -> list:
-    """The forecasters of ``methods`` (default: every shipped one, ``ours`` only when its model exists)."""
+    """The forecasters of ``methods`` (default: every shipped one, ``ours`` only when its model exists). PyTorch
+    runs on one thread from here on: batch-1 LSTM steps are far slower on two threads of a busy machine."""
+    import torch
+
     from egopose.infer.forecasters import METHODS, available_methods, load_method
 
+    torch.set_num_threads(1)
     if methods:
         unknown = [m for m in methods if m not in METHODS]
         if unknown:
