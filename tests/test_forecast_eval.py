@@ -59,7 +59,7 @@ class Truth:
 class Hold:
     """Holds the start pose; ``fell_at`` as given."""
 
-    def __init__(self, name="hold", fell_at=None):
+    def __init__(self, name="still", fell_at=None):
         self.name, self.fell_at = name, fell_at
 
     def forecast(self, inp):
@@ -95,13 +95,13 @@ def test_windows_every_second_that_fit_3_s():
 def test_the_truth_scores_zero_and_holding_still_scores_by_hand(setup):
     ds, gt, est = setup
     cfg = F.ForecastEvalConfig(start="truth")
-    res = F.evaluate_take([Truth(gt), Hold("hold", None), Hold("falls", 10), Kinematic("kin")], ds, "a", "lab", est, cfg)
+    res = F.evaluate_take([Truth(gt), Hold("still", None), Hold("falls", 10), Kinematic("kin")], ds, "a", "lab", est, cfg)
     assert [r.take for r in res] == ["a@30", "a@60", "a@90"]
     table = F.combine(res)
     t = table["truth"]
     assert t["E_pose"] == 0 and t["E_pose(3s)"] == 0 and t["E_vel"] == 0 and t["stayed up"] == 1.0
     assert all(t[h] == 0 for h in F.HORIZONS)
-    h = table["hold"]
+    h = table["still"]
     # forecast frame k (0-based) is off by SLOPE · (k + 1) in one hinge: the mean over the first n frames is
     # SLOPE · (n + 1) / 2
     assert h["E_pose"] == pytest.approx(SLOPE * 15.5) and h["E_pose(3s)"] == pytest.approx(SLOPE * 45.5)
@@ -119,7 +119,7 @@ def test_a_wrong_forecast_shape_is_refused(setup):
         def forecast(self, inp):
             return ForecastOutput(np.repeat(inp.qpos0[None], 10, 0))
 
-    with pytest.raises(ValueError, match="'hold'.*frame 30"):
+    with pytest.raises(ValueError, match="'still'.*frame 30"):
         F.evaluate_take([Short()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
 
 
@@ -139,10 +139,35 @@ def test_the_tables_have_the_estimation_writers_outputs(setup, tmp_path, humanoi
                             "forecast_horizons.csv", "forecast_horizons.png", "per_joint_forecast_cross-subject.png"])
     rows = (tmp_path / "out" / "forecast.csv").read_text().splitlines()
     assert rows[0] == "protocol,method,E_pose,E_pose(3s),E_vel,A_accl,E_key,stayed up" and len(rows) == 3
-    assert rows[2].startswith("cross-subject,hold,0.155,0.455,0.3,0,")
+    assert rows[2].startswith("cross-subject,still,0.155,0.455,0.3,0,")
     per = (tmp_path / "out" / "forecast_per_window.csv").read_text().splitlines()
     assert per[0].startswith("protocol,window,frames,method") and len(per) == 1 + 3 * 2
     hz = (tmp_path / "out" / "forecast_horizons.csv").read_text().splitlines()
-    assert hz[0] == "protocol,method,1/3 s,2/3 s,1 s,2 s,3 s" and hz[2].startswith("cross-subject,hold,0.055,0.105,0.155")
+    assert hz[0] == "protocol,method,1/3 s,2/3 s,1 s,2 s,3 s" and hz[2].startswith("cross-subject,still,0.055,0.105,0.155")
     md = (tmp_path / "out" / "forecast_horizons.md").read_text()
-    assert "| hold | 0.055 | 0.105 | 0.155 | 0.305 | 0.455 |" in md
+    assert "| still | 0.055 | 0.105 | 0.155 | 0.305 | 0.455 |" in md
+
+
+def test_ours_is_loaded_only_when_its_code_and_model_exist(monkeypatch, tmp_path):
+    import sys
+
+    from egopose.errors import InputError
+    from egopose.infer import forecasters as FS
+
+    monkeypatch.setitem(sys.modules, "egopose.models.forecaster", None)  # the policy's code is not installed
+    assert "ours" not in FS.available_methods() and "hold" in FS.available_methods()
+    with pytest.raises(InputError, match="not part of this egopose"):
+        FS.load_method("ours", tmp_path)
+    with pytest.raises(InputError, match="unknown forecasting method"):
+        FS.load_method("nope")
+    with pytest.raises(InputError, match="missing"):
+        FS.load_method("erd", tmp_path / "none")
+
+
+def test_hold_start_pose_repeats_the_start(humanoid):
+    from egopose.infer.forecast import ForecastInput
+    from egopose.infer.forecasters import HoldStartPose
+
+    q0 = humanoid.model.qpos0.copy()
+    out = HoldStartPose().forecast(ForecastInput(np.zeros((30, 128)), q0, np.zeros(humanoid.model.nv), 90))
+    assert out.qpos.shape == (90, humanoid.nq) and (out.qpos == q0).all() and out.fell_at is None
