@@ -12,9 +12,9 @@ s − 30 … s − 1 and the start state at frame s − 1, and forecasts frames 
 * ``truth``: the ground-truth qpos and qvel of frame s − 1.
 
 Metrics per window (:mod:`egopose.eval.metrics`, on the forecast frames only, the start frame excluded):
-E_pose, E_vel, A_accl over the first 1 s (30 frames); E_pose(3s) over all 90; E_key (wild protocol, takes
-with side-view keypoints; each frame moved rigidly to the ground truth's root xy and heading, as estimation
-does) over the first 1 s; "stayed up": the share of windows in which a simulated humanoid did not fall
+E_pose, E_vel, A_accl over the first 1 s (30 frames); E_pose(3s) over all 90; E_key (takes with side-view
+keypoints, as in estimation — the paper reports it for the wild protocol; each frame moved rigidly to the
+ground truth's root xy and heading, as estimation does) over the first 1 s; "stayed up": the share of windows in which a simulated humanoid did not fall
 within the 3 s (``fell_at is None``; "–" for kinematic methods, which cannot fall). Table 3's horizons
 (1/3, 2/3, 1, 2, 3 s) are the **mean E_pose over the frames up to the horizon** — the paper's Table 3 gives
 the same numbers at 1 s and 3 s as Table 1's E_pose and E_pose(3s) ("computed inside the first 1s / 3s
@@ -109,7 +109,7 @@ def evaluate_take(forecasters: Sequence, dataset, take: str, family: str, est_mo
     if len(psi) != len(gt):
         raise InputError(take_dir, f"{len(psi)} frames of ψ for {len(gt)} frames of motion")
     T = min(len(gt), cfg.frames) if cfg.frames else len(gt)
-    kp_all = read_npy(take_dir / "keypoints.npy") if (family == "wild" and (take_dir / "keypoints.npy").exists()) else None
+    kp_all = read_npy(take_dir / "keypoints.npy") if (take_dir / "keypoints.npy").exists() else None
     results = []
     for s in window_starts(T, cfg.context, cfg.horizon, cfg.stride):
         ctx = psi[s - cfg.context:s]
