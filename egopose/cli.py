@@ -258,7 +258,10 @@ def _demo_parser(sub) -> None:
                        "lab and a wild scene (contact sheet), then render the egocentric video of the held-out "
                        "subject's takes, estimate their motion with the pretrained model (egopose/pretrained/estimator), print "
                        "the metrics table (Ours, PoseReg, fail-safe ablations) and write an mp4 of the estimate "
-                       "beside the ground truth and the egocentric video.")
+                       "beside the ground truth and the egocentric video; then the forecasting table (ERD, acLSTM, "
+                       "the hold-start-pose reference, and ours when egopose/pretrained/forecaster exists) on every "
+                       "1 s window of the held-out takes (with --frames N: their first max(N, 120) frames), "
+                       "forecast.md/.csv and a video of one forecast (past solid, forecast translucent).")
     p.add_argument("--out", default="egopose-demo", help="folder for the demo's outputs (default: ./egopose-demo)")
     p.add_argument("--data", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
     p.add_argument("--frames", type=int, help="use only the first N frames of each take (default: all)")

@@ -20,5 +20,11 @@ def test_demo_runs_end_to_end(tmp_path):
     assert any(n.endswith("_estimate.mp4") for n in names) and "estimation.md" in names
     rows = (out / "estimation.csv").read_text().splitlines()
     assert rows[0].startswith("protocol,method,E_pose") and len(rows) == 6
+    # the forecasting table: the shipped baselines and the zero-velocity reference on the held-out subject
+    assert "| ERD |" in r.stdout and "| acLSTM |" in r.stdout and "| Hold start pose |" in r.stdout
+    assert {"forecast.md", "forecast.csv", "forecast_horizons.md", "forecast_horizons.png"} <= set(names)
+    assert any(n.endswith("_forecast.mp4") for n in names)
+    rows = (out / "forecast.csv").read_text().splitlines()
+    assert rows[0].startswith("protocol,method,E_pose,E_pose(3s)") and len(rows) >= 4
     video = tmp_path / "home" / "datasets" / "cmu-embedded" / "video"
     assert (video / "lab").is_dir() and (video / "wild").is_dir()
