@@ -171,3 +171,34 @@ def test_hold_start_pose_repeats_the_start(humanoid):
     q0 = humanoid.model.qpos0.copy()
     out = HoldStartPose().forecast(ForecastInput(np.zeros((30, 128)), q0, np.zeros(humanoid.model.nv), 90))
     assert out.qpos.shape == (90, humanoid.nq) and (out.qpos == q0).all() and out.fell_at is None
+
+
+def test_side_keypoints_of_a_window_use_its_frames_of_the_camera_path(humanoid, tmp_path):
+    """E_key of a window starting at frame s projects through the side camera's poses s, s + 1, … ."""
+    import json
+
+    from egopose.eval.experiments import side_keypoints
+
+    T = 40
+    gt = fake_gt(humanoid.nq, T)
+    pos = np.stack([np.array([0.04 * t, -4.0, 1.0]) for t in range(T)])  # a camera tracking the walker
+    xmat = np.broadcast_to(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), (T, 3, 3)).copy()
+    xmat[T // 2:, :, 0] *= -1  # a different camera orientation in the second half: offsets matter
+    np.savez(tmp_path / "side_camera.npz", pos=pos, xmat=xmat)
+    (tmp_path / "meta.json").write_text(json.dumps({"side": {"size": [160, 120], "focal_px": 100.0}}))
+    full = side_keypoints(humanoid, gt, tmp_path)
+    np.testing.assert_allclose(side_keypoints(humanoid, gt[15:30], tmp_path, 15), full[15:30])
+    assert not np.allclose(side_keypoints(humanoid, gt[15:30], tmp_path, 0), full[15:30])
+
+
+def test_non_finite_features_are_one_error_naming_the_take_and_frame(setup, monkeypatch):
+    import egopose.models.estimator
+    from egopose.errors import InputError
+
+    ds, gt, est = setup
+    psi = np.zeros((len(gt), 128), np.float32)
+    psi[77, 3] = np.nan
+    monkeypatch.setattr(egopose.models.estimator, "take_psi", lambda d, fam, take, enc: psi)
+    with pytest.raises(InputError) as e:
+        F.evaluate_take([Hold()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
+    assert e.value.frame == 77 and str(ds.video_dir("lab", "a")) in str(e.value)

@@ -108,6 +108,9 @@ def evaluate_take(forecasters: Sequence, dataset, take: str, family: str, est_mo
     gt, gt_vel = t.qpos, t.qvel
     if len(psi) != len(gt):
         raise InputError(take_dir, f"{len(psi)} frames of ψ for {len(gt)} frames of motion")
+    bad = np.flatnonzero(~np.isfinite(psi).all(1))
+    if len(bad):
+        raise InputError(take_dir, "the features ψ of this frame are not finite", frame=int(bad[0]))
     T = min(len(gt), cfg.frames) if cfg.frames else len(gt)
     kp_all = read_npy(take_dir / "keypoints.npy") if (take_dir / "keypoints.npy").exists() else None
     results = []
