@@ -435,8 +435,8 @@ def _forecast_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="result .npz")
     p.add_argument("--bvh", metavar="FILE", help="also write past estimate + forecast as BVH (cm, Y up)")
     p.add_argument("--mp4", metavar="FILE", help="also render the Fig. 1-style video")
-    p.add_argument("--method", choices=["ours", "erd", "aclstm"], default="erd",
-                   help="forecasting method (default erd; ours: the forecasting policy, when installed)")
+    p.add_argument("--method", choices=["ours", "erd", "aclstm"],
+                   help="forecasting method (default: ours, the forecasting policy, when it is shipped, else erd)")
     p.add_argument("--model", metavar="DIR", help="the method's model folder (default: the shipped one)")
     p.add_argument("--estimator", metavar="DIR", help="estimation model (default: the shipped egopose/pretrained/estimator)")
     p.add_argument("--truth", metavar="TAKE", help="a dataset take whose ground truth the mp4 shows beside")

@@ -167,14 +167,14 @@ def evaluate_forecast(out: str | Path, protocols: Sequence[str] = ("single-subje
 
 
 def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Path | None = None,
-                   method: str = "erd", model: str | Path | None = None, estimator: str | Path | None = None,
+                   method: str | None = None, model: str | Path | None = None, estimator: str | Path | None = None,
                    mp4: str | Path | None = None, truth: str | None = None, data: str | Path | None = None,
                    fps: float | None = None, progress: bool = True, echo: Echo = print, note: Echo = stderr):
     """``egopose forecast``: estimate the frames before ``at`` seconds of ``video`` (all of them, the estimator
     with the value fail-safe), forecast the next 3 s with ``method`` from the last 30 frames' ψ and the
     estimate's last state; write ``out`` (.npz) atomically, and optionally a BVH (past then forecast) and a
-    Fig. 1-style mp4 (``truth``: a dataset take name whose ground truth is shown beside). Returns a dict of
-    the arrays written."""
+    Fig. 1-style mp4 (``truth``: a dataset take name whose ground truth is shown beside). ``method``: default
+    ``ours`` when shipped, else ``erd``. Returns a dict of the arrays written."""
     import numpy as np
 
     from egopose.infer.estimate import EstimationModel, write_estimate_bvh
@@ -190,6 +190,10 @@ def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Pat
     if not np.isfinite(at):
         raise InputError(None, f"--at must be a number of seconds, got {at}")
     t0 = time.time()
+    if method is None:
+        from egopose.infer.forecasters import available_methods
+
+        method = next((m for m in available_methods() if m != "hold"), "erd")
     forecaster = load_method(method, model)
     m = EstimationModel.load(estimator or default_model_dir())
     src = Path(video)
