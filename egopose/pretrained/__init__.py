@@ -5,6 +5,7 @@
   layout of :mod:`egopose.models.estimator`)
 * ``forecaster/`` the forecasting model: model.json and the recurrent forecasting policy (model folder layout of
   :mod:`egopose.models.forecaster`)
+* ``forecast_baselines/{erd,aclstm}/``  the kinematic forecasting baselines (:mod:`egopose.models.forecast_baselines`)
 
 Each folder has a README.md with the command that trained it. Find them with :func:`pretrained_dir`,
 never through paths relative to a checkout.
@@ -15,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator", "forecaster")
+NAMES = ("tracker", "estimator", "forecaster", "forecast_baselines")
 
 
 def pretrained_dir(name: str) -> Path:
