@@ -155,8 +155,11 @@ def cmd_train_forecaster(args) -> None:
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
                       minibatch=args.minibatch, policy_lr=args.policy_lr)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
+
+
 def cmd_train_forecast_baseline(args) -> None:
     from egopose.pipelines import train_forecast_baseline
+
     train_forecast_baseline(args.out, args.method, args.data, args.held_out, args.minutes, args.seed,
                             args.estimator, progress=args.progress)
 
@@ -396,6 +399,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject never trained on (default: the estimation model's)")
     p.add_argument("--minutes", type=float, default=6.0, help="wall-time budget of the training steps (default 6, on one core; estimating the start states takes 2-3 min more)")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--estimator", metavar="DIR", help="estimation model whose flow encoder gives psi "
                    "(default: the shipped egopose/pretrained/estimator)")
     p.set_defaults(func=cmd_train_forecast_baseline)

@@ -105,6 +105,22 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
 
 
 
+def _method_of_folder(folder: Path) -> str | None:
+    """The forecasting method a model folder holds: a baseline's ``baseline.json`` names it (erd, acLSTM); a
+    forecasting policy's folder has ``model.json`` + ``policy/`` (ours). ``None`` when neither is there (the
+    method's loader then names what is missing)."""
+    from egopose.io import read_json
+    from egopose.models.forecast_baselines import CONFIG_FILE
+
+    if (folder / CONFIG_FILE).is_file():
+        meta = read_json(folder / CONFIG_FILE)
+        method = meta.get("model", {}).get("method") if isinstance(meta.get("model"), dict) else None
+        return method if isinstance(method, str) else None
+    if (folder / "model.json").is_file() and (folder / "policy").is_dir():
+        return "ours"
+    return None
+
+
 def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = None) -> list:
     """The forecasters of ``methods`` (default: every shipped one, ``ours`` only when its model exists). PyTorch
     runs on one thread from here on: batch-1 LSTM steps are far slower on two threads of a busy machine."""
@@ -190,6 +206,8 @@ def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Pat
     if not np.isfinite(at):
         raise InputError(None, f"--at must be a number of seconds, got {at}")
     t0 = time.time()
+    if method is None and model is not None:
+        method = _method_of_folder(Path(model))
     if method is None:
         from egopose.infer.forecasters import available_methods
 
