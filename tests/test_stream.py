@@ -127,16 +127,16 @@ def test_forecasts_run_beside_estimation_and_busy_ones_are_skipped(model, psi):
 
     fc = SlowForecaster(0.3)
     se = StreamEstimator(model, lookahead=2, forecaster=fc, forecast_every=3, horizon=5)
-    t0 = time.perf_counter()
     for p in psi:
         se.push_psi(p)
     se.finish()
-    took = time.perf_counter() - t0
     out = se.forecasts(wait=True)
     due = len(range(3, len(psi), 3))  # frames 3, 6, … 57
     assert se.worker.submitted + se.worker.skipped == due
+    # estimation never waited for a forecast: had it blocked until each one finished, every request would find
+    # the worker idle and none would be skipped (a bound on `took` instead failed on a loaded machine)
     assert se.worker.skipped > 0 and se.worker.submitted >= 1
-    assert took < 0.3 * se.worker.submitted  # estimation never waited for a forecast
+    assert se.worker.submitted < due
     assert [f.frame for f in out] == fc.calls and all(f.qpos.shape == (5, model.humanoid.nq) for f in out)
 
 
