@@ -135,6 +135,78 @@ def test_first_minibatch_ratio_is_one_and_the_update_moves_the_policy(embedded_d
     assert moved > 0
 
 
+def test_one_floor_rate_adam_step_moves_the_warm_started_mean_little(embedded_dataset, tmp_path, one_thread):
+    """Conditioning: one step of a fresh Adam at the adaptive rule's floor (1e-6: every parameter moves by about
+    1e-6) changes the warm-started policy's means by a KL (Σ Δμ² / 2σ²) of less than 1.6e-5 = 0.01 / 25²: 25 such
+    steps in one direction (5 epochs × 5 minibatches, KL ∝ steps²) stay under the 0.01 target, so the floor is a
+    rate at which the rule can hold the target. Measured on a real batch of the shipped model: 8e-6, almost all
+    of it from T (docs/forecasting.md)."""
+    from egopose.rl.ppo import gaussian_kl
+    from egopose.rl.recurrent import _tensors, unroll_policy
+
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=TRACKER)
+    with torch.no_grad():  # a trained-looking head (the untrained one's last layer is zero)
+        torch.nn.init.normal_(tr.policy.head[-1].weight, std=0.01)
+    b = tr.collect()
+    t = _tensors(b)
+    m = t["mask"]
+    pol = tr.policy
+
+    def means():
+        return unroll_policy(pol, t["x"], t["q"], t["psi"][t["ep"]], (t["hp"], t["cp"]))
+
+    before = means()
+    adv = t["adv"][m]
+    ratio = torch.exp(pol.log_prob_of_mean(before, t["act"])[m] - t["logp"][m])
+    loss = -(ratio * (adv - adv.mean()) / (adv.std() + 1e-8)).mean()
+    opt = torch.optim.Adam(pol.parameters(), lr=1e-6)
+    loss.backward()
+    opt.step()
+    with torch.no_grad():
+        kl = float(gaussian_kl(before.detach()[m], means()[m], pol.log_std))
+    assert 0 < kl < 0.01 / 25 ** 2
+
+
+def test_logged_policy_rate_is_the_rate_the_steps_used(embedded_dataset, tmp_path, one_thread):
+    """Per-minibatch adaptation (rsl_rl's) with a KL far under the target multiplies the rate by 1.5 before every
+    minibatch (but the first, whose KL is 0): the log's policy_lr is the mean of those rates, policy_lr_max the last, policy_lr_next what the next
+    update starts with (the old log showed only the last rate, which hid the climb and fall within each update)."""
+    from egopose.rl.ppo import PPOConfig
+
+    ppo = PPOConfig(action_std=0.1, epochs=2, minibatch=64, desired_kl=100.0, policy_lr=1e-6, kl_adapt="minibatch")
+    tr = _trainer(embedded_dataset, tmp_path / "run", ppo=ppo)
+    row = tr.iterate()
+    n = row["policy_steps"]
+    rates = [1e-6 * 1.5 ** k for k in range(n)]    # the first minibatch's KL is 0: the rule leaves the rate
+    assert n >= 4
+    np.testing.assert_allclose(row["policy_lr"], np.mean(rates), rtol=1e-9)
+    np.testing.assert_allclose([row["policy_lr_max"], row["policy_lr_next"]], [rates[-1]] * 2, rtol=1e-9)
+    assert tr.opt_pi.param_groups[0]["lr"] == row["policy_lr_next"]
+
+
+def test_per_iteration_adaptation_holds_one_rate_and_stops_the_policy_epochs(embedded_dataset, tmp_path,
+                                                                           one_thread):
+    """kl_adapt="iteration": one rate for the whole update; a KL over twice the target stops the policy's steps
+    (the value's go on); the next rate is the rule applied once to the update's final KL."""
+    from egopose.rl.ppo import PPOConfig, adapt_learning_rate
+
+    ppo = PPOConfig(action_std=0.1, epochs=2, minibatch=64, desired_kl=1e-12, policy_lr=1e-4, kl_adapt="iteration")
+    tr = _trainer(embedded_dataset, tmp_path / "run", ppo=ppo)
+    v0 = {k: x.clone() for k, x in tr.value.state_dict().items()}
+    row = tr.iterate()
+    assert row["policy_steps"] == 1        # the first minibatch's KL is 0; the second's is over 2e-12
+    assert row["policy_lr"] == row["policy_lr_max"] == 1e-4 and row["kl_final"] > 2e-12
+    assert row["policy_lr_next"] == adapt_learning_rate(1e-4, row["kl_final"], 1e-12, ppo.lr_min, ppo.lr_max)
+    assert row["policy_lr_next"] == pytest.approx(1e-4 / 1.5)
+    assert any(not torch.equal(x, v0[k]) for k, x in tr.value.state_dict().items())
+    ppo = dataclasses.replace(ppo, desired_kl=1e3)   # never stops: every minibatch of both epochs, rate × 1.5 after
+    row = _trainer(embedded_dataset, tmp_path / "b", ppo=ppo).iterate()
+    assert row["policy_steps"] >= 4 and row["policy_lr"] == row["policy_lr_max"] == 1e-4
+    assert row["policy_lr_next"] == pytest.approx(1.5e-4)
+    with pytest.raises(ValueError, match="kl_adapt"):
+        PPOConfig(kl_adapt="epoch")
+
+
 def test_same_seed_same_first_update(embedded_dataset, tmp_path, one_thread):
     a = _trainer(embedded_dataset, tmp_path / "a")
     b = _trainer(embedded_dataset, tmp_path / "b")

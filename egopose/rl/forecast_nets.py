@@ -106,10 +106,16 @@ class ForecastPolicy(nn.Module):
         x (B, S): z-filtered z_t; q (B, H): z_t's raw hinge angles; phi (B, C); hc: the LSTM state after
         z_{1:t−1}. Returns (μ_t (B, H), the LSTM state after z_t)."""
         h, c = self.cell(x, hc)
-        delta = self.head(torch.cat([h, phi], dim=-1))
+        return self.mean_of_head(x, q, self.head(torch.cat([h, phi], dim=-1))), (h, c)
+
+    def mean_of_head(self, x: torch.Tensor, q: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        """μ_t of the head's output Δ (B, S) at x (B, S), q (B, H) -> (B, H)."""
         target = x + delta
-        mean = q + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
-        return mean, (h, c)
+        return q + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
+
+    def head_output_per_raw(self, jac: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        """A Jacobian w.r.t. the head's output (H, S) as one w.r.t. the raw target state ẑ (Δ = (ẑ − z)/s)."""
+        return jac / std[None, :]
 
     def log_prob_of_mean(self, mean: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """log π(act) under N(mean, diag σ²). mean, act (..., H) -> (...)"""

@@ -49,8 +49,9 @@ HORIZON = 90
 FORECAST_ENV = EnvConfig(horizon=HORIZON, decay=True, obs_reference=False, residual_action=False,
                          weights=RewardWeights(pose=0.3, end_effector=0.5, root_pose=0.1, root_velocity=0.1),
                          min_start=CONTEXT - 1)
-#: PPO for forecasting: the paper's γ, clip and learning rates; σ = 0.1 (the tracker's); an adaptive policy rate.
-FORECAST_PPO = PPOConfig(action_std=0.1, epochs=5, minibatch=1024, desired_kl=0.01)
+#: PPO for forecasting: the paper's γ, clip and learning rates; σ = 0.1 (the tracker's); an adaptive policy rate,
+#: adapted once per update (per-minibatch adaptation climbed and collapsed within every update: docs/forecasting.md).
+FORECAST_PPO = PPOConfig(action_std=0.1, epochs=5, minibatch=1024, desired_kl=0.01, kl_adapt="iteration")
 
 
 @dataclass(frozen=True)

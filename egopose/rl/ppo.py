@@ -25,9 +25,18 @@ class PPOConfig:
     smooth_spatial: float = 0.0       # λ_S of policy_smoothness_loss
     smooth_sigma: float = 0.05        # σ_S: perturbation of the normalised observation for the spatial term
     action_l2: float = 0.0            # λ_A of action_magnitude_loss (0: the paper's plain PPO)
-    desired_kl: float = 0.0           # > 0: adapt the policy's learning rate to this KL per minibatch (rsl_rl's rule)
+    desired_kl: float = 0.0           # > 0: adapt the policy's learning rate to this KL (rsl_rl's rule; see kl_adapt)
     lr_min: float = 1e-6              # bounds of the adapted learning rate
     lr_max: float = 1e-3
+    # when the rate adapts: "minibatch" (rsl_rl: before every minibatch, from the KL of the policy so far to the
+    # collecting one) or "iteration" (one rate per update, adapted from the update's final KL on the whole batch;
+    # the policy's epochs stop once a minibatch's KL exceeds twice the target). Only the recurrent (forecasting)
+    # update implements "iteration".
+    kl_adapt: str = "minibatch"
+
+    def __post_init__(self):
+        if self.kl_adapt not in ("minibatch", "iteration"):
+            raise ValueError(f"kl_adapt must be 'minibatch' or 'iteration', got {self.kl_adapt!r}")
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -90,6 +99,8 @@ def adapt_learning_rate(lr: float, kl: float, desired: float, lr_min: float, lr_
 def ppo_update(policy: GaussianPolicy, value: ValueNet, opt_pi: torch.optim.Optimizer, opt_v: torch.optim.Optimizer,
                batch: dict[str, np.ndarray], cfg: PPOConfig, rng: np.random.Generator) -> dict[str, float]:
     """Clipped-surrogate epochs over a batch (obs (N,S) normalised, act (N,A), logp (N,), adv, ret (N,))."""
+    if cfg.desired_kl > 0 and cfg.kl_adapt != "minibatch":
+        raise ValueError(f"ppo_update adapts its rate per minibatch only, got kl_adapt={cfg.kl_adapt!r}")
     obs = torch.as_tensor(batch["obs"], dtype=torch.float32)
     act = torch.as_tensor(batch["act"], dtype=torch.float32)
     logp_old = torch.as_tensor(batch["logp"], dtype=torch.float32)

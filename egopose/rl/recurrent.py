@@ -218,8 +218,18 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
                          ) -> dict[str, float]:
     """Clipped-surrogate epochs over sequence minibatches of ``cfg.minibatch`` samples (⌈minibatch / chunk⌉
     sequences); advantages standardised over the real steps; the KL to the collecting policy
-    (:func:`~egopose.rl.ppo.gaussian_kl` on the stored means) adapts the policy's rate when ``cfg.desired_kl``.
-    ``ratio0``: max |ratio − 1| on the first minibatch (0 up to rounding: the replay is the collection)."""
+    (:func:`~egopose.rl.ppo.gaussian_kl` on the stored means) adapts the policy's rate when ``cfg.desired_kl``:
+
+    * ``kl_adapt="minibatch"`` (rsl_rl's rule): before every minibatch, from the KL of the policy so far. That KL
+      starts at 0 in every update and lags the rate, so the rate climbs ×1.5 per minibatch until the accumulated
+      KL passes twice the target and then falls back to the floor (measured: docs/forecasting.md).
+    * ``kl_adapt="iteration"``: one rate for the whole update; the policy's steps stop (the value's go on) at the
+      first minibatch whose KL exceeds twice the target; afterwards the rate adapts once from ``kl_final``.
+
+    Returns means over the minibatches and: ``kl_final`` (the KL of the updated policy on the whole batch),
+    ``policy_lr`` (the mean rate of the policy steps taken), ``policy_lr_max``, ``policy_steps`` (how many),
+    ``policy_lr_next`` (the rate the next update starts with), and ``ratio0``: max |ratio − 1| on the first
+    minibatch (0 up to rounding: the replay is the collection)."""
     t = _tensors(batch)
     mask = t["mask"]
     M, L = mask.shape
@@ -227,42 +237,61 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
     real = adv[mask]
     adv = (adv - real.mean()) / (real.std() + 1e-8)
     per = max(1, -(-cfg.minibatch // L))
+    per_minibatch = cfg.desired_kl > 0 and cfg.kl_adapt == "minibatch"
+    per_iteration = cfg.desired_kl > 0 and cfg.kl_adapt == "iteration"
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "kl": 0.0}
-    count, ratio0 = 0, float("nan")
+    count, ratio0, pi_active, rates = 0, float("nan"), True, []
     for _ in range(cfg.epochs):
         perm = rng.permutation(M)
         for s in range(0, M, per):
             idx = torch.as_tensor(perm[s:s + per])
             m = mask[idx]
             psi = t["psi"][t["ep"][idx]]
-            mean = unroll_policy(policy, t["x"][idx], t["q"][idx], psi, (t["hp"][idx], t["cp"][idx]))
-            with torch.no_grad():
-                kl = float(gaussian_kl(t["mean"][idx][m], mean[m], policy.log_std))
-            if cfg.desired_kl > 0:
-                lr = adapt_learning_rate(opt_pi.param_groups[0]["lr"], kl, cfg.desired_kl, cfg.lr_min, cfg.lr_max)
-                for g in opt_pi.param_groups:
-                    g["lr"] = lr
-            ratio = torch.exp(policy.log_prob_of_mean(mean, t["act"][idx])[m] - t["logp"][idx][m])
-            if count == 0:
-                ratio0 = float((ratio.detach() - 1).abs().max())
-            a = adv[idx][m]
-            loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
-            opt_pi.zero_grad()
-            loss_pi.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
-            opt_pi.step()
+            if pi_active:
+                mean = unroll_policy(policy, t["x"][idx], t["q"][idx], psi, (t["hp"][idx], t["cp"][idx]))
+                with torch.no_grad():
+                    kl = float(gaussian_kl(t["mean"][idx][m], mean[m], policy.log_std))
+                if per_minibatch:
+                    lr = adapt_learning_rate(opt_pi.param_groups[0]["lr"], kl, cfg.desired_kl, cfg.lr_min,
+                                             cfg.lr_max)
+                    for g in opt_pi.param_groups:
+                        g["lr"] = lr
+                if per_iteration and kl > 2.0 * cfg.desired_kl:
+                    pi_active = False
+            if pi_active:
+                ratio = torch.exp(policy.log_prob_of_mean(mean, t["act"][idx])[m] - t["logp"][idx][m])
+                if count == 0:
+                    ratio0 = float((ratio.detach() - 1).abs().max())
+                a = adv[idx][m]
+                loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                opt_pi.zero_grad()
+                loss_pi.backward()
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+                opt_pi.step()
+                rates.append(float(opt_pi.param_groups[0]["lr"]))
+                with torch.no_grad():
+                    stats["policy_loss"] += float(loss_pi)
+                    stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                    stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
+                    stats["kl"] += kl
+                count += 1
             v = unroll_value(value, t["x"][idx], t["tau"][idx], psi, (t["hv"][idx], t["cv"][idx]))
             loss_v = (v[m] - t["ret"][idx][m]).pow(2).mean()
             opt_v.zero_grad()
             loss_v.backward()
             torch.nn.utils.clip_grad_norm_(value.parameters(), cfg.max_grad_norm)
             opt_v.step()
-            with torch.no_grad():
-                stats["policy_loss"] += float(loss_pi)
-                stats["value_loss"] += float(loss_v)
-                stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
-                stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
-                stats["kl"] += kl
-            count += 1
-    return {**{k: v / max(count, 1) for k, v in stats.items()}, "ratio0": ratio0,
-            "policy_lr": float(opt_pi.param_groups[0]["lr"])}
+            stats["value_loss"] += float(loss_v.detach())
+    n_v = cfg.epochs * -(-M // per)
+    with torch.no_grad():
+        mean = unroll_policy(policy, t["x"], t["q"], t["psi"][t["ep"]], (t["hp"], t["cp"]))
+        kl_final = float(gaussian_kl(t["mean"][mask], mean[mask], policy.log_std))
+    if per_iteration:
+        lr = adapt_learning_rate(opt_pi.param_groups[0]["lr"], kl_final, cfg.desired_kl, cfg.lr_min, cfg.lr_max)
+        for g in opt_pi.param_groups:
+            g["lr"] = lr
+    out = {k: v / max(count, 1) for k, v in stats.items() if k != "value_loss"}
+    return {**out, "value_loss": stats["value_loss"] / max(n_v, 1), "ratio0": ratio0, "kl_final": kl_final,
+            "policy_lr": float(np.mean(rates)) if rates else float("nan"),
+            "policy_lr_max": max(rates) if rates else float("nan"), "policy_steps": len(rates),
+            "policy_lr_next": float(opt_pi.param_groups[0]["lr"])}
