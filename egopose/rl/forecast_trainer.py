@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from egopose.errors import InputError
-from egopose.io import reading, remove_stale_temps, write_text
+from egopose.io import reading
 from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, CONFIG_FILE, LOG_FILE, NORMALIZER_FILE, STATE_FILE,
                                    checkpoint_dir, load_checkpoint, read_config, read_log, read_normalizer,
                                    read_state_dicts, recover_checkpoint, save_checkpoint)
@@ -37,7 +37,7 @@ from egopose.rl.forecast_nets import ForecastNetConfig, ForecastPolicy, Forecast
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.ppo import PPOConfig
 from egopose.rl.recurrent import ForecastCollector, recurrent_ppo_update
-from egopose.rl.trainlog import parse_log, render_log
+from egopose.rl.trainlog import parse_log, render_log, run_iterations
 from egopose.sim.env import EnvConfig
 from egopose.sim.rewards import RewardWeights
 
@@ -232,39 +232,6 @@ class ForecastTrainer:
     def train(self) -> list[dict]:
         """Iterate to ``cfg.iterations`` (or the time limit): log (``OUT/train_log.csv``, TensorBoard in ``OUT/tb``),
         checkpoint, report each row to ``callback``. Returns this call's rows."""
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        self.out.mkdir(parents=True, exist_ok=True)
-        log_path = self.out / LOG_FILE
-        remove_stale_temps(log_path)
-        if self.log_rows:
-            write_text(log_path, render_log(self.log_rows))
-        writer = SummaryWriter(str(self.out / "tb"), purge_step=self.iteration + 1)
-        rows, start = [], time.time()
-        bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="forecast ppo", unit="it",
-                   disable=not self.progress)
-        try:
-            while self.iteration < self.cfg.iterations:
-                row = self.iterate()
-                rows.append(row)
-                self.log_rows.append(row)
-                for k, v in row.items():
-                    if k != "iteration":
-                        writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
-                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
-                    self.save()
-                write_text(log_path, render_log(self.log_rows))
-                bar.update(1)
-                bar.set_postfix(reward=f"{row['reward']:.3f}", len=f"{row['episode_len']:.0f}",
-                                up=f"{row['stays_up']:.2f}", sps=f"{row['samples_per_s']:.0f}")
-                if self.callback:
-                    self.callback(row)
-                if self.cfg.time_limit_s and time.time() - start > self.cfg.time_limit_s:
-                    self.save()
-                    break
-        finally:
-            bar.close()
-            writer.close()
-        return rows
+        return run_iterations(self, "forecast ppo", {"reward": ("reward", ".3f"), "len": ("episode_len", ".0f"),
+                                                     "up": ("stays_up", ".2f"), "sps": ("samples_per_s", ".0f")})
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from egopose.io import reading, remove_stale_temps, write_text
+from egopose.io import reading
 from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, LOG_FILE, STATE_FILE, load_checkpoint, params_from, read_log,
                                    recover_checkpoint, save_checkpoint)
-from egopose.rl.trainlog import parse_log, read_log_file, render_log
+from egopose.rl.trainlog import parse_log, read_log_file, render_log, run_iterations
 from egopose.rl.networks import GaussianPolicy, ValueNet
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.pool import make_pool
@@ -184,42 +184,11 @@ class Trainer:
         return row
 
     def train(self) -> list[dict]:
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        self.out.mkdir(parents=True, exist_ok=True)
-        log_path = self.out / LOG_FILE
-        remove_stale_temps(log_path)  # what a killed write of the log left
-        if self.log_rows:  # the resumed checkpoint's log replaces whatever a killed run left
-            write_text(log_path, render_log(self.log_rows))
-        writer = SummaryWriter(str(self.out / "tb"), purge_step=self.iteration + 1)
-        rows = []
-        start = time.time()
-        bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="ppo", unit="it", disable=not self.progress)
         try:
-            while self.iteration < self.cfg.iterations:
-                row = self.iterate()
-                rows.append(row)
-                self.log_rows.append(row)
-                for k, v in row.items():
-                    if k != "iteration":
-                        writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, self.iteration)
-                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
-                    self.save()  # the checkpoint holds the log with this row ...
-                write_text(log_path, render_log(self.log_rows))  # ... and the run's copy follows it
-                bar.update(1)
-                bar.set_postfix(reward=f"{row['reward']:.3f}", len=f"{row['episode_len']:.0f}",
-                                sps=f"{row['samples_per_s']:.0f}")
-                if self.callback:
-                    self.callback(row)
-                if self.cfg.time_limit_s and time.time() - start > self.cfg.time_limit_s:
-                    self.save()
-                    break
+            return run_iterations(self, "ppo", {"reward": ("reward", ".3f"), "len": ("episode_len", ".0f"),
+                                                "sps": ("samples_per_s", ".0f")})
         finally:
-            bar.close()
-            writer.close()
             self.pool.close()
-        return rows
 
 
 def _warn(msg: str) -> None:

@@ -78,3 +78,51 @@ def append_log_row(path: str | Path, row: dict) -> None:
     """Add one row to a CSV log, rewriting the file atomically (a log written with other columns, by an older
     version, gains the new ones: blanks where a row had no value)."""
     write_text(path, render_log(read_log_file(path) + [row]))
+
+
+def run_iterations(trainer, desc: str, postfix: dict) -> list[dict]:
+    """The training loop both PPO trainers share: ``trainer.iterate()`` until ``trainer.cfg.iterations`` or
+    ``trainer.cfg.time_limit_s``; each row goes to ``OUT/train_log.csv`` (rewritten whole, after the checkpoint
+    that holds it: ``trainer.save()`` every ``cfg.checkpoint_every`` iterations and at the end), TensorBoard
+    (``OUT/tb``), the progress bar (``postfix``: label -> (row key, format)) and ``trainer.callback``.
+    ``trainer`` has ``out``, ``cfg``, ``iteration``, ``log_rows``, ``progress``, ``callback``, ``iterate()``,
+    ``save()``. Returns this call's rows."""
+    import time
+
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    from egopose.io import remove_stale_temps, write_text
+    from egopose.rl.checkpoint import LOG_FILE
+
+    trainer.out.mkdir(parents=True, exist_ok=True)
+    log_path = trainer.out / LOG_FILE
+    remove_stale_temps(log_path)  # what a killed write of the log left
+    if trainer.log_rows:  # the resumed checkpoint's log replaces whatever a killed run left
+        write_text(log_path, render_log(trainer.log_rows))
+    cfg = trainer.cfg
+    writer = SummaryWriter(str(trainer.out / "tb"), purge_step=trainer.iteration + 1)
+    rows, start = [], time.time()
+    bar = tqdm(total=cfg.iterations, initial=trainer.iteration, desc=desc, unit="it", disable=not trainer.progress)
+    try:
+        while trainer.iteration < cfg.iterations:
+            row = trainer.iterate()
+            rows.append(row)
+            trainer.log_rows.append(row)
+            for k, v in row.items():
+                if k != "iteration":
+                    writer.add_scalar(k if not k.startswith("r_") else f"reward/{k[2:]}", v, trainer.iteration)
+            if trainer.iteration % cfg.checkpoint_every == 0 or trainer.iteration == cfg.iterations:
+                trainer.save()  # the checkpoint holds the log with this row ...
+            write_text(log_path, render_log(trainer.log_rows))  # ... and the run's copy follows it
+            bar.update(1)
+            bar.set_postfix(**{label: format(row[key], fmt) for label, (key, fmt) in postfix.items()})
+            if trainer.callback:
+                trainer.callback(row)
+            if cfg.time_limit_s and time.time() - start > cfg.time_limit_s:
+                trainer.save()
+                break
+    finally:
+        bar.close()
+        writer.close()
+    return rows
