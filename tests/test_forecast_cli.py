@@ -57,7 +57,7 @@ def test_the_forecast_is_drawn_translucent(humanoid):
     import mujoco
 
     from egopose.video.gl import OffscreenRenderer
-    from egopose.viz.forecast_video import render_pose
+    from egopose.viz.panels import render_pose
 
     r = OffscreenRenderer(humanoid.model, 96, 96)
     try:
