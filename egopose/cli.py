@@ -82,10 +82,15 @@ def _add_ppo_args(p) -> None:
     p.add_argument("--action-l2", type=float, default=0.0, metavar="LAMBDA",
                    help="weight of the action-magnitude term ‖μ(s)‖² in the policy loss: shrinks a residual "
                         "policy's correction (default 0)")
-    p.add_argument("--desired-kl", type=float, default=0.0, metavar="KL",
-                   help="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = fixed)")
-    p.add_argument("--epochs", type=int, help="PPO epochs per iteration (default 10)")
-    p.add_argument("--minibatch", type=int, help="PPO minibatch size (default 2048)")
+    _add_step_control(p, kl="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = "
+                      "fixed)", kl_default=0.0, epochs=10, minibatch=2048)
+
+
+def _add_step_control(p, kl: str, kl_default: float | None, epochs: int, minibatch: int) -> None:
+    """PPO's step-size options (target KL, epochs, minibatch, policy rate) with each trainer's defaults in the help."""
+    p.add_argument("--desired-kl", type=float, default=kl_default, metavar="KL", help=kl)
+    p.add_argument("--epochs", type=int, help=f"PPO epochs per iteration (default {epochs})")
+    p.add_argument("--minibatch", type=int, help=f"PPO minibatch in samples (default {minibatch})")
     p.add_argument("--policy-lr", type=float, help="policy learning rate (default 5e-5; the start with --desired-kl)")
 
 
@@ -381,10 +386,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
     p.add_argument("--action-std", type=float, metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
-    p.add_argument("--desired-kl", type=float, metavar="KL", help="adaptive policy learning rate target (default 0.01)")
-    p.add_argument("--epochs", type=int, help="PPO epochs per iteration (default 5)")
-    p.add_argument("--minibatch", type=int, help="PPO minibatch in samples (default 1024)")
-    p.add_argument("--policy-lr", type=float, help="policy learning rate (default 5e-5; the start with --desired-kl)")
+    _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
+                      minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)
     p = tr.add_parser("forecast-baseline", help="ERD or acLSTM forecasting baseline (paper Table 1, 3)",
                       description="Train a kinematic forecasting baseline (docs/forecasting.md, 'Baselines and "
