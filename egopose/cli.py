@@ -133,7 +133,8 @@ def cmd_train_tracker(args) -> None:
     from egopose.pipelines import train_tracker
 
     train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
-                  pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force)
+                  pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
+                  joint_ranges=args.joint_ranges, self_collision=args.self_collision)
 
 
 def cmd_train_regressor(args) -> None:
@@ -332,6 +333,11 @@ def _train_parser(sub) -> None:
     p.add_argument("--residual-force", type=float, default=0.0, metavar="S",
                    help="residual force control (not in the paper): a root wrench of S body weights per unit action "
                    "(default 0 = off, the paper's mode)")
+    p.add_argument("--joint-ranges", choices=("none", "data"), default="none",
+                   help="hinge ranges: the builder's (knees and elbows only; default) or also the ranges of the "
+                   "training mocap's angles stored beside the humanoid (data)")
+    p.add_argument("--self-collision", action="store_true",
+                   help="the humanoid's bodies collide with each other, not only with the floor")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_tracker)
     p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",

@@ -6,12 +6,15 @@
 Held-out takes: every take of each DATASET:SUBJECT pair (mirrored takes left out). Episodes start at fixed
 frames spread over each take and run up to 200 steps or a fall; the policy acts deterministically (its
 mean). The no-learning controller sets the PD targets to the next reference pose (the tracking policy's
-zero action). Prints and writes a markdown table; with one run, also its training curves (PNG).
+zero action). ``--joint-ranges`` and ``--self-collision`` set those env options for every controller (default:
+each run's own, the paper's for the no-learning controller), e.g. to score a policy trained without them in a
+model with them. Prints and writes a markdown table; with one run, also its training curves (PNG).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -23,22 +26,30 @@ def main() -> None:
     ap.add_argument("--held-out", nargs="+", required=True, metavar="DATASET:SUBJECT")
     ap.add_argument("--out", help="folder for tracker_eval.md (and the curves of a single run)")
     ap.add_argument("--episodes-per-take", type=int, default=6)
+    ap.add_argument("--joint-ranges", choices=("none", "data"), help="hinge ranges (default: as each run trained)")
+    ap.add_argument("--self-collision", action=argparse.BooleanOptionalAction,
+                    help="bodies collide with each other (default: as each run trained)")
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.checkpoint import load_policy
     from egopose.rl.tracking import TRACKING_ENV, env_config_of, evaluate, held_out_references
+
+    def env(cfg):
+        over = {k: v for k, v in (("joint_ranges", args.joint_ranges), ("self_collision", args.self_collision))
+                if v is not None}
+        return dataclasses.replace(cfg, **over)
 
     h = Humanoid.load()
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
     refs = held_out_references(specs, h)
     frames = sum(r.num_frames for r in refs)
     rows = [("no learning (PD targets = next reference pose)",
-             evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), TRACKING_ENV, args.episodes_per_take))]
+             evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV), args.episodes_per_take))]
     for run in map(Path, args.run):
         tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
         state = tracker.state
         rows.append((f"{run.name} (it {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)",
-                     evaluate(h, refs, tracker.act, env_config_of(tracker.config), args.episodes_per_take)))
+                     evaluate(h, refs, tracker.act, env(env_config_of(tracker.config)), args.episodes_per_take)))
     lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min | "
              "residual force (body weights) |", "| --- | --- | --- | --- | --- | --- |"]
     for name, r in rows:
@@ -46,7 +57,10 @@ def main() -> None:
                      f"{r['falls_per_min']:.1f} | {r['force_bw']:.3f} |")
     table = "\n".join(lines)
     head = (f"Held-out people: {', '.join(f'{Path(d).name}:{s}' for d, s in specs)} ({len(refs)} takes, {frames} frames); "
-            f"{args.episodes_per_take} episodes per take, up to 200 steps.")
+            f"{args.episodes_per_take} episodes per take, up to 200 steps"
+            + (f"; joint ranges {args.joint_ranges}" if args.joint_ranges else "")
+            + ("" if args.self_collision is None else f"; self-collision {'on' if args.self_collision else 'off'}")
+            + ".")
     print(head + "\n\n" + table)
     if args.out:
         from egopose.io import write_text

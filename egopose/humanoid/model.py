@@ -211,6 +211,15 @@ class Humanoid:
                              m.jnt_axis[j].copy(), kp, kd, tl))
         return out
 
+    @cached_property
+    def data_ranges(self) -> np.ndarray:
+        """Per hinge, the range (rad) that covers the training mocap's angles, stored beside the model file
+        (:mod:`egopose.humanoid.ranges`); an :class:`InputError` naming that file when there is none or it
+        belongs to another model. Shape: (H, 2)"""
+        from egopose.humanoid.ranges import read_ranges
+
+        return read_ranges(self.path, [h.name for h in self.hinges])
+
     def hinges_of(self, body: str) -> list[Hinge]:
         """The hinges of one body (3, or 1 at knees and elbows; none for the root)."""
         return [h for h in self.hinges if h.body == body]

@@ -93,7 +93,8 @@ class ControlForecaster:
         if inp.head_z_min is not None:
             ref.head_z_min = float(inp.head_z_min)
         cfg = EnvConfig(horizon=1 << 30, obs_reference=False, substeps=self.env.substeps,
-                        fall_margin=self.env.fall_margin, gains=self.env.gains)
+                        fall_margin=self.env.fall_margin, gains=self.env.gains, joint_ranges=self.env.joint_ranges,
+                        self_collision=self.env.self_collision)
         env = ImitationBatch(h, [ref], 1, cfg)
         env.reset_to(0, q0, v0)
         phi = pol.context(torch.as_tensor(psi)[None])

@@ -87,10 +87,11 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
 
 def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
-                  residual_force: float = 0.0, echo: Echo = print) -> list[dict]:
+                  residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
+                  echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
-    but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``:
-    see :class:`~egopose.sim.env.EnvConfig`."""
+    but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
+    ``joint_ranges``, ``self_collision``: see :class:`~egopose.sim.env.EnvConfig`."""
     import dataclasses
 
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
@@ -103,7 +104,7 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
         raise InputError(ds.path, f"--held-out names subjects this dataset does not have: {', '.join(sorted(missing))}")
     takes = [n for n in single_subject_takes(ds, "train") if ds.entry(n)["subject"] not in set(held_out)]
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
-                              residual_force=residual_force)
+                              residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision)
     cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, **run.trainer_fields())
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)

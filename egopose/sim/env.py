@@ -43,16 +43,38 @@ AUTHORS_KP = {"thigh": 250.0, "shin": 250.0, "foot": 200.0, "spine": 500.0, "nec
 AUTHORS_TORQUE = {"thigh": 200.0, "shin": 150.0, "foot": 90.0}
 
 
-def pd_model(h: Humanoid, gains: str) -> mujoco.MjModel:
-    """The MuJoCo model an env steps: the humanoid's own (``"builder"``), or a copy with the authors' PD
-    gains and torque limits (``"authors"``)."""
-    if gains == "builder":
-        return h.model
-    if gains != "authors":
+#: Values of EnvConfig.joint_ranges: none (the builder's: knees and elbows only) or the mocap's (Humanoid.data_ranges).
+JOINT_RANGES = ("none", "data")
+
+
+def pd_model(h: Humanoid, gains: str = "builder", joint_ranges: str = "none",
+             self_collision: bool = False) -> mujoco.MjModel:
+    """The MuJoCo model an env steps: the humanoid's own (every option at its default), or a copy with the
+    authors' PD gains and torque limits (``gains="authors"``), every unlimited hinge limited to the range of
+    the training mocap's angles (``joint_ranges="data"``, :mod:`egopose.humanoid.ranges`) and body geoms
+    that collide with each other (``self_collision``, :mod:`egopose.sim.variants`)."""
+    if gains not in ("builder", "authors"):
         raise ValueError(f"gains must be 'builder' or 'authors', not {gains!r}")
+    if joint_ranges not in JOINT_RANGES:
+        raise ValueError(f"joint_ranges must be one of {', '.join(JOINT_RANGES)}, not {joint_ranges!r}")
+    if (gains, joint_ranges, bool(self_collision)) == ("builder", "none", False):
+        return h.model
+    from egopose.sim.variants import with_joint_ranges, with_self_collision
+
+    m = h.model
+    if joint_ranges == "data":
+        m = with_joint_ranges(m, h.data_ranges)
+    if self_collision:
+        m = with_self_collision(m)
+    if gains == "authors":
+        m = _with_authors_gains(m, h)
+    return m
+
+
+def _with_authors_gains(m: mujoco.MjModel, h: Humanoid) -> mujoco.MjModel:
     import copy
 
-    m = copy.deepcopy(h.model)
+    m = copy.deepcopy(m)
     for a in range(m.nu):
         body = m.body(m.jnt_bodyid[m.actuator_trnid[a, 0]]).name
         group = h.role(body).split(":")[0].removesuffix("_l").removesuffix("_r")
@@ -79,6 +101,8 @@ class EnvConfig:
     lift_estimate: bool = True            # such a start is raised out of the floor (_set_state's lift)
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code); off: the paper's text
     gains: str = "builder"                # PD gains and torque limits: the humanoid's ("builder") or "authors"
+    joint_ranges: str = "none"            # hinge ranges: the builder's (knees, elbows) or also the mocap's ("data")
+    self_collision: bool = False          # body geoms collide with each other, not only with the floor
     residual_force: float = 0.0           # RFC (not in the paper): root wrench per unit action, × body weight; 0 = off
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
     min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
@@ -96,11 +120,13 @@ class EnvConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         if self.init_from_guide > 1:
             raise ValueError(f"init_from_guide is a probability, got {self.init_from_guide!r}")
-        for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle"):
+        for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.gains not in ("builder", "authors"):
             raise ValueError(f"gains must be 'builder' or 'authors', not {self.gains!r}")
+        if self.joint_ranges not in JOINT_RANGES:
+            raise ValueError(f"joint_ranges must be one of {', '.join(JOINT_RANGES)}, not {self.joint_ranges!r}")
         if not isinstance(self.weights, R.RewardWeights):
             raise ValueError(f"weights must be RewardWeights, got {type(self.weights).__name__}")
 
@@ -147,7 +173,7 @@ class ImitationBatch:
     def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
                  seed: int = 0, guides: list[Guide] | None = None):
         self.h = humanoid
-        self.m = pd_model(humanoid, cfg.gains)
+        self.m = pd_model(humanoid, cfg.gains, cfg.joint_ranges, cfg.self_collision)
         self.cfg = cfg
         self.refs = refs
         self.n = num_envs
