@@ -65,6 +65,31 @@ def test_rest_pose_lying_down_still_stands_up(bvh_dir, humanoid, pose):
         np.testing.assert_allclose(b.positions, a.positions, atol=1e-9)
 
 
+def test_stand_in_rest_pose_faces_forward_whichever_way_the_subject_turned(bvh_dir, humanoid):
+    """A rig whose rest pose lies down borrows its most upright frame as the rest; a subject who faces
+    elsewhere in that frame (turned 90° here) must give the same hinge angles, not limbs twisted about their
+    own axes by the turn (the Bandai walk-turn clips had knees bent backwards to -75°)."""
+    from egopose.geometry import quat_from_axis_angle
+
+    raw = bvh_to_motion(read_bvh(bvh_dir / "cmu_131_01.bvh"))  # y up in the file
+    roles = find_roles(raw.names, raw.parents, raw.rest_pos, raw.source)
+    lying = _lying(raw, np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]))  # rest on its back
+    ry = np.array([[0.0, 0, 1.0], [0, 1.0, 0], [-1.0, 0, 0]])                 # 90° about the file's up
+    q = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.pi / 2)
+    turned = dataclasses.replace(lying, positions=lying.positions @ ry.T,
+                                 rotations=quat_mul(np.broadcast_to(q, lying.rotations.shape), lying.rotations))
+    a, b = canonicalize(lying, roles), canonicalize(turned, roles)
+    assert a.meta["rest_pose_from_frame"] == b.meta["rest_pose_from_frame"]
+    for m in (a, b):  # the stand-in rest faces +x: its hips along +y
+        left = m.rest_pos[roles["thigh_l"]] - m.rest_pos[roles["thigh_r"]]
+        assert abs(left[0]) < 1e-6 and left[1] > 0
+    ra, rb = retarget(a, roles, humanoid), retarget(b, roles, humanoid)
+    hinges = humanoid.hinge_qpos_slice
+    np.testing.assert_allclose(rb.qpos[:, hinges], ra.qpos[:, hinges], atol=1e-6)
+    knees = [x.qpos_addr for b_ in ("shin_l", "shin_r") for x in humanoid.hinges_of(humanoid.body_by_role[b_])]
+    assert ra.qpos[:, knees].min() > -0.2  # knees bend forwards
+
+
 @pytest.mark.skipif(not (SHARED_MOCAP / "bandai").is_dir(), reason="../shared/data/mocap not present")
 def test_bandai_clip_stands_upright(humanoid):
     from egopose.mocap.load import load_motions

@@ -141,7 +141,11 @@ def stand_rest_pose(motion: Motion, roles: Roles) -> Motion:
     make it look like the humanoid's standing rest pose, and bone-to-bone alignment is ill-defined
     (opposite vectors). A frame of the motion is a human pose: taking frame k's global joint positions
     and rotations as the rest leaves the animation unchanged (the delta rotations become G_t · G_k⁻¹)
-    and gives retargeting a standing reference.
+    and gives retargeting a standing reference. That frame is turned about the vertical (through its
+    pelvis) so that its hips face +x like every canonical rest pose: the retargeting lines up the two rigs'
+    rest bones by their directions, which cannot see a turn about a vertical bone, so a stand-in rest that
+    faced elsewhere (the subject had turned by frame k) twisted the spine, thighs and feet about their own
+    axes by that turn and bent knees backwards (docs/dataset.md, "Turned stand-in rest poses").
     """
     up = motion.rest_pos[roles["head"]] - motion.rest_pos[roles["pelvis"]]
     if _unit(up)[2] >= np.cos(np.deg2rad(REST_DISAGREES_DEG)) or motion.num_frames == 0:
@@ -155,5 +159,20 @@ def stand_rest_pose(motion: Motion, roles: Roles) -> Motion:
     k = int(np.argmax(pos[:, roles["head"], 2] - feet))
     delta = quat_mul(motion.rotations[k], quat_conj(motion.rest_quat))       # (J, 4): rest -> frame k
     end = pos[k] + quat_rotate(delta, motion.end_pos - motion.rest_pos)
-    return replace(motion, rest_pos=pos[k].copy(), rest_quat=motion.rotations[k].copy(), end_pos=end,
+    turn = facing_turn(pos[k, roles["thigh_l"]] - pos[k, roles["thigh_r"]])   # frame k's hips -> facing +x
+    pivot = pos[k, roles["pelvis"]]
+    J = len(motion.names)
+    rest_pos = pivot + quat_rotate(np.broadcast_to(turn, (J, 4)), pos[k] - pivot)
+    end = pivot + quat_rotate(np.broadcast_to(turn, (J, 4)), end - pivot)
+    rest_quat = quat_mul(np.broadcast_to(turn, (J, 4)), motion.rotations[k])
+    return replace(motion, rest_pos=rest_pos, rest_quat=rest_quat, end_pos=end,
                    meta={**motion.meta, "rest_pose_from_frame": k})
+
+
+def facing_turn(left: np.ndarray) -> np.ndarray:
+    """The turn about +z (w-first quaternion) that takes the horizontal part of a left-hip-minus-right-hip
+    vector ``left`` (3,) onto +y, i.e. makes the pose it belongs to face +x. Shape: (4,)"""
+    from egopose.geometry import quat_from_axis_angle
+
+    yaw = np.arctan2(left[1], left[0])               # +y is at pi/2
+    return quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.pi / 2 - yaw)
