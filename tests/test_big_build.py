@@ -101,6 +101,20 @@ def test_bandai_clip_stands_upright(humanoid):
     assert 0.8 < np.median(ref.qpos[:, 2]) < 1.2  # the pelvis at standing height
 
 
+@pytest.mark.skipif(not (SHARED_MOCAP / "bandai").is_dir(), reason="../shared/data/mocap not present")
+def test_bandai_walk_turn_keeps_its_knees_and_spine(humanoid):
+    """The clip whose stand-in rest pose faced away (issue 14's joint-range finding): knees bent backwards to
+    -37° and a lower back twisted by ~80° before the rest was turned to face +x."""
+    from egopose.mocap.load import load_motions
+
+    m, roles = load_motions(SHARED_MOCAP / "bandai" / "dataset-2" / "dataset-2_walk-turn-left_active_008.bvh")[0]
+    ref = retarget(m, roles, humanoid)
+    knees = [x.qpos_addr for b in ("shin_l", "shin_r") for x in humanoid.hinges_of(humanoid.body_by_role[b])]
+    assert ref.qpos[:, knees].min() > np.deg2rad(-10)
+    twist = [x.qpos_addr for x in humanoid.hinges_of(humanoid.body_by_role["spine:0/3"])]
+    assert np.abs(ref.qpos[:, twist]).max() < np.deg2rad(30)
+
+
 def test_subject_names():
     assert clipmod.normalise_subject("CMU 02") == "2"
     assert clipmod.normalise_subject("Bandai (one of 3 actors, not labelled per clip)") == "bandai"
