@@ -142,9 +142,13 @@ def cmd_train_tracker(args) -> None:
 
 
 def cmd_train_regressor(args) -> None:
-    from egopose.pipelines import train_regressor
+    from egopose.pipelines import RegressorRun, train_regressor
 
-    train_regressor(args.out, args.data, args.held_out, args.encoder, args.steps, args.seed, progress=args.progress)
+    run = RegressorRun(steps=args.steps, seed=args.seed, scenes=args.scenes, window=args.window, batch=args.batch,
+                       finetune_encoder=args.finetune_encoder, scratch_encoder=args.scratch_encoder,
+                       encoder_width=args.encoder_width, encoder_lr=args.encoder_lr, eval_every=args.eval_every,
+                       val_frames=args.val_frames, device=args.device)
+    train_regressor(args.out, args.data, args.held_out, args.encoder, run, progress=args.progress)
 
 
 def cmd_train_estimator(args) -> None:
@@ -218,7 +222,7 @@ def cmd_video_render(args) -> None:
 
     render_video(args.dataset, args.family, args.seed, args.size, args.side_size, args.takes, args.out,
                  progress=args.progress, parts=args.part or (), mirrored=args.mirrored, ego_only=args.ego_only,
-                 workers=args.workers, resume=args.resume)
+                 workers=args.workers, resume=args.resume, scenes=args.scenes)
 
 
 def cmd_video_import(args) -> None:
@@ -236,14 +240,15 @@ def cmd_video_show(args) -> None:
 def cmd_features_compute(args) -> None:
     from egopose.pipelines import compute_features
 
-    compute_features(args.dataset, args.family, args.encoder, progress=args.progress)
+    compute_features(args.dataset, args.family, args.encoder, progress=args.progress, scenes=args.scenes,
+                     flow_only=args.flow_only)
 
 
 def cmd_features_train_encoder(args) -> None:
     from egopose.pipelines import train_encoder
 
     train_encoder(args.dataset, args.out, args.family, args.width, args.epochs, args.samples, args.seed,
-                  args.held_out, progress=args.progress)
+                  args.held_out, progress=args.progress, scenes=args.scenes)
 
 
 def cmd_data_build(args) -> None:
@@ -345,13 +350,38 @@ def _train_parser(sub) -> None:
                       "cross-fitted copies whose outputs on the training takes become the estimation policy's "
                       "training guides. Writes OUT/encoder, OUT/regressor, OUT/guides_train.npz, "
                       "OUT/model.json. Needs rendered video and a flow encoder (egopose video render; "
-                      "egopose features train-encoder).")
+                      "egopose features train-encoder). The cross-fitted copies' held-out thirds of the training "
+                      "takes pick the number of steps. With --finetune-encoder or --scratch-encoder the flow CNN "
+                      "is trained with F end to end on the cached optical flow and OUT/encoder is the new one.")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     _add_out(p, "estimation model folder to write", deprecated="--model")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
-    p.add_argument("--encoder", metavar="DIR", help="flow encoder (default: DATASET/features/encoder)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder, frozen (or, with --finetune-encoder, the start) "
+                   "(default: DATASET/features/encoder)")
     p.add_argument("--steps", type=int, default=1000, help="Adam steps at most per regressor (default 1000)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenes", type=int, default=1, metavar="N",
+                   help="pool the first N lab scenes of every training take (egopose video render --scenes N; "
+                   "default 1: the original scene only; the protocols always score the original)")
+    p.add_argument("--window", type=int, metavar="FRAMES",
+                   help="frames scored per training fragment (default 120; 60 end to end)")
+    p.add_argument("--batch", type=int, metavar="N", help="fragments per step (default 16; 4 end to end)")
+    e2e = p.add_argument_group("end to end (the flow encoder trained with F on the cached optical flow: "
+                               "'egopose features compute DATASET --flow-only' first)")
+    e2e.add_argument("--finetune-encoder", action="store_true",
+                     help="train --encoder's weights (e.g. the motion-pretext ones) together with F")
+    e2e.add_argument("--scratch-encoder", action="store_true",
+                     help="train a randomly initialised encoder together with F (no --encoder)")
+    e2e.add_argument("--encoder-width", type=int, default=16, metavar="W",
+                     help="with --scratch-encoder: base width (default 16)")
+    e2e.add_argument("--encoder-lr", type=float, default=1e-4, metavar="LR",
+                     help="the encoder's learning rate (default 1e-4; "
+                     "F's is 1e-3)")
+    e2e.add_argument("--eval-every", type=int, default=100, metavar="STEPS",
+                     help="steps between validations (default 100)")
+    e2e.add_argument("--val-frames", type=int, default=4096, metavar="N",
+                     help="held-out frames encoded per validation, at most (default 4096)")
+    e2e.add_argument("--device", default="cpu", metavar="DEV", help="torch device, e.g. cuda (default cpu)")
     p.set_defaults(func=cmd_train_regressor)
     p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
                       description="Train the estimation policy with PPO on the training takes of the estimation model "
@@ -566,6 +596,9 @@ def _video_parser(sub) -> None:
                    "keypoints)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     p.add_argument("--resume", action="store_true", help="skip takes already rendered with the same seed")
+    p.add_argument("--scenes", type=int, default=1, metavar="N",
+                   help="render each take in N seeded scenes per family: the first exactly the single-scene render "
+                   "(<family>/), the others in <family>-1/, <family>-2/, ... (training variety; default 1)")
     p.set_defaults(func=cmd_video_render)
     p = vid.add_parser("import", help="import real videos as egocentric frames (30 fps)",
                        description="Decode videos (any container/codec FFmpeg reads), resample them to 30 fps "
@@ -599,6 +632,11 @@ def _features_parser(sub) -> None:
     p.add_argument("dataset", metavar="DATASET", help="dataset folder with rendered or imported video")
     p.add_argument("--family", choices=["lab", "wild"], help="only this video family (default: both)")
     p.add_argument("--encoder", metavar="DIR", help="flow encoder folder (default: DATASET/features/encoder)")
+    p.add_argument("--scenes", type=int, default=1, metavar="N",
+                   help="also the extra scenes <family>-1/ ... <family>-(N-1)/ (egopose video render --scenes N)")
+    p.add_argument("--flow-only", action="store_true",
+                   help="only the optical flow (what 'train regressor --finetune-encoder/--scratch-encoder' reads); "
+                   "no encoder needed (flow config: --encoder's when given, else the default)")
     p.set_defaults(func=cmd_features_compute)
     p = fea.add_parser("train-encoder", help="train the flow CNN from scratch on a motion pretext task",
                        description="Train the ResNet-18-style flow encoder to regress the wearer's head and root "
@@ -613,6 +651,8 @@ def _features_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for initialisation and sampling (default 0)")
     p.add_argument("--held-out", metavar="SUBJECT", help="leave this subject out of training entirely (the "
                    "estimation model's cross-subject protocol; see egopose/data/protocols.py)")
+    p.add_argument("--scenes", type=int, default=1, metavar="N",
+                   help="train on the first N scenes of every train take (validation: the original scene)")
     p.set_defaults(func=cmd_features_train_encoder)
 
 

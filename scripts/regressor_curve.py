@@ -1,7 +1,8 @@
 """F's learning curve on the paper-scale data: held-out error against minutes of training video.
 
     .venv/bin/python scripts/regressor_curve.py --data runs/data/paper-scale --out docs/results/regressor \
-        [--minutes 2 10 30] [--test-people EMBEDDED:16 paper-scale:131] [--val-subjects 7 8] [--workers 2]
+        [--minutes 2 10 30] [--test-people EMBEDDED:16 paper-scale:131] [--val-subjects 7 8] [--workers 2] \
+        [--scenes 3] [--end-to-end [--scratch-encoder WIDTH] [--encoder-lr 1e-4] [--device cuda]]
 
 Training pool: the single-subject train takes (originals, not mirrors) of every subject of DATA except the
 test and validation people, in one seeded random order; each budget trains on the longest prefix within
@@ -10,6 +11,11 @@ step; the test people are never seen. The flow encoder is the shipped one (its t
 embedded dataset's subjects 47, 56, 69, 77). Every take is rendered once in its own seeded lab scene
 (ego frames only) and featurised; both are cached, so a rerun resumes. Prints and writes the table of
 :mod:`egopose.eval.regressor` per budget and test set, and saves the largest budget's F (+ provenance).
+
+``--scenes N``: the training takes in N seeded lab scenes each (scene 0 is the one above; validation and
+test takes keep scene 0 only, so the numbers stay comparable). ``--end-to-end``: the flow encoder is trained
+with F on the cached flow (:mod:`egopose.models.end_to_end`; from ``--encoder``'s weights, or from a random
+encoder with ``--scratch-encoder``), and the largest budget's encoder is saved beside its F.
 """
 
 from __future__ import annotations
@@ -34,13 +40,27 @@ def main() -> None:
     ap.add_argument("--encoder", help="flow encoder folder (default: the shipped estimator's)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenes", type=int, default=1, help="lab scenes per training take (default 1)")
+    ap.add_argument("--end-to-end", action="store_true", help="train the encoder with F on the cached flow")
+    ap.add_argument("--scratch-encoder", type=int, metavar="WIDTH", help="with --end-to-end: a random encoder")
+    ap.add_argument("--encoder-lr", type=float, default=1e-4)
+    ap.add_argument("--steps", type=int, help="Adam steps at most per budget (default: 1500-6000 by minutes)")
+    ap.add_argument("--window", type=int, help="frames scored per fragment (default 120; 60 end to end)")
+    ap.add_argument("--batch", type=int, help="fragments per step (default 16; 4 end to end)")
+    ap.add_argument("--val-frames", type=int, default=4096, help="end to end: validation frames per evaluation")
+    ap.add_argument("--device", default="cpu", help="end to end: torch device")
     args = ap.parse_args()
+    if args.scratch_encoder and not args.end_to_end:
+        ap.error("--scratch-encoder is for --end-to-end")
 
     from egopose.data.dataset import Dataset
     from egopose.data.provenance import write_provenance
     from egopose.eval.regressor import score_regressor, score_table
+    from egopose.data.dataset import check_scenes
     from egopose.features.cache import features_for_take
-    from egopose.features.cnn import load_encoder
+    from egopose.features.cnn import EncoderConfig, load_encoder, save_encoder
+    from egopose.features.flow import flow_for_take
+    from egopose.models.end_to_end import EndToEndConfig, predict, scratch_encoder, train_end_to_end
     from egopose.humanoid.model import Humanoid
     from egopose.io import write_text
     from egopose.models.regressor import RegressorTrainConfig, save_regressor, train_regressor
@@ -67,21 +87,30 @@ def main() -> None:
     single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
 
     cfg = RenderConfig(side=False, mp4=False)
+    scenes = check_scenes(args.scenes)
     needed = sorted(set(train_sets[max(args.minutes)]) | set(val) | set(single))
     t0 = time.time()
     render_dataset(ds.path, "lab", takes=needed, config=cfg, workers=args.workers, resume=True)
+    for k in range(1, scenes):
+        render_dataset(ds.path, "lab", takes=train_sets[max(args.minutes)], config=cfg, workers=args.workers,
+                       resume=True, scene=k)
     for d, s in tests:
         render_dataset(d.path, "lab", takes=[n for n in d.take_names if d.entry(n)["subject"] == s
                                              and "mirror_of" not in d.entry(n)], config=cfg, resume=True)
     t_render = time.time() - t0
-    enc = load_encoder(args.encoder or pretrained_dir("estimator") / "encoder")
+    if args.scratch_encoder:
+        enc = scratch_encoder(EncoderConfig(width=args.scratch_encoder), seed=args.seed)
+    else:
+        enc = load_encoder(args.encoder or pretrained_dir("estimator") / "encoder")
 
-    def seq(d, n):
-        t = d.take(n)
-        return features_for_take(d.video_dir("lab", n), enc), state_vector(t.qpos, t.qvel)
+    def seq(d, n, k=0):  # (ψ or, end to end, the cached flow; z) of scene k of take n
+        t, v = d.take(n), d.scene_dirs("lab", n, k + 1)[k]
+        x = flow_for_take(v, enc.flow, mmap=True) if args.end_to_end else features_for_take(v, enc)
+        return x, state_vector(t.qpos, t.qvel)
 
     t0 = time.time()
     cache = {n: seq(ds, n) for n in needed}
+    extra = {(n, k): seq(ds, n, k) for n in train_sets[max(args.minutes)] for k in range(1, scenes)}
     test_sets = {"single-subject (training people's test takes)": [cache[n] for n in single]}
     for d, s in tests:
         test_sets[f"cross-subject {d.path.name}:{s}"] = [seq(d, n) for n in d.take_names if d.entry(n)["subject"] == s
@@ -90,34 +119,53 @@ def main() -> None:
 
     rows, lines = {}, []
     best = None
+    window, batch = (60, 4) if args.end_to_end else (120, 16)
     for m in args.minutes:
         seqs = [cache[n] for n in train_sets[m]]
         frames = sum(len(p) for p, _ in seqs)
-        steps = int(min(6000, max(1500, 1500 * m / 2)))
+        seqs += [extra[(n, k)] for n in train_sets[m] for k in range(1, scenes)]
+        steps = args.steps or int(min(6000, max(1500, 1500 * m / 2)))
+        rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch)
         t0 = time.time()
-        tr = train_regressor(seqs, RegressorTrainConfig(steps=steps, seed=args.seed), val=[cache[n] for n in val],
-                             eval_every=250)
+        if args.end_to_end:
+            enc_m, tr = train_end_to_end(seqs, enc, rcfg, EndToEndConfig(encoder_lr=args.encoder_lr, eval_every=250,
+                                                                         val_frames=args.val_frames, device=args.device),
+                                         val=[cache[n] for n in val])
+            run = lambda x: predict(enc_m, tr, x)[0]
+        else:
+            enc_m, tr = None, train_regressor(seqs, rcfg, val=[cache[n] for n in val], eval_every=250)
+            run = lambda x: tr.predict(x)[0]
         t_train = time.time() - t0
         mean_state = np.concatenate([z for _, z in seqs]).mean(0)
+        scene_note = f" × {scenes} scenes" if scenes > 1 else ""
         for label, items in test_sets.items():
-            pred = [tr.predict(p)[0] for p, _ in items]
-            rows[f"{m:g} min ({frames} frames, {len(seqs)} takes) → {label}"] = score_regressor(
+            pred = [run(p) for p, _ in items]
+            rows[f"{m:g} min ({frames} frames, {len(train_sets[m])} takes{scene_note}) → {label}"] = score_regressor(
                 pred, [z for _, z in items], mean_state, h, ds.fps)
-        lines.append(f"- {m:g} min: {len(seqs)} takes, {frames} frames, {steps} steps at most, trained in {t_train:.0f} s")
-        best = (m, tr, train_sets[m])
+        lines.append(f"- {m:g} min: {len(train_sets[m])} takes, {frames} frames, {scenes} scene(s) each, {steps} steps "
+                     f"at most, trained in {t_train:.0f} s")
+        best = (m, tr, train_sets[m], enc_m)
     table = score_table(rows)
     head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
             f"{', '.join(sorted(held | val_subjects))}; validation subjects {', '.join(sorted(val_subjects))}; "
+            + ("encoder trained end to end with F; " if args.end_to_end else "frozen encoder; ") +
             f"rendering {t_render:.0f} s, features {t_feat:.0f} s on this machine (2 cores, shared with training).\n\n"
             + "\n".join(lines))
     print(head + "\n\n" + table)
     out = Path(args.out)
     write_text(out / "regressor_curve.md", head + "\n\n" + table + "\n")
-    m, tr, takes = best
-    save_regressor(out / "regressor", tr, {"dataset": str(ds.path), "takes": takes, "held_out": sorted(held),
-                                           "validation_subjects": sorted(val_subjects), "minutes": m})
+    m, tr, takes, enc_m = best
+    info = {"dataset": str(ds.path), "takes": takes, "held_out": sorted(held),
+            "validation_subjects": sorted(val_subjects), "minutes": m, "scenes": scenes}
+    save_regressor(out / "regressor", tr, info)
     write_provenance(out / "regressor", "regressor", ds, list(takes) + val)
-    print(f"wrote {out / 'regressor_curve.md'} and {out / 'regressor'}")
+    if enc_m is not None:
+        save_encoder(out / "encoder", enc_m, {**info, "end_to_end": {"start": "scratch" if args.scratch_encoder
+                                                                     else str(args.encoder or "shipped")}})
+        start = None if args.scratch_encoder else Path(args.encoder or pretrained_dir("estimator") / "encoder")
+        if start is None or (start / "provenance.json").exists():  # an unknown start stays unknown
+            write_provenance(out / "encoder", "encoder", ds, list(takes) + val, parents=[start] if start else [])
+    print(f"wrote {out / 'regressor_curve.md'} and {out / 'regressor'}" + (f" and {out / 'encoder'}" if enc_m else ""))
 
 
 if __name__ == "__main__":

@@ -246,6 +246,25 @@ def test_render_dataset(ds, tmp_path):
         render_dataset(ds.path, "lab", takes=["nope"], out_root=tmp_path / "v", progress=False)
 
 
+def test_render_in_several_scenes(ds, tmp_path):
+    import filecmp
+
+    from egopose.pipelines import render_video
+
+    name = min(ds.take_names, key=lambda n: ds.entry(n)["num_frames"])
+    kw = dict(family="lab", size=(32, 32), takes=[name], ego_only=True, progress=False, echo=lambda m: None)
+    one = render_video(ds.path, out=tmp_path / "one", **kw)
+    two = render_video(ds.path, out=tmp_path / "two", scenes=2, **kw)
+    assert one == [tmp_path / "one" / "lab" / name]
+    assert two == [tmp_path / "two" / "lab" / name, tmp_path / "two" / "lab-1" / name]
+    assert filecmp.cmp(one[0] / "ego.npy", two[0] / "ego.npy", shallow=False)  # scene 0 is today's, bit for bit
+    a, b = np.load(two[0] / "ego.npy"), np.load(two[1] / "ego.npy")
+    assert a.shape == b.shape and np.abs(a.astype(np.int16) - b).mean() > 10  # another room
+    m0, m1 = (json.loads((d / "meta.json").read_text()) for d in two)
+    assert m0["seed"] != m1["seed"] and m1["scene_index"] == 1 and "scene_index" not in m0
+    assert m0["family"] == m1["family"] == "lab"
+
+
 # ---- real video import ------------------------------------------------------------------------------------
 def _write_video(path: Path, fps: float, n: int, size=(64, 48), noise: bool = False):
     import imageio.v2 as imageio

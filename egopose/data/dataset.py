@@ -9,7 +9,9 @@
                            bodies, relative to the root, in world axes (for checking and viewing)
 
 Egocentric video of the takes lives in ``DATASET/video/<family>/<take>/`` (:meth:`Dataset.video_dir`;
-written by :mod:`egopose.video.render`, read by :mod:`egopose.features`).
+written by :mod:`egopose.video.render`, read by :mod:`egopose.features`). A take rendered in more than one
+seeded scene of a family keeps its first scene there and scene ``k`` >= 1 in ``<family>-<k>``
+(:func:`scene_family`: ``lab``, ``lab-1``, ``lab-2``, ...).
 
 Take entries in the manifest: ``name``, ``subject``, ``file``, ``num_frames``, ``segments`` (which
 source clip fills which frames, transitions included). Splits (the paper's protocols, Sec. 5):
@@ -32,6 +34,22 @@ FORMAT = "egopose-dataset"
 VERSION = 1
 #: the folder of a dataset that holds its rendered video, one ``<family>/<take>/`` folder per take
 VIDEO_DIR = "video"
+
+
+def scene_family(family: str, scene: int) -> str:
+    """The video folder name of scene ``scene`` of ``family``: ``family`` itself for scene 0 (the one every
+    protocol scores), ``<family>-<scene>`` for the others (``lab-1``, ``lab-2``, ...). The one owner of that
+    naming."""
+    if not isinstance(scene, int) or scene < 0:
+        raise InputError(None, f"scene index must be an integer >= 0, not {scene!r}")
+    return family if scene == 0 else f"{family}-{scene}"
+
+
+def check_scenes(scenes: int, option: str = "--scenes") -> int:
+    """``scenes`` (how many seeded scenes per take), checked: an integer >= 1."""
+    if not isinstance(scenes, int) or isinstance(scenes, bool) or scenes < 1:
+        raise InputError(None, f"{option} must be at least 1 (scene 1 is the original scene), not {scenes!r}")
+    return scenes
 
 
 def video_root(dataset_path: str | Path) -> Path:
@@ -83,6 +101,10 @@ class Dataset:
     def video_dir(self, family: str, take: str) -> Path:
         """``DATASET/video/<family>/<take>``: the take's rendered (or imported) egocentric video."""
         return self.video_root / family / take
+
+    def scene_dirs(self, family: str, take: str, scenes: int = 1) -> list[Path]:
+        """The video folders of a take's first ``scenes`` scenes of ``family`` (see :func:`scene_family`)."""
+        return [self.video_dir(scene_family(family, k), take) for k in range(check_scenes(scenes))]
 
     @property
     def take_names(self) -> list[str]:

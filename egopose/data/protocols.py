@@ -9,11 +9,19 @@ train takes) rendered in lab scenes. Then:
 * ``wild``: the same test takes as both protocols above, rendered in the held-out outdoor "wild" family
   (other scenes, camera noise, motion blur, mounting wobble) — the in-the-wild stand-in, since no
   registry ships real egocentric video with ground truth.
+
+More visual variety per motion: a training take may be rendered in several seeded lab scenes
+(``egopose video render --scenes N``: scene 0 in ``lab``, the others in ``lab-1``, ``lab-2``, ...).
+:func:`video_pool` is where training picks them up — every scene of a training take, only scene 0 of a
+test (validation) take — and every protocol above scores scene 0 only, so its numbers stay comparable.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from pathlib import Path
+from typing import Sequence
 
 from egopose.errors import InputError
 
@@ -56,3 +64,17 @@ def eval_set(dataset, protocol: str, held_out: str | None = None) -> EvalSet:
     if protocol == "wild":
         return EvalSet(protocol, "wild", tuple(seen + unseen))
     raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, not {protocol!r}")
+
+
+def video_pool(dataset, train: Sequence[str], test: Sequence[str] = (), scenes: int = 1,
+               family: str = "lab") -> dict[str, list[Path]]:
+    """The video folders training reads, per take: the first ``scenes`` scenes of ``family`` of every
+    ``train`` take (``[scene 0, scene 1, ...]``), and only scene 0 of every ``test`` take (what validates;
+    the protocols score scene 0 too). A take in both lists is an :class:`InputError`. Folders are not
+    checked for existence here (the readers name a missing one)."""
+    both = sorted(set(train) & set(test))
+    if both:
+        raise InputError(dataset.path, f"take {both[0]!r} is both a training and a test take")
+    out = {n: dataset.scene_dirs(family, n, scenes) for n in train}
+    out.update({n: dataset.scene_dirs(family, n, 1) for n in test})
+    return out

@@ -22,12 +22,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from egopose.data.dataset import video_root
+from egopose.data.dataset import check_scenes, scene_family, video_root
 from egopose.errors import InputError
 from egopose.features.cnn import (EncoderConfig, EncoderTrainConfig, TrainedEncoder, evaluate, flow_to_tensor,
                                   load_encoder, motion_targets, save_encoder, train_encoder)
 from egopose.features.flow import (FRAMES_FILE, FlowConfig, cached_array, compute_flow, file_sha256, flow_for_take,
-                                   load_frames)
+                                   flow_path, load_frames)
 
 PSI_CACHE_VERSION = 1
 FAMILIES = ("lab", "wild")
@@ -93,12 +93,13 @@ def features_for_take(take_dir: str | Path, encoder: str | Path | TrainedEncoder
 
 
 # ---- datasets ----------------------------------------------------------------------------------------
-def take_dirs(dataset: str | Path, family: str | None = None) -> list[Path]:
-    """Take folders with an ``ego.npy`` under ``DATASET/video/<family>/`` (all families when ``None``)."""
+def take_dirs(dataset: str | Path, family: str | None = None, scenes: int = 1) -> list[Path]:
+    """Take folders with an ``ego.npy`` under ``DATASET/video/<family>/`` (all families when ``None``) and,
+    with ``scenes`` > 1, under the family's extra scene folders ``<family>-1/`` ... (:func:`scene_family`)."""
     root = video_root(dataset)
     if family is not None and family not in FAMILIES:
         raise InputError(None, f"family must be one of {', '.join(FAMILIES)}, not {family!r}")
-    fams = [family] if family else list(FAMILIES)
+    fams = [scene_family(f, k) for f in ([family] if family else FAMILIES) for k in range(check_scenes(scenes))]
     dirs = [d for f in fams if (root / f).is_dir() for d in sorted((root / f).iterdir()) if (d / FRAMES_FILE).exists()]
     if not dirs:
         raise InputError(root, "no egocentric videos (DATASET/video/<family>/<take>/ego.npy); render them first")
@@ -106,12 +107,22 @@ def take_dirs(dataset: str | Path, family: str | None = None) -> list[Path]:
 
 
 def features_for_dataset(dataset: str | Path, encoder_dir: str | Path | None = None, family: str | None = None,
-                         flow_cfg: FlowConfig | None = None, progress: bool = False) -> dict[str, Path]:
-    """:func:`features_for_take` for every take with video. Returns ``family/take`` -> ψ file."""
+                         flow_cfg: FlowConfig | None = None, progress: bool = False, scenes: int = 1,
+                         flow_only: bool = False) -> dict[str, Path]:
+    """:func:`features_for_take` for every take with video (``scenes``: see :func:`take_dirs`). Returns
+    ``family/take`` -> ψ file. ``flow_only``: the flow cache only (what end-to-end training reads), with
+    ``flow_cfg``, else the encoder's flow config when ``encoder_dir`` is given, else the default; no encoder
+    needed. Returns ``family/take`` -> flow file then."""
+    dirs = take_dirs(dataset, family, scenes)
+    if flow_only:
+        cfg = flow_cfg or (load_encoder(encoder_dir).flow if encoder_dir is not None else FlowConfig())
+        for d in tqdm(dirs, desc="flow", unit="take", disable=not progress):
+            flow_for_take(d, cfg, mmap=True)
+        return {f"{d.parent.name}/{d.name}": flow_path(d, cfg) for d in dirs}
     enc = load_encoder(default_encoder_dir(dataset) if encoder_dir is None else encoder_dir)
     cfg = enc.flow if flow_cfg is None else flow_cfg
     out = {}
-    for d in tqdm(take_dirs(dataset, family), desc="features", unit="take", disable=not progress):
+    for d in tqdm(dirs, desc="features", unit="take", disable=not progress):
         features_for_take(d, enc, cfg)
         out[f"{d.parent.name}/{d.name}"] = d / f"psi_{psi_key(cfg, enc)}.npy"
     return out
@@ -130,16 +141,20 @@ def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str 
                               enc_cfg: EncoderConfig = EncoderConfig(), cfg: EncoderTrainConfig = EncoderTrainConfig(),
                               flow_cfg: FlowConfig = FlowConfig(), humanoid=None,
                               callback: Callable[[dict], None] | None = None, progress: bool = False,
-                              train_takes: list[str] | None = None) -> TrainedEncoder:
+                              train_takes: list[str] | None = None, scenes: int = 1) -> TrainedEncoder:
     """Pretext-train an encoder on a dataset's rendered takes and save it to ``out``.
 
     Trains on the single-subject *train* takes that have video (and reference motion), validates on
     the *test* ones (never trained on), so later evaluation on test takes stays clean. ``train_takes``
-    narrows training to those takes (e.g. leaving a held-out subject out entirely).
+    narrows training to those takes (e.g. leaving a held-out subject out entirely). ``scenes`` > 1 pools
+    the first ``scenes`` scenes of every train take (:func:`~egopose.data.protocols.video_pool`; a missing
+    one is an error) and validates on scene 0 of the test takes.
     """
     from egopose.data.dataset import Dataset
+    from egopose.data.protocols import video_pool
     from egopose.humanoid.model import Humanoid
 
+    check_scenes(scenes)
     ds = Dataset(dataset)
     humanoid = Humanoid.load() if humanoid is None else humanoid
     train_names, test_names = _split_names(ds)
@@ -155,14 +170,18 @@ def train_encoder_for_dataset(dataset: str | Path, out: str | Path, family: str 
         if part is None:
             continue
         take = ds.take(d.name)
-        flow = flow_for_take(d, flow_cfg, mmap=True)
-        if len(flow) != take.num_frames:
-            raise InputError(d / FRAMES_FILE, f"{len(flow)} frames but the take has {take.num_frames} poses")
-        clips[part].append((flow, motion_targets(humanoid, take.qpos, ds.fps)))
+        targets = motion_targets(humanoid, take.qpos, ds.fps)
+        pool = video_pool(ds, [d.name] if part == "train" else [], [d.name] if part == "test" else [], scenes,
+                          d.parent.name)
+        for v in pool[d.name]:
+            flow = flow_for_take(v, flow_cfg, mmap=True)
+            if len(flow) != take.num_frames:
+                raise InputError(v / FRAMES_FILE, f"{len(flow)} frames but the take has {take.num_frames} poses")
+            clips[part].append((flow, targets))
     if not clips["train"]:
         raise InputError(ds.video_root, "no rendered train takes with reference motion to train on")
     trained = train_encoder(clips["train"], flow_cfg, enc_cfg, cfg, clips["test"], callback, progress)
-    extra = {"dataset": str(Path(dataset).resolve()), "family": family,
+    extra = {"dataset": str(Path(dataset).resolve()), "family": family, "scenes": scenes,
              "takes": {"train": len(clips["train"]), "test": len(clips["test"])}}
     if clips["test"]:
         extra["val"] = evaluate(trained, clips["test"])

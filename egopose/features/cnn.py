@@ -10,8 +10,8 @@ Training from scratch, as a supervised pretext task. The paper starts from Image
 cannot be fetched here. Instead :func:`train_encoder` trains the CNN with a linear head to regress,
 from the flow of frame t, the wearer's motion that flow determines (:func:`motion_targets`): the head
 camera's angular and linear velocity in head axes and the root's velocity and yaw rate in the heading
-frame. That is the information ψ must carry for the policy; the state regressor of a later issue
-fine-tunes the encoder end to end. A check run's held-out R² per target is in docs/video.md.
+frame. That is the information ψ must carry for the policy; :mod:`egopose.models.end_to_end` then
+trains the encoder with the state regressor F, from these weights or from scratch. A check run's held-out R² per target is in docs/video.md.
 
 Checkpoints (:func:`save_encoder`, :func:`load_encoder`): ``encoder.safetensors`` (encoder and head
 tensors) and ``encoder.json`` (configs, target statistics, metrics, the weights' sha256), each

@@ -207,6 +207,27 @@ def load_frames(take_dir: str | Path, mmap: bool = True) -> np.ndarray:
     return read_frames_file(Path(take_dir) / FRAMES_FILE, mmap)
 
 
+def valid_cache(out: Path, frames_sha: str, *, mmap: bool = False) -> np.ndarray | None:
+    """The array ``out`` (.npy) if it and its sidecar ``.json`` were written whole for the frames whose
+    sha256 is ``frames_sha`` (shape and dtype as the sidecar records), else ``None``."""
+    side = out.with_suffix(".json")
+    if not (out.exists() and side.exists()):
+        return None
+    try:
+        meta = json.loads(side.read_text())
+        ok = isinstance(meta, dict) and meta.get("frames_sha256") == frames_sha
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        ok = False
+    if ok:
+        try:
+            arr = read_npy(out, mmap)
+            if list(arr.shape) == meta.get("shape") and str(arr.dtype) == meta.get("dtype"):
+                return arr
+        except InputError:
+            pass
+    return None
+
+
 def cached_array(out: Path, frames_sha: str, compute, *, mmap: bool = False) -> np.ndarray:
     """Return ``out`` (.npy) if its sidecar ``.json`` names ``frames_sha``, else ``compute()`` and store it.
 
@@ -215,19 +236,9 @@ def cached_array(out: Path, frames_sha: str, compute, *, mmap: bool = False) -> 
     sidecar records) is recomputed.
     """
     side = out.with_suffix(".json")
-    if out.exists() and side.exists():
-        try:
-            meta = json.loads(side.read_text())
-            ok = isinstance(meta, dict) and meta.get("frames_sha256") == frames_sha
-        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
-            ok = False
-        if ok:
-            try:
-                arr = read_npy(out, mmap)
-                if list(arr.shape) == meta.get("shape") and str(arr.dtype) == meta.get("dtype"):
-                    return arr
-            except InputError:
-                pass
+    arr = valid_cache(out, frames_sha, mmap=mmap)
+    if arr is not None:
+        return arr
     arr = compute()
     side.unlink(missing_ok=True)
     with atomic_path(out) as tmp:
@@ -258,6 +269,22 @@ def flow_for_take(take_dir: str | Path, cfg: FlowConfig = FlowConfig(), *, mmap:
 
     arr = cached_array(flow_path(take_dir, cfg), sha, compute, mmap=mmap)
     return arr if mmap else np.asarray(arr, np.float32)
+
+
+def read_cached_flow(take_dir: str | Path, cfg: FlowConfig = FlowConfig()) -> np.ndarray:
+    """A take's cached flow (:func:`flow_for_take` with ``mmap=True``) without computing it: a cache that is
+    missing, damaged or from other frames is an :class:`InputError` naming the file and the command that
+    writes it. Shape: (T, H, W, 2) float16 memory map."""
+    take_dir = Path(take_dir)
+    frames_file = take_dir / FRAMES_FILE
+    if not frames_file.exists():
+        raise InputError(frames_file, "no egocentric frames here (render them with 'egopose video render')")
+    out = flow_path(take_dir, cfg)
+    arr = valid_cache(out, file_sha256(frames_file), mmap=True)
+    if arr is None:
+        raise InputError(out, f"no valid cached optical flow ({cfg.label()}) for these frames; compute it first "
+                         "with 'egopose features compute DATASET --flow-only' (with --scenes for extra scenes)")
+    return arr
 
 
 # ---- synthetic motion with known flow (tests, benchmarks) ----------------------------------------------

@@ -66,23 +66,51 @@ def check_model_dataset(model_dir: str | Path, meta: dict, dataset) -> None:
 
 def take_psi(dataset, family: str, take: str, encoder) -> np.ndarray:
     """ψ (T, 128) of a dataset's take from its ``family`` video (cached beside it; InputError if not rendered)."""
+    return _video_psi(dataset.video_dir(family, take), family, take, encoder)
+
+
+def _video_psi(d: Path, family: str, take: str, encoder) -> np.ndarray:
     from egopose.features.cache import features_for_take
 
-    d = dataset.video_dir(family, take)
     if not (d / "ego.npy").exists():
         raise InputError(d, f"no rendered {family} video for take {take}; run 'egopose video render' first")
     return features_for_take(d, encoder)
 
 
+def _video_flow(d: Path, take: str, flow_cfg) -> np.ndarray:
+    from egopose.features.flow import read_cached_flow
+
+    if not (d / "ego.npy").exists():
+        raise InputError(d, f"no rendered video of take {take} here; run 'egopose video render' (with --scenes N "
+                         "for the extra scenes) first")
+    return read_cached_flow(d, flow_cfg)
+
+
 def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: str | None = None,
                                 encoder_dir: str | Path | None = None, cfg=None, folds: int = 3,
-                                callback: Callable[[dict], None] | None = None) -> dict:
+                                callback: Callable[[dict], None] | None = None, scenes: int = 1,
+                                end_to_end=None, scratch_width: int | None = None) -> dict:
     """Train F on the lab video of :func:`~egopose.data.protocols.training_takes`, save it with its encoder,
-    and write the cross-fitted training guides. Returns the model.json record."""
-    from egopose.data.dataset import Dataset
-    from egopose.data.protocols import held_out_subject, training_takes
+    and write the cross-fitted training guides. Returns the model.json record.
+
+    Validation, in both modes: held-out frames of the training pool — fold ``k`` of the 3-fold cross-fit
+    holds out the ``k``-th contiguous third of every training take (every scene of it); the mean held-out
+    curve picks the full model's number of steps.
+
+    Args:
+        scenes: pool the first ``scenes`` lab scenes of every training take (``video_pool``); the guides
+            are F's cross-fitted outputs on scene 0.
+        end_to_end: an :class:`~egopose.models.end_to_end.EndToEndConfig`: train the flow encoder with F on
+            the cached optical flow (``egopose features compute --flow-only``; a missing cache is an
+            error), starting from ``encoder_dir``'s weights, or, with ``scratch_width``, from a random
+            encoder of that width. ``OUT/encoder`` is then the trained encoder; ``None``: the encoder
+            stays frozen and is copied.
+    """
+    from egopose.data.dataset import Dataset, check_scenes
+    from egopose.data.protocols import held_out_subject, training_takes, video_pool
+    from egopose.data.provenance import PROVENANCE_FILE, write_provenance
     from egopose.features.cache import default_encoder_dir
-    from egopose.features.cnn import load_encoder
+    from egopose.features.cnn import EncoderConfig, load_encoder, save_encoder
     from egopose.models.regressor import (RegressorTrainConfig, crossfit_predictions, save_regressor,
                                           train_regressor)
     from egopose.rl.estimation import guide_from_estimate
@@ -92,35 +120,73 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
     ds = Dataset(dataset)
     out = Path(out)
     cfg = cfg or RegressorTrainConfig()
+    check_scenes(scenes)
+    if scratch_width is not None and (end_to_end is None or encoder_dir is not None):
+        raise InputError(None, "a scratch encoder is trained end to end and replaces --encoder: give one of them")
     s0 = held_out_subject(ds, held_out)
     takes = training_takes(ds, s0)
-    enc_dir = Path(encoder_dir) if encoder_dir else default_encoder_dir(ds.path)
-    enc = load_encoder(enc_dir)
-    seqs = []
+    if scratch_width is not None:
+        from egopose.models.end_to_end import scratch_encoder
+
+        enc_dir, enc = None, scratch_encoder(EncoderConfig(width=scratch_width), seed=cfg.seed)
+    else:
+        enc_dir = Path(encoder_dir) if encoder_dir else default_encoder_dir(ds.path)
+        enc = load_encoder(enc_dir)
+    pool = video_pool(ds, takes, scenes=scenes)
+    seqs, views = [], []
     for n in takes:
         t = ds.take(n)
-        psi = take_psi(ds, "lab", n, enc)
-        if len(psi) != t.num_frames:
-            raise InputError(ds.video_dir("lab", n), f"{len(psi)} video frames but {t.num_frames} poses")
-        seqs.append((psi, state_vector(t.qpos, t.qvel)))
-    guides, val_curve = crossfit_predictions(seqs, folds, cfg, callback)
+        xs = []
+        for d in pool[n]:
+            x = _video_psi(d, d.parent.name, n, enc) if end_to_end is None else _video_flow(d, n, enc.flow)
+            if len(x) != t.num_frames:
+                raise InputError(d, f"{len(x)} video frames but {t.num_frames} poses")
+            xs.append(x)
+        seqs.append((xs[0], state_vector(t.qpos, t.qvel)))
+        views.append(xs[1:])
+    fit = None
+    if end_to_end is not None:
+        from egopose.models.end_to_end import crossfit_fit, train_end_to_end
+
+        fit = crossfit_fit(enc, end_to_end)
+    guides, val_curve = crossfit_predictions(seqs, folds, cfg, callback, views, fit)
     best_steps = min(val_curve, key=val_curve.get)
     report = (lambda r: callback({"model": "full", **r})) if callback else None
-    full = train_regressor(seqs, dataclasses.replace(cfg, steps=best_steps), callback=report)
+    full_cfg = dataclasses.replace(cfg, steps=best_steps)
+    all_seqs = [(x, z) for (x0, z), more in zip(seqs, views) for x in [x0, *more]]
+    if end_to_end is None:
+        full = train_regressor(all_seqs, full_cfg, callback=report)
+    else:
+        new_enc, full = train_end_to_end(all_seqs, enc, full_cfg, end_to_end, callback=report)
     layout = StateLayout((seqs[0][1].shape[1] - 11) // 2)
     mse_cf = float(np.mean([np.mean(((full.z_scaler.encode(z_hat) - full.z_scaler.encode(z)) ** 2).sum(1))
                             for (z_hat, _), (_, z) in zip(guides, seqs)]))
+    start = "scratch" if enc_dir is None else str(enc_dir)
+    e2e_rec = None if end_to_end is None else {**end_to_end.to_dict(), "start": start,
+                                               "start_sha256": enc.weights_sha256}
     out.mkdir(parents=True, exist_ok=True)
     with atomic_dir(out / "encoder") as tmp:
-        for f in enc_dir.iterdir():
-            if f.is_file():
-                shutil.copy2(f, tmp / f.name)
+        if end_to_end is None:
+            for f in enc_dir.iterdir():
+                if f.is_file():
+                    shutil.copy2(f, tmp / f.name)
+        else:
+            save_encoder(tmp, new_enc, {"dataset": str(ds.path), "takes": takes, "held_out": s0, "scenes": scenes,
+                                        "end_to_end": e2e_rec})
+            parent = [] if enc_dir is None else [enc_dir]
+            if all((p / PROVENANCE_FILE).exists() for p in parent):  # an unknown start stays unknown
+                write_provenance(tmp, "encoder", ds, takes, parents=parent)
     with atomic_dir(out / "regressor") as tmp:
-        save_regressor(tmp, full, {"dataset": str(ds.path), "takes": takes, "held_out": s0})
+        save_regressor(tmp, full, {"dataset": str(ds.path), "takes": takes, "held_out": s0, "scenes": scenes,
+                                   **({"end_to_end": e2e_rec} if e2e_rec else {})})
+        if (out / "encoder" / PROVENANCE_FILE).exists():
+            write_provenance(tmp, "regressor", ds, takes, parents=[out / "encoder"])
     save_guides(out / "guides_train.npz", {n: guide_from_estimate(z_hat, phi, layout)
                                            for n, (z_hat, phi) in zip(takes, guides)})
     rec = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
+           "scenes": scenes,
            "regressor": {"final_loss": full.history[-1]["loss"], "crossfit_folds": folds, "steps": best_steps,
-                         "crossfit_val_curve": val_curve, "crossfit_mse_standardised": mse_cf}}
+                         "crossfit_val_curve": val_curve, "crossfit_mse_standardised": mse_cf,
+                         **({"end_to_end": e2e_rec} if e2e_rec else {})}}
     write_json(out / MODEL_FILE, rec)
     return rec

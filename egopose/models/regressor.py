@@ -234,32 +234,53 @@ def fold_pieces(T: int, folds: int) -> list[tuple[int, int]]:
     return [(int(edges[i]), int(edges[i + 1])) for i in range(folds)]
 
 
+#: A fitted model's whole-take inference: input (T, ...) -> (z (T, S), φ (T, C)).
+Predictor = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def _fit_frozen(parts, held, cfg, callback) -> tuple[Predictor, list]:
+    f = train_regressor(parts, cfg, val=held, callback=callback)
+    return f.predict, f.history
+
+
 def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: RegressorTrainConfig = RegressorTrainConfig(),
-                         callback: Callable[[dict], None] | None = None
+                         callback: Callable[[dict], None] | None = None,
+                         views: Sequence[Sequence[np.ndarray]] | None = None,
+                         fit: Callable[..., tuple[Predictor, list]] | None = None
                          ) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict[int, float]]:
     """F's output on training takes as it is on unseen video: fold ``k`` holds out the ``k``-th contiguous
     piece of every take, trains on the rest (keeping its best step on the held-out piece), and predicts
     that piece (whole-take context). Returns per take (z (T, S), φ (T, C)) — what the estimation policy
     trains on, so that it does not learn to trust an F that has memorised its training video — and the
-    mean held-out MSE per evaluated step (which picks the full model's number of steps)."""
+    mean held-out MSE per evaluated step (which picks the full model's number of steps).
+
+    ``views``: per take, more inputs of the same frames (its video in other scenes): each is cut into the
+    same pieces, trained on and validated like the take's own input, never predicted (the outputs are the
+    first input's). ``fit(parts, held, cfg, callback) -> (predictor, history)`` trains one fold (default:
+    :func:`train_regressor` on ψ; :func:`~egopose.models.end_to_end.crossfit_fit` trains the encoder too)."""
+    fit = fit or _fit_frozen
+    views = views or [[] for _ in seqs]
+    if len(views) != len(seqs):
+        raise ValueError(f"{len(views)} view lists for {len(seqs)} takes")
     zs = [np.zeros_like(z) for _, z in seqs]
     phis = [None] * len(seqs)
     curves = []
     for k in range(folds):
         parts, held = [], []
-        for psi, z in seqs:
-            for j, (a, b) in enumerate(fold_pieces(len(psi), folds)):
+        for (x, z), more in zip(seqs, views):
+            for j, (a, b) in enumerate(fold_pieces(len(x), folds)):
                 if b - a > 0:
-                    (held if j == k else parts).append((psi[a:b], z[a:b]))
-        f = train_regressor(parts, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)), val=held,
-                            callback=None if callback is None else (lambda r, k=k: callback({"fold": k, **r})))
-        curves.append({r["step"]: r["val"] for r in f.history if "val" in r})
-        for i, (psi, _) in enumerate(seqs):
-            a, b = fold_pieces(len(psi), folds)[k]
-            z_hat, phi = f.predict(psi)
+                    for v in [x, *more]:
+                        (held if j == k else parts).append((v[a:b], z[a:b]))
+        predict, history = fit(parts, held, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)),
+                               None if callback is None else (lambda r, k=k: callback({"fold": k, **r})))
+        curves.append({r["step"]: r["val"] for r in history if "val" in r})
+        for i, (x, _) in enumerate(seqs):
+            a, b = fold_pieces(len(x), folds)[k]
+            z_hat, phi = predict(x)
             zs[i][a:b] = z_hat[a:b]
             if phis[i] is None:
-                phis[i] = np.zeros((len(psi), phi.shape[1]), np.float32)
+                phis[i] = np.zeros((len(x), phi.shape[1]), np.float32)
             phis[i][a:b] = phi[a:b]
     steps = sorted(set.intersection(*[set(c) for c in curves]))
     mean_val = {s: float(np.mean([c[s] for c in curves])) for s in steps}

@@ -39,10 +39,10 @@ from egopose.pipelines.data import (build_data, build_humanoid, compute_features
 from egopose.pipelines.estimate import demo, estimate_video, evaluate
 from egopose.pipelines.forecast import evaluate_forecast, forecast_video, train_forecast_baseline
 from egopose.pipelines.stream import stream_video, view_result
-from egopose.pipelines.train import (ForecastRun, PPORun, train_encoder, train_estimator, train_forecaster,
+from egopose.pipelines.train import (ForecastRun, PPORun, RegressorRun, train_encoder, train_estimator, train_forecaster,
                                     train_regressor, train_tracker)
 
-__all__ = ["ForecastRun", "PPORun", "build_data", "build_humanoid", "compute_features", "data_info",
+__all__ = ["ForecastRun", "PPORun", "RegressorRun", "build_data", "build_humanoid", "compute_features", "data_info",
            "default_model_dir", "demo", "ensure_video", "estimate_video", "evaluate", "evaluate_forecast",
            "forecast_video", "humanoid_info", "import_mocap", "import_videos", "open_dataset", "read_frames",
            "render_mocap_take", "render_video", "show_mocap", "show_video", "stream_video", "train_encoder",

@@ -138,15 +138,20 @@ def render_video(dataset: str | Path | None = None, family: str = "both", seed: 
                  size: tuple[int, int] = (128, 128), side_size: tuple[int, int] = (160, 120),
                  takes: Sequence[str] | None = None, out: str | Path | None = None, progress: bool = True,
                  parts: Sequence[str] = (), mirrored: bool = False, ego_only: bool = False, workers: int = 1,
-                 resume: bool = False, echo: Echo = print) -> list[Path]:
+                 resume: bool = False, scenes: int = 1, echo: Echo = print) -> list[Path]:
     """``egopose video render``: egocentric frames, side view and keypoints of every take (or ``takes``;
     or the takes of split ``parts``, mirrored ones only with ``mirrored``). ``ego_only``: no side view and
-    no mp4s. ``workers`` processes; ``resume`` skips takes already rendered with the same seed."""
+    no mp4s. ``workers`` processes; ``resume`` skips takes already rendered with the same seed. ``scenes``:
+    each take in that many seeded scenes per family, the first exactly the single-scene render
+    (``<family>/``), the others in ``<family>-1/``, ``<family>-2/``, ... (training variety; the protocols
+    score the first)."""
     import dataclasses
     import json
 
+    from egopose.data.dataset import check_scenes
     from egopose.video.render import RenderConfig, render_dataset
 
+    check_scenes(scenes)
     if out is not None:
         check_output_path(out, "dir", "--out")
     ds = open_dataset(dataset, progress=progress)
@@ -159,9 +164,9 @@ def render_video(dataset: str | Path | None = None, family: str = "both", seed: 
     families = ["lab", "wild"] if family == "both" else [family]
     t0 = time.time()
     written = []
-    for fam in families:
+    for fam, k in ((f, k) for f in families for k in range(scenes)):
         outs = render_dataset(ds.path, fam, seed=seed, takes=takes, config=cfg, out_root=out, progress=progress,
-                              workers=workers, resume=resume)
+                              workers=workers, resume=resume, scene=k)
         for o in outs if len(outs) <= 20 else []:
             m = json.loads((o / "meta.json").read_text())
             ms = m["ms_per_frame"]
@@ -218,13 +223,19 @@ def show_video(take: str, out: str | Path, data: str | Path | None = None, frame
 
 
 def compute_features(dataset: str | Path, family: str | None = None, encoder: str | Path | None = None,
-                     progress: bool = True, echo: Echo = print) -> dict:
-    """``egopose features compute``: flow and ψ of every rendered take, cached beside its frames."""
+                     progress: bool = True, scenes: int = 1, flow_only: bool = False, echo: Echo = print) -> dict:
+    """``egopose features compute``: flow and ψ of every rendered take (``scenes``: and of its extra scenes),
+    cached beside its frames; ``flow_only``: the flow only (no encoder needed)."""
     from egopose.data.dataset import video_root
     from egopose.features.cache import default_encoder_dir, features_for_dataset
 
+    if flow_only:
+        out = features_for_dataset(dataset, encoder, family, progress=progress, scenes=scenes, flow_only=True)
+        echo(f"wrote optical flow for {len(out)} take videos: "
+             f"{video_root(dataset)}/<family>/<take>/{next(iter(out.values())).name}")
+        return out
     enc = encoder or default_encoder_dir(dataset)
-    out = features_for_dataset(dataset, enc, family, progress=progress)
+    out = features_for_dataset(dataset, enc, family, progress=progress, scenes=scenes)
     echo(f"wrote psi for {len(out)} take videos with encoder {enc}: "
          f"{video_root(dataset)}/<family>/<take>/{next(iter(out.values())).name}")
     return out

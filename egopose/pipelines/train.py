@@ -13,8 +13,9 @@ from egopose.pipelines.common import Echo, open_dataset
 
 def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", width: int = 16, epochs: int = 10,
                   samples: int = 4096, seed: int = 0, held_out: str | None = None, progress: bool = True,
-                  echo: Echo = print):
-    """``egopose features train-encoder``: the flow CNN from scratch on the motion pretext task."""
+                  scenes: int = 1, echo: Echo = print):
+    """``egopose features train-encoder``: the flow CNN from scratch on the motion pretext task (``scenes``:
+    on every train take's first that many scenes)."""
     from tqdm import tqdm
 
     from egopose.features.cache import train_encoder_for_dataset
@@ -34,7 +35,7 @@ def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", wid
     trained = train_encoder_for_dataset(
         dataset, out, family, EncoderConfig(width=width),
         EncoderTrainConfig(epochs=epochs, samples_per_epoch=samples, seed=seed), callback=report, progress=progress,
-        train_takes=takes)
+        train_takes=takes, scenes=scenes)
     echo(f"wrote {Path(out) / 'encoder.safetensors'} and {Path(out) / 'encoder.json'} "
          f"(sha256 {trained.weights_sha256[:12]})")
     return trained
@@ -110,34 +111,93 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
     return rows
 
 
+@dataclass(frozen=True)
+class RegressorRun:
+    """The options of ``egopose train regressor`` beyond its data (see its ``--help``). ``window``/``batch``
+    ``None``: 120/16 for F alone, 60/4 end to end (every fragment frame then passes the CNN)."""
+
+    steps: int = 1000
+    seed: int = 0
+    scenes: int = 1
+    window: int | None = None
+    batch: int | None = None
+    finetune_encoder: bool = False
+    scratch_encoder: bool = False
+    encoder_width: int = 16
+    encoder_lr: float = 1e-4
+    eval_every: int = 100
+    val_frames: int = 4096
+    device: str = "cpu"
+
+    @property
+    def end_to_end(self) -> bool:
+        """Whether the encoder trains with F (``finetune_encoder`` or ``scratch_encoder``)."""
+        return self.finetune_encoder or self.scratch_encoder
+
+    def configs(self):
+        """(:class:`~egopose.models.regressor.RegressorTrainConfig`, :class:`~egopose.models.end_to_end.
+        EndToEndConfig` or ``None``) of these options, checked."""
+        from egopose.models.regressor import RegressorTrainConfig
+
+        for name in ("steps", "window", "batch", "encoder_width", "eval_every", "val_frames"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise InputError(None, f"--{name.replace('_', '-')} must be at least 1, not {v}")
+        if self.encoder_lr <= 0:
+            raise InputError(None, f"--encoder-lr must be positive, not {self.encoder_lr}")
+        window, batch = (60, 4) if self.end_to_end else (120, 16)
+        cfg = RegressorTrainConfig(steps=self.steps, seed=self.seed, window=self.window or window,
+                                   batch=self.batch or batch)
+        if not self.end_to_end:
+            return cfg, None
+        from egopose.models.end_to_end import EndToEndConfig
+
+        if self.device.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise InputError(None, f"--device {self.device}: no CUDA device on this machine")
+        return cfg, EndToEndConfig(encoder_lr=self.encoder_lr, eval_every=self.eval_every,
+                                   val_frames=self.val_frames, device=self.device)
+
+
 def train_regressor(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
-                    encoder: str | Path | None = None, steps: int = 1000, seed: int = 0, progress: bool = True,
+                    encoder: str | Path | None = None, run: RegressorRun = RegressorRun(), progress: bool = True,
                     echo: Echo = print) -> dict:
     """``egopose train regressor``: the state regressor F (+ cross-fitted guides) of the estimation model
-    folder ``out``."""
+    folder ``out``; with ``run.finetune_encoder`` / ``run.scratch_encoder`` the flow encoder is trained with
+    it, end to end on the cached flow (from ``encoder``'s weights / from scratch)."""
     from tqdm import tqdm
 
     from egopose.models.estimator import train_regressor_for_dataset
-    from egopose.models.regressor import RegressorTrainConfig
 
     check_output_path(out, "dir", "--out")
-    bar = tqdm(desc="train F", unit="step", disable=not progress)
+    if run.finetune_encoder and run.scratch_encoder:
+        raise InputError(None, "--finetune-encoder starts from --encoder's weights, --scratch-encoder from random "
+                         "ones: give one of them")
+    if run.scratch_encoder and encoder is not None:
+        raise InputError(None, "--scratch-encoder trains a new encoder: leave --encoder out")
+    cfg, e2e = run.configs()
+    bar = tqdm(desc="train F" + (" + encoder" if e2e else ""), unit="step", disable=not progress)
 
     def report(r: dict) -> None:
         who = r.get("model") or f"fold {r.get('fold')}"
         bar.update(1)
         bar.set_postfix_str(who)
-        if r["step"] % 500 == 0 or r["step"] == steps:
+        if r["step"] % 500 == 0 or r["step"] == cfg.steps:
             tqdm.write(f"{who}: step {r['step']} loss {r['loss']:.2f}")
 
     ds = open_dataset(data, progress=progress)
     try:
-        rec = train_regressor_for_dataset(ds.path, out, held_out, encoder,
-                                          RegressorTrainConfig(steps=steps, seed=seed), callback=report)
+        rec = train_regressor_for_dataset(ds.path, out, held_out, encoder, cfg, callback=report, scenes=run.scenes,
+                                          end_to_end=e2e,
+                                          scratch_width=run.encoder_width if run.scratch_encoder else None)
     finally:
         bar.close()
-    echo(f"trained F on {', '.join(rec['training_takes'])} (held out: subject {rec['held_out_subject']}); "
-         f"wrote {out}/regressor, {out}/encoder, {out}/guides_train.npz")
+    how = "" if e2e is None else (" end to end with a scratch encoder" if run.scratch_encoder
+                                  else " end to end with its encoder")
+    echo(f"trained F{how} on {', '.join(rec['training_takes'])} ({run.scenes} scene(s) each; held out: subject "
+         f"{rec['held_out_subject']}); wrote {out}/regressor, {out}/encoder, {out}/guides_train.npz")
     return rec
 
 

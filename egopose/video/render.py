@@ -16,7 +16,9 @@ renderer on an EGL/OSMesa context, :class:`egopose.video.gl.OffscreenRenderer`: 
 reflections, no multisampling). The wild family adds the camera effects of
 :class:`egopose.video.camera.AugmentConfig` (mounting wobble, motion blur, exposure/colour shift, noise);
 the lab family renders clean frames. :func:`render_dataset` renders every take of a dataset into
-``DATASET/video/<family>/<take>/`` with per-take seeds derived from the base seed and the take name.
+``DATASET/video/<family>/<take>/`` with per-take seeds derived from the base seed and the take name
+(:func:`take_seed`); its ``scene=k`` >= 1 renders the take's ``k``-th extra scene, from another seed, into
+``DATASET/video/<family>-<k>/<take>/`` (:func:`egopose.data.dataset.scene_family`).
 """
 
 from __future__ import annotations
@@ -220,6 +222,12 @@ def write_take(out_dir: str | Path, res: dict, cfg: RenderConfig) -> Path:
     return out_dir
 
 
+def take_seed(seed: int, family: str, take: str, scene: int = 0) -> int:
+    """The scene and camera-effects seed of scene ``scene`` of a take: scene 0's is the one every render
+    before several scenes per take used (so existing videos stay valid), the others add ``scene-<k>``."""
+    return derive_seed(seed, family, take) if scene == 0 else derive_seed(seed, family, take, f"scene-{scene}")
+
+
 def _rendered(folder: Path, seed: int, num_frames: int) -> bool:
     """Whether ``folder`` already holds a complete render of a take with this seed and length."""
     import json
@@ -232,29 +240,32 @@ def _rendered(folder: Path, seed: int, num_frames: int) -> bool:
 
 
 def _render_job(args) -> str:
-    dataset_path, name, family, seed, base_seed, cfg, folder, humanoid_path = args
+    dataset_path, name, family, seed, cfg, folder, humanoid_path, extra = args
     from egopose.data.dataset import Dataset
 
     h = Humanoid.load(humanoid_path)
     res = render_take(h, Dataset(dataset_path).take(name).qpos, family, seed, out_dir=folder, config=cfg, name=name,
-                      meta_extra={"base_seed": int(base_seed), "dataset": str(dataset_path)})
+                      meta_extra=extra)
     return res["out_dir"]
 
 
 def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: Sequence[str] | None = None,
                    config: RenderConfig | None = None, out_root: str | Path | None = None,
                    progress: bool = True, humanoid: Humanoid | None = None, workers: int = 1,
-                   resume: bool = False) -> list[Path]:
+                   resume: bool = False, scene: int = 0) -> list[Path]:
     """Render every take (or ``takes``) of a dataset into ``OUT_ROOT/<family>/<take>/``.
 
-    ``out_root`` defaults to ``<dataset>/video``. Each take gets the seed ``derive_seed(seed, family, take)``.
+    ``out_root`` defaults to ``<dataset>/video``. Each take gets the seed ``take_seed(seed, family, take)``.
+    ``scene`` >= 1: the takes' extra scene number ``scene`` of ``family`` (seed ``take_seed(..., scene)``)
+    into ``OUT_ROOT/<family>-<scene>/<take>/``; ``meta.json`` records ``scene_index``.
     ``workers`` > 1 renders takes in that many processes (each its own GL context); ``resume`` skips takes
     already rendered with the same seed (a killed render goes on where it stopped). Returns the take
     folders. A take that fails leaves the folders already written complete and no partial one.
     """
-    from egopose.data.dataset import Dataset
+    from egopose.data.dataset import Dataset, scene_family
 
     ds = Dataset(dataset_path)
+    folder_family = scene_family(family, scene)
     names = list(takes) if takes else ds.take_names
     unknown = [n for n in names if n not in ds.take_names]
     if unknown:
@@ -266,11 +277,12 @@ def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: 
     h = humanoid or Humanoid.load()
     root = Path(out_root) if out_root is not None else ds.video_root
     cfg = config or RenderConfig()
+    extra = {"base_seed": int(seed), "dataset": str(ds.path), **({"scene_index": scene} if scene else {})}
     jobs, out = [], []
     for n in names:
-        folder = ds.video_dir(family, n) if out_root is None else root / family / n
+        folder = ds.video_dir(folder_family, n) if out_root is None else root / folder_family / n
         out.append(folder)
-        s = derive_seed(seed, family, n)
+        s = take_seed(seed, family, n, scene)
         if resume and _rendered(folder, s, ds.entry(n)["num_frames"]):
             continue
         jobs.append((n, s, folder))
@@ -279,21 +291,20 @@ def render_dataset(dataset_path: str | Path, family: str, seed: int = 0, takes: 
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, desc=f"render {family}", unit="frame")
+        bar = tqdm(total=total, desc=f"render {folder_family}", unit="frame")
     try:
         if workers <= 1:
             for n, s, folder in jobs:
                 if bar is not None:
                     bar.set_postfix_str(n)
                 render_take(h, ds.take(n).qpos, family, s, out_dir=folder, config=cfg, name=n,
-                            on_frame=None if bar is None else bar.update,
-                            meta_extra={"base_seed": int(seed), "dataset": str(ds.path)})
+                            on_frame=None if bar is None else bar.update, meta_extra=extra)
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
             hp = None if Path(h.path).name == "humanoid_cmu.xml" else h.path
-            args = [(str(ds.path), n, family, s, seed, cfg, folder, hp) for n, s, folder in jobs]
+            args = [(str(ds.path), n, family, s, cfg, folder, hp, extra) for n, s, folder in jobs]
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
                 for (n, _, _), _done in zip(jobs, ex.map(_render_job, args)):
                     if bar is not None:
