@@ -84,6 +84,9 @@ def _add_ppo_args(p) -> None:
                         "policy's correction (default 0)")
     _add_step_control(p, kl="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = "
                       "fixed)", kl_default=0.0, epochs=10, minibatch=2048)
+    p.add_argument("--overlap", action="store_true",
+                   help="collect the next batch (with the parameters before this update) while the learner updates: "
+                        "a one-iteration policy lag; pays when the learner has cores beside the workers' (docs/sim.md)")
 
 
 def _add_step_control(p, kl: str, kl_default: float | None, epochs: int, minibatch: int) -> None:
@@ -100,7 +103,8 @@ def _ppo_run(args):
     return PPORun(iterations=args.iterations, steps=args.steps, workers=args.workers, envs=args.envs, seed=args.seed,
                   minutes=args.minutes, ray_address=args.ray_address, action_std=args.action_std,
                   smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial, action_l2=args.action_l2,
-                  desired_kl=args.desired_kl, epochs=args.epochs, minibatch=args.minibatch, policy_lr=args.policy_lr)
+                  desired_kl=args.desired_kl, epochs=args.epochs, minibatch=args.minibatch, policy_lr=args.policy_lr,
+                  overlap=args.overlap)
 
 
 # ---- the commands: each calls one job ---------------------------------------------------------------------

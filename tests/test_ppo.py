@@ -99,8 +99,23 @@ def test_policy_smoothness_loss_by_hand():
     assert float(got) == 0.5 * 1.0 + 0.25 * (4.0 + 0.0) / 2
 
 
+def test_gae_of_envs_side_by_side_is_gae_of_each():
+    rng = np.random.default_rng(1)
+    T, n = 50, 4
+    r, v, nv = rng.normal(size=(T, n)), rng.normal(size=(T, n)), rng.normal(size=(T, n))
+    term = rng.random((T, n)) < 0.1
+    end = term | (rng.random((T, n)) < 0.1)
+    end[-1] = True
+    adv, ret = gae(r, v, nv, term, end, 0.95, 0.9)
+    for i in range(n):
+        a, b = gae(r[:, i], v[:, i], nv[:, i], term[:, i], end[:, i], 0.95, 0.9)
+        np.testing.assert_array_equal(adv[:, i], a)
+        np.testing.assert_array_equal(ret[:, i], b)
+
+
 def test_rollout_next_observation_is_the_same_envs_next_step(embedded_dataset):
-    from egopose.rl.rollout import RolloutWorker, WorkerSpec
+    from egopose.rl.normalizer import RunningNorm
+    from egopose.rl.rollout import RolloutWorker, WorkerSpec, next_observations
     from egopose.rl.trainer import PPOTrainConfig, Trainer
 
     cfg = PPOTrainConfig(dataset=str(embedded_dataset.path), takes=tuple(embedded_dataset.take_names[:2]), out="unused",
@@ -110,7 +125,15 @@ def test_rollout_next_observation_is_the_same_envs_next_step(embedded_dataset):
     n = 3
     nxt = np.flatnonzero(b["has_next"])
     assert len(nxt) > 0 and not b["has_next"][-n:].any()  # the iteration's last step has no next
-    np.testing.assert_array_equal(b["obs_next"][nxt], b["obs"][nxt + n])
+    obs_next = next_observations(b)
+    assert obs_next.shape == b["obs"].shape and obs_next.dtype == b["obs"].dtype and not obs_next[-n:].any()
+    np.testing.assert_array_equal(obs_next[nxt], b["obs"][nxt + n])
+    # the z-filter's moments stand for the raw observations: 60 samples of 3 envs
+    mean, var, count = b["obs_moments"]
+    assert count == 60 and mean.shape == var.shape == (b["obs"].shape[1],) and (var >= 0).all()
+    z = RunningNorm(mean.size)
+    z.merge(mean, var, count)
+    assert np.isfinite(z.normalize(mean[None])).all()
 
 
 def test_smoothness_term_makes_the_policy_mean_smoother():
@@ -196,3 +219,119 @@ def test_action_magnitude_loss_by_hand_and_it_shrinks_the_mean():
             size[lam] = float(pi(torch.as_tensor(obs)).pow(2).sum(-1).mean())
         assert stats["action_l2"] > 0  # logged either way
     assert size[10.0] < 0.5 * size[0.0]
+
+
+def _overlap_trainer(data, **kw):
+    from egopose.rl.ppo import PPOConfig
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
+
+    cfg = PPOTrainConfig(dataset=str(data.path), takes=tuple(data.take_names[:2]), out=kw.pop("out", "unused"),
+                         num_workers=1, envs_per_worker=3, inline=True, steps_per_iter=60, seed=1,
+                         ppo=PPOConfig(epochs=2, minibatch=32, policy_lr=1e-3), **kw)
+    return Trainer(cfg, progress=False)
+
+
+def _same_params(a, b) -> bool:
+    from egopose.rl.checkpoint import params_tensors
+
+    x, y = params_tensors(a), params_tensors(b)
+    return x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+
+
+def test_overlap_collects_each_batch_with_the_previous_iterations_parameters(embedded_dataset):
+    from egopose.rl.rollout import mlp_forward
+
+    tr = _overlap_trainer(embedded_dataset, overlap=True)
+    started, batches = [], []
+    start, finish = tr.pool.start_collect, tr.pool.finish_collect
+
+    def record_start(p, *args):
+        started.append(p)
+        start(p, *args)
+
+    def record_finish():
+        batches.append(finish())
+        return batches[-1]
+
+    tr.pool.start_collect, tr.pool.finish_collect = record_start, record_finish
+    theta = []  # the parameters at the start of each iteration
+    for _ in range(3):
+        theta.append(tr.params())
+        tr.iterate()
+    # batches 0 and 1 come from θ_0, batch 2 from θ_1 (not θ_2); batch 3 (in flight) from θ_2
+    assert len(started) == 4 and len(batches) == 3
+    assert _same_params(started[0], theta[0]) and _same_params(started[1], theta[0])
+    assert _same_params(started[2], theta[1]) and _same_params(started[3], theta[2])
+    assert not _same_params(theta[1], theta[2])
+
+    def logp(p, b):  # log-probability of the batch's actions under p's policy (its obs are p's normalised ones)
+        mean = mlp_forward(p.policy, b["obs"].astype(np.float64))
+        z = (b["act"] - mean) / np.exp(p.log_std)
+        return (-0.5 * z ** 2 - p.log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+
+    b = batches[2][0]
+    own, newer = np.abs(logp(theta[1], b) - b["logp"]).max(), np.abs(logp(theta[2], b) - b["logp"]).max()
+    assert own < 1e-3 < newer
+
+
+def test_overlapped_training_is_deterministic_and_warns_on_a_serial_checkpoint(tmp_path, embedded_dataset, capsys):
+    from egopose.rl.checkpoint import read_pending
+
+    runs = []
+    for name in ("a", "b"):
+        tr = _overlap_trainer(embedded_dataset, overlap=True, out=str(tmp_path / name))
+        for _ in range(2):
+            tr.iterate()
+        tr.save()
+        runs.append(tr)
+    pa, pb = runs[0].policy.state_dict(), runs[1].policy.state_dict()
+    assert all(torch_equal(pa[k], pb[k]) for k in pa)
+    assert _same_params(read_pending(tmp_path / "a"), runs[0]._next)  # the collection in flight is saved
+    serial = _overlap_trainer(embedded_dataset, out=str(tmp_path / "s"))
+    serial.iterate()
+    serial.save()
+    assert read_pending(tmp_path / "s") is None
+    _overlap_trainer(embedded_dataset, overlap=True, out=str(tmp_path / "s"))
+    assert "without overlap" in capsys.readouterr().err
+    _overlap_trainer(embedded_dataset, out=str(tmp_path / "a"))
+    assert "written by an overlapped run" in capsys.readouterr().err
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+def test_overlapped_training_resumes_after_kill(tmp_path, embedded_dataset):
+    data = embedded_dataset.path
+    extra = ("--overlap", "--workers", "2")
+    straight = tmp_path / "straight"
+    p = _train(straight, data, 3, extra)
+    assert p.wait(timeout=300) == 0, p.stderr.read()
+    broken = tmp_path / "broken"
+    p = _train(broken, data, 3, extra)
+    state = broken / "checkpoint" / "state.json"
+    deadline = time.time() + 240
+    while time.time() < deadline and not state.exists():
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)  # a collection is in flight: a checkpoint exists only after an iteration
+    p.wait()
+    assert json.loads(state.read_text())["iteration"] >= 1
+    p = _train(broken, data, 3, extra)
+    assert p.wait(timeout=300) == 0, p.stderr.read()
+    for f in ("policy", "value"):
+        a = load_file(str(straight / "checkpoint" / f"{f}.safetensors"))
+        b = load_file(str(broken / "checkpoint" / f"{f}.safetensors"))
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    skip = {"collect_s", "update_s", "samples_per_s"}
+    rows = [[{k: v for k, v in r.items() if k not in skip} for r in csv_rows(d / "train_log.csv")]
+            for d in (straight, broken)]
+    assert rows[0] == rows[1] and len(rows[0]) == 3
+
+
+def csv_rows(path):
+    import csv
+
+    return list(csv.DictReader(path.open()))

@@ -61,6 +61,7 @@ class PPORun:
     epochs: int | None = None
     minibatch: int | None = None
     policy_lr: float | None = None
+    overlap: bool = False
 
     def trainer_fields(self) -> dict:
         """:class:`~egopose.rl.trainer.PPOTrainConfig` fields of these options."""
@@ -78,7 +79,8 @@ class PPORun:
             ppo = dataclasses.replace(ppo, action_std=self.action_std)
         return dict(iterations=self.iterations, steps_per_iter=self.steps, num_workers=self.workers,
                     envs_per_worker=self.envs, seed=self.seed, ppo=ppo,
-                    time_limit_s=None if self.minutes is None else 60 * self.minutes, ray_address=self.ray_address)
+                    time_limit_s=None if self.minutes is None else 60 * self.minutes, ray_address=self.ray_address,
+                    overlap=self.overlap)
 
 
 def _trained(rows: list[dict], where: str, echo: Echo) -> None:

@@ -8,6 +8,8 @@ model holds the inference files only)::
     optim.safetensors       Adam moments of the policy's ("pi.") and the value's ("v.") optimiser (runs only)
     normalizer.safetensors  z-filter: mean (S,), var (S,), count (1,), float64
     train_log.csv           the run's log up to this checkpoint's iteration (runs only)
+    pending.safetensors     overlapped runs only: the :class:`~egopose.rl.rollout.Params` (float64) of the
+                            collection that was in flight, which a resume starts again
     config.json             the run's :class:`~egopose.rl.trainer.PPOTrainConfig`
     state.json              iteration, samples, RNG states of the learner and every worker, the sha256 of
                             each safetensors file; written last, so a folder with it is complete
@@ -50,6 +52,7 @@ OPTIM_FILE = "optim.safetensors"
 NORMALIZER_FILE = "normalizer.safetensors"
 LOG_FILE = "train_log.csv"
 STATE_FILE = "state.json"
+PENDING_FILE = "pending.safetensors"
 CONFIG_FILE = "config.json"
 #: what inference needs of a checkpoint (``scripts/export_model.py`` copies these)
 INFERENCE_FILES = (POLICY_FILE, VALUE_FILE, NORMALIZER_FILE, CONFIG_FILE, STATE_FILE)
@@ -220,12 +223,51 @@ def _check_mlp(weights: dict, in_dim: int, out_dim: int | None, path: Path) -> N
 
 
 # ---- training runs -----------------------------------------------------------------------------------
+def params_tensors(p: Params) -> dict[str, np.ndarray]:
+    """The arrays of a :class:`~egopose.rl.rollout.Params` by name, float64 as they are (``policy.<k>.weight``,
+    ``policy.<k>.bias``, ``value.<k>...`` per layer, ``log_std``, ``obs_mean``, ``obs_std``)."""
+    out = {"log_std": p.log_std, "obs_mean": p.obs_mean, "obs_std": p.obs_std}
+    for name, layers in (("policy", p.policy), ("value", p.value)):
+        for k, (w, b) in enumerate(layers):
+            out[f"{name}.{k}.weight"], out[f"{name}.{k}.bias"] = w, b
+    return {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in out.items()}
+
+
+def read_pending(folder: str | Path, clip: float = DEFAULT_CLIP) -> Params | None:
+    """The parameters of the collection an overlapped run had in flight when it saved (``pending.safetensors``,
+    :func:`params_tensors`' arrays), or ``None`` when the checkpoint has none. Damage is an :class:`InputError`."""
+    ck = checkpoint_dir(folder)
+    if not (ck / PENDING_FILE).exists():
+        return None
+    t = _tensors(ck, PENDING_FILE, "numpy", _sha(ck))
+    with reading(ck / PENDING_FILE, "wrong keys or values"):
+        layers = {}
+        for name in ("policy", "value"):
+            k, layers[name] = 0, []
+            while f"{name}.{k}.weight" in t:
+                w, b = t[f"{name}.{k}.weight"], t[f"{name}.{k}.bias"]
+                prev = layers[name][-1][0].shape[0] if layers[name] else w.shape[-1]
+                if w.ndim != 2 or b.shape != (w.shape[0],) or prev != w.shape[1]:
+                    raise ValueError(f"{name}.{k} does not chain")
+                layers[name].append((w, b))
+                k += 1
+            if not layers[name]:
+                raise ValueError(f"no {name} layers")
+        s = t["obs_mean"].shape
+        if len(s) != 1 or t["obs_std"].shape != s or layers["policy"][0][0].shape[1] != s[0] or \
+                t["log_std"].shape != (layers["policy"][-1][0].shape[0],):
+            raise ValueError("obs_mean, obs_std and log_std do not fit the layers")
+    return Params(policy=layers["policy"], value=layers["value"], log_std=t["log_std"], obs_mean=t["obs_mean"],
+                  obs_std=t["obs_std"], clip=clip)
+
+
 def save_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn.Module,
                     optimizers: dict[str, torch.optim.Optimizer], norm: RunningNorm, state: dict,
-                    config: dict, log: str | None = None) -> Path:
+                    config: dict, log: str | None = None, pending: Params | None = None) -> Path:
     """Write ``folder/checkpoint/`` atomically (the whole folder replaced at once). ``optimizers``: prefix
-    (``"pi"``, ``"v"``) -> optimiser; ``log``: the run's ``train_log.csv`` up to this iteration. The
-    safetensors files' sha256 go into ``state.json``, which is written last. Returns the checkpoint folder."""
+    (``"pi"``, ``"v"``) -> optimiser; ``log``: the run's ``train_log.csv`` up to this iteration; ``pending``: the
+    parameters of a collection in flight (an overlapped run). The safetensors files' sha256 go into
+    ``state.json``, which is written last. Returns the checkpoint folder."""
     from safetensors.numpy import save as np_save
     from safetensors.torch import save
 
@@ -236,6 +278,8 @@ def save_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn
              VALUE_FILE: save({k: v.contiguous() for k, v in value.state_dict().items()}),
              OPTIM_FILE: save(optim),
              NORMALIZER_FILE: np_save({k: np.asarray(v, dtype=np.float64) for k, v in norm.state().items()})}
+    if pending is not None:
+        files[PENDING_FILE] = np_save(params_tensors(pending))
     state = {**state, "sha256": {name: sha256_hex(data) for name, data in files.items()}}
     ck = Path(folder) / CHECKPOINT_SUBDIR
     with atomic_dir(ck) as tmp:

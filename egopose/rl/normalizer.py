@@ -16,6 +16,14 @@ def std_from_var(var: np.ndarray) -> np.ndarray:
     return np.sqrt(var + VAR_EPS)
 
 
+def moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean (S,), variance (S,) and count of the vectors x (N, S) (float64): what :meth:`RunningNorm.merge`
+    takes, so that a rollout worker can send these instead of its raw observations."""
+    x = np.asarray(x, dtype=float)
+    x = x.reshape(-1, x.shape[-1])
+    return x.mean(axis=0), x.var(axis=0), len(x)
+
+
 def normalize(x: np.ndarray, mean: np.ndarray, std: np.ndarray, clip: float) -> np.ndarray:
     """(x − mean) / std, clipped to ±clip. x: (N, S) (or (S,)); mean, std: (S,)."""
     return np.clip((x - mean) / std, -clip, clip)
@@ -31,8 +39,7 @@ class RunningNorm:
         self.clip = clip
 
     def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=float).reshape(-1, self.mean.size)
-        self.merge(x.mean(axis=0), x.var(axis=0), len(x))
+        self.merge(*moments(np.asarray(x, dtype=float).reshape(-1, self.mean.size)))
 
     def merge(self, mean: np.ndarray, var: np.ndarray, count: float) -> None:
         if count <= 0:

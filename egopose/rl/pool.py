@@ -1,8 +1,9 @@
 """Where rollout workers run: in this process, in local processes, or on a Ray cluster.
 
 All pools share one interface (:class:`WorkerPool`): ``collect(params, steps_per_worker, gamma, lam) ->
-list[batch]``, ``rng_states()``, ``set_rng_states(states)``, ``thread_settings()``, ``close()``. Worker ``i`` is
-seeded ``seed + 1000 i`` wherever it runs, so a run is the same on every pool.
+list[batch]`` (or the same in two halves, ``start_collect(...)`` then ``finish_collect()``, so that the learner
+can work while the workers collect), ``rng_states()``, ``set_rng_states(states)``, ``thread_settings()``,
+``close()``. Worker ``i`` is seeded ``seed + 1000 i`` wherever it runs, so a run is the same on every pool.
 
 Local worker processes die with the learner: each watches its parent and exits quietly when it is gone
 (killed with SIGKILL, say: no orphans), leaves Ctrl-C to the learner (which closes the pool), and treats a
@@ -33,7 +34,14 @@ class WorkerPool(Protocol):
     def collect(self, params: Params, steps: int, gamma: float, lam: float) -> list[dict]:
         """Every worker runs fresh episodes with ``params`` for ``steps`` samples (rounded up to whole env
         steps) and computes GAE(γ = ``gamma``, λ = ``lam``); one batch per worker, in worker order
-        (:meth:`RolloutWorker.collect`)."""
+        (:meth:`RolloutWorker.collect`). The same as :meth:`start_collect` then :meth:`finish_collect`."""
+
+    def start_collect(self, params: Params, steps: int, gamma: float, lam: float) -> None:
+        """Start :meth:`collect` and return; its batches come from :meth:`finish_collect`, which must come
+        before any other call but :meth:`close` (an in-process pool may do the work there)."""
+
+    def finish_collect(self) -> list[dict]:
+        """The batches of the collection :meth:`start_collect` started (waiting for them)."""
 
     def rng_states(self) -> list[dict]:
         """Each worker's RNG states, in worker order (what a checkpoint stores to resume exactly)."""
@@ -75,6 +83,7 @@ class InlinePool:
 
     def __init__(self, spec: WorkerSpec, num_workers: int, seed: int):
         self.workers = [RolloutWorker(spec, _seed(seed, i)) for i in range(num_workers)]
+        self._started = None
 
     def collect(self, params, steps, gamma, lam):
         """:meth:`WorkerPool.collect`, one worker after the other, BLAS limited to one thread."""
@@ -82,6 +91,16 @@ class InlinePool:
 
         with threadpool_limits(limits=1, user_api="blas"):
             return [w.collect(params, steps, gamma, lam) for w in self.workers]
+
+    def start_collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.start_collect`: only remembers the arguments (this process has no one to work
+        beside the learner); :meth:`finish_collect` collects."""
+        self._started = (params, steps, gamma, lam)
+
+    def finish_collect(self):
+        """:meth:`WorkerPool.finish_collect`: :meth:`collect` with :meth:`start_collect`'s arguments."""
+        args, self._started = self._started, None
+        return self.collect(*args)
 
     def rng_states(self):
         """:meth:`WorkerPool.rng_states`."""
@@ -149,6 +168,7 @@ class ProcessPool:
                 p.start()
                 self.conns.append(a)
                 self.procs.append(p)
+        self._inflight = False
         try:
             for i in range(num_workers):
                 self._receive(i)
@@ -169,16 +189,30 @@ class ProcessPool:
             raise RuntimeError(f"rollout worker failed: {out}")
         return out
 
-    def _all(self, cmd, args_list):
-        """Send ``cmd`` to the first ``len(args_list)`` workers (each its arguments), then collect their answers."""
-        n = min(len(args_list), len(self.conns))
+    def _send(self, cmd, args_list):
         for c, args in zip(self.conns, args_list):
             c.send((cmd, args))
-        return [self._receive(i) for i in range(n)]
+
+    def _all(self, cmd, args_list):
+        """Send ``cmd`` to the first ``len(args_list)`` workers (each its arguments), then collect their answers."""
+        self._send(cmd, args_list)
+        return [self._receive(i) for i in range(min(len(args_list), len(self.conns)))]
 
     def collect(self, params, steps, gamma, lam):
         """:meth:`WorkerPool.collect`, the workers' processes in parallel."""
-        return self._all("collect", [(params, steps, gamma, lam)] * len(self.conns))
+        self.start_collect(params, steps, gamma, lam)
+        return self.finish_collect()
+
+    def start_collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.start_collect`: the command goes to every worker process."""
+        self._send("collect", [(params, steps, gamma, lam)] * len(self.conns))
+        self._inflight = True
+
+    def finish_collect(self):
+        """:meth:`WorkerPool.finish_collect`: the workers' batches, in worker order."""
+        out = [self._receive(i) for i in range(len(self.conns))]
+        self._inflight = False
+        return out
 
     def rng_states(self):
         """:meth:`WorkerPool.rng_states`."""
@@ -193,7 +227,11 @@ class ProcessPool:
         return self._all("thread_settings", [()] * len(self.conns))
 
     def close(self):
-        """Ask every worker process to stop; one that has not after 5 s is terminated."""
+        """Ask every worker process to stop; one that has not after 5 s is terminated (at once when a collection
+        is in flight: nobody will read its batch)."""
+        if self._inflight:
+            for p in self.procs:
+                p.terminate()
         for c in self.conns:
             try:
                 c.send(("close", None))
@@ -219,11 +257,22 @@ class RayPool:
         self.ray = ray
         actor = ray.remote(num_cpus=1, runtime_env={"env_vars": WORKER_THREAD_ENV})(RolloutWorker)
         self.workers = [actor.remote(spec, _seed(seed, i)) for i in range(num_workers)]
+        self._refs = None
 
     def collect(self, params, steps, gamma, lam):
         """:meth:`WorkerPool.collect`, the actors in parallel (``params`` sent to the object store once)."""
+        self.start_collect(params, steps, gamma, lam)
+        return self.finish_collect()
+
+    def start_collect(self, params, steps, gamma, lam):
+        """:meth:`WorkerPool.start_collect`: one remote call per actor."""
         ref = self.ray.put(params)
-        return self.ray.get([w.collect.remote(ref, steps, gamma, lam) for w in self.workers])
+        self._refs = [w.collect.remote(ref, steps, gamma, lam) for w in self.workers]
+
+    def finish_collect(self):
+        """:meth:`WorkerPool.finish_collect`: the actors' batches, in worker order."""
+        refs, self._refs = self._refs, None
+        return self.ray.get(refs)
 
     def rng_states(self):
         """:meth:`WorkerPool.rng_states`."""

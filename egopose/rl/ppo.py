@@ -41,21 +41,20 @@ class PPOConfig:
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
         episode_end: np.ndarray, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    """Generalized advantage estimation over one env's time-ordered samples. All shapes (T,).
+    """Generalized advantage estimation over time-ordered samples. All shapes (T,) for one env, or (T, N)
+    for N envs side by side (each column its own env; the same numbers as N calls on the columns).
 
     ``next_values[t]`` is V(s_{t+1}) (for a truncated episode: of its final observation);
     ``terminated`` zeroes the bootstrap (a fall), ``episode_end`` stops the recursion (any episode end).
     Returns ``(advantages, returns)``.
     """
-    T = len(rewards)
-    adv = np.zeros(T)
-    last = 0.0
-    for t in range(T - 1, -1, -1):
-        nv = 0.0 if terminated[t] else next_values[t]
+    rewards = np.asarray(rewards, dtype=float)
+    adv = np.zeros(rewards.shape)
+    last = np.zeros(rewards.shape[1:])
+    for t in range(len(rewards) - 1, -1, -1):
+        nv = np.where(terminated[t], 0.0, next_values[t])
         delta = rewards[t] + gamma * nv - values[t]
-        if episode_end[t]:
-            last = 0.0
-        last = delta + gamma * lam * last
+        last = delta + gamma * lam * np.where(episode_end[t], 0.0, last)
         adv[t] = last
     return adv, adv + values
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from egopose.errors import InputError
-from egopose.rl.normalizer import DEFAULT_CLIP, normalize
+from egopose.rl.normalizer import DEFAULT_CLIP, moments, normalize
 from egopose.rl.ppo import gae
 
 
@@ -101,7 +101,14 @@ class RolloutWorker:
         self.rng.bit_generator.state = s["act"]
 
     def collect(self, p: Params, num_steps: int, gamma: float, lam: float) -> dict:
-        """Run fresh episodes for ``num_steps`` samples (rounded up to whole env steps); GAE per env."""
+        """Run fresh episodes for ``num_steps`` samples (rounded up to whole env steps); GAE per env.
+
+        The batch: ``obs`` (N, S) normalised float32, ``act`` (N, A) float32, ``logp``, ``adv``, ``ret``,
+        ``rew`` (N,), ``has_next`` (N,) bool, N = T × ``num_envs`` rows ordered step-major (row t·n + i: env i
+        at step t); ``obs_moments``: (mean (S,), var (S,), count) of the raw observations for the z-filter
+        (:meth:`~egopose.rl.normalizer.RunningNorm.merge`); ``terms``, ``ep_len``, ``ep_ret``, ``falls``,
+        ``samples``. The raw observations and the next observations are not sent (:func:`next_observations`
+        rebuilds the latter): they would triple what a worker pickles to the learner."""
         env = self.env
         n = env.n
         T = -(-num_steps // n)
@@ -124,9 +131,12 @@ class RolloutWorker:
             if t == T - 1:
                 trunc = trunc | ~end  # the iteration cuts every running episode: bootstrap them
                 end = np.ones(n, dtype=bool)
-            final = np.where(end[:, None], info["final_obs"], nobs)
-            final = np.nan_to_num(final)
-            next_val = mlp_forward(p.value, p.normalize(final))[:, 0]
+            # V of the next state: where no episode ended, that is the next step's V(s_t+1) of the same
+            # observations (filled in below, the same numbers: same rows, same batch shape); else computed here
+            next_val = None
+            if end.any():
+                final = np.nan_to_num(np.where(end[:, None], info["final_obs"], nobs))
+                next_val = mlp_forward(p.value, p.normalize(final))[:, 0]
             for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
                          ("term", term), ("end", end), ("next_val", next_val)):
                 buf[k].append(v)
@@ -139,22 +149,24 @@ class RolloutWorker:
                 ret_acc[i] = 0.0
             falls += int(term.sum())
             obs = nobs
+        for t, v in enumerate(buf["next_val"]):
+            if v is None:  # no episode ended at step t (< T - 1): s_t+1 is step t + 1's observation
+                buf["next_val"][t] = buf["val"][t + 1]
         arr = {k: np.stack(v) for k, v in buf.items()}  # (T, n, ...)
-        # the same episode's next observation (policy-smoothness term): the next step's row where the
-        # episode goes on (``end`` false); rows of ended episodes are unused
-        arr["obs_next"] = np.zeros_like(arr["obs"])
-        arr["obs_next"][:-1] = arr["obs"][1:]
-        adv = np.zeros((T, n))
-        ret = np.zeros((T, n))
-        for i in range(n):
-            adv[:, i], ret[:, i] = gae(arr["rew"][:, i], arr["val"][:, i], arr["next_val"][:, i], arr["term"][:, i],
-                                       arr["end"][:, i], gamma, lam)
+        adv, ret = gae(arr["rew"], arr["val"], arr["next_val"], arr["term"], arr["end"], gamma, lam)
         flat = lambda a: a.reshape(T * n, *a.shape[2:])  # noqa: E731
         return {
-            "obs_raw": flat(arr["obs_raw"]), "obs": flat(arr["obs"]).astype(np.float32),
-            "act": flat(arr["act"]).astype(np.float32), "logp": flat(arr["logp"]), "adv": flat(adv),
-            "ret": flat(ret), "rew": flat(arr["rew"]),
-            "obs_next": flat(arr["obs_next"]).astype(np.float32), "has_next": ~flat(arr["end"]),
+            "obs": flat(arr["obs"]).astype(np.float32), "act": flat(arr["act"]).astype(np.float32),
+            "logp": flat(arr["logp"]), "adv": flat(adv), "ret": flat(ret), "rew": flat(arr["rew"]),
+            "has_next": ~flat(arr["end"]), "num_envs": n, "obs_moments": moments(flat(arr["obs_raw"])),
             "terms": {k: float(np.mean(v)) for k, v in terms.items()},
             "ep_len": ep_len, "ep_ret": ep_ret, "falls": falls, "samples": T * n,
         }
+
+
+def next_observations(batch: dict) -> np.ndarray:
+    """The same episode's next observation of every row of a :meth:`RolloutWorker.collect` batch (the
+    policy-smoothness term): row t·n + i is followed by row (t+1)·n + i; the last step's rows, which have no
+    next step in the batch, are zeros (unused: ``has_next`` is false there). Shape: like ``batch["obs"]``"""
+    obs, n = batch["obs"], batch["num_envs"]
+    return np.concatenate([obs[n:], np.zeros((min(n, len(obs)), *obs.shape[1:]), obs.dtype)])

@@ -4,6 +4,16 @@ Checkpoints: ``OUT/checkpoint/``, replaced atomically, in the format of :mod:`eg
 (weights, Adam moments, z-filter, iteration, samples, RNG states of the learner and every worker, config,
 the log). ``OUT/train_log.csv`` and TensorBoard events in ``OUT/tb`` hold the curves.
 
+Overlapped collection (``PPOTrainConfig.overlap``): right after the batch of iteration k arrives, the workers
+start collecting the batch of iteration k + 1 with the parameters of iteration k (those before its update),
+while the learner updates on batch k. This changes the algorithm: every batch but the first comes from a
+policy one update behind the one it updates (the stored behaviour log-probabilities keep the PPO ratio
+correct; the z-filter that normalised the batch is one iteration older too). A checkpoint then holds the
+parameters of the collection in flight and the workers' RNG states at its start (``pending.safetensors``), so
+that a resume starts the same collection again: a killed overlapped run resumes exactly. It pays where the
+learner has cores of its own beside the workers' (a Ray cluster, more cores than workers + learner need);
+on a machine whose cores the workers already fill, the update only competes with them (docs/sim.md).
+
 Checkpoint and log are one transaction: the log up to an iteration is saved inside its checkpoint, and
 ``OUT/train_log.csv`` is rewritten whole (atomically) after it; a resume starts from the newest complete
 checkpoint on disk (:func:`~egopose.rl.checkpoint.recover_checkpoint`) and its log, so a run killed at any
@@ -24,13 +34,13 @@ import torch
 
 from egopose.io import reading
 from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, LOG_FILE, STATE_FILE, load_checkpoint, params_from, read_log,
-                                   recover_checkpoint, save_checkpoint)
+                                   read_pending, recover_checkpoint, save_checkpoint)
 from egopose.rl.trainlog import parse_log, read_log_file, render_log, run_iterations
 from egopose.rl.networks import GaussianPolicy, ValueNet
 from egopose.rl.normalizer import RunningNorm
 from egopose.rl.pool import make_pool
 from egopose.rl.ppo import PPOConfig, ppo_update
-from egopose.rl.rollout import Params, WorkerSpec
+from egopose.rl.rollout import Params, WorkerSpec, next_observations
 from egopose.sim.env import EnvConfig
 from egopose.sim.rewards import TERMS
 
@@ -58,6 +68,7 @@ class PPOTrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     guides: str | None = None             # per-take video guides (.npz), appended to the observation
     init_from: str | None = None          # warm start: a run or model folder whose obs is a prefix of ours
+    overlap: bool = False                 # collect batch k + 1 (parameters of iteration k) during update k
 
 
 def config_to_json(cfg: PPOTrainConfig) -> dict:
@@ -105,6 +116,11 @@ class Trainer:
         self.iteration = 0
         self.samples = 0
         self.log_rows: list[dict] = []   # the log, one row per iteration done (saved in every checkpoint)
+        # overlap: the parameters of the next collection, the workers' RNG states at its start, and whether the
+        # pool runs it already (not after a resume)
+        self._next: Params | None = None
+        self._next_rng: list[dict] | None = None
+        self._started = False
         if recover_checkpoint(self.out) is not None:
             self.load()
         elif cfg.init_from is not None:
@@ -117,12 +133,15 @@ class Trainer:
         return {"pi": self.opt_pi, "v": self.opt_v}
 
     def save(self) -> None:
+        """The checkpoint of the iterations done; with a collection in flight (overlap), the workers' RNG states
+        at its start and its parameters, so that a resume starts it again."""
+        workers = self._next_rng if self._next is not None else self.pool.rng_states()
         save_checkpoint(self.out, self.policy, self.value, self._optimizers(), self.norm,
                         {"iteration": self.iteration, "samples": self.samples,
-                         "learner_rng": self.rng.bit_generator.state, "worker_rng": self.pool.rng_states(),
+                         "learner_rng": self.rng.bit_generator.state, "worker_rng": workers,
                          "torch_rng": torch.get_rng_state().tolist(),
                          "policy_lr": self.opt_pi.param_groups[0]["lr"]},
-                        config_to_json(self.cfg), log=render_log(self.log_rows))
+                        config_to_json(self.cfg), log=render_log(self.log_rows), pending=self._next)
 
     def load(self) -> None:
         """Resume from ``OUT/checkpoint``: weights, optimisers, z-filter, RNG states and the log up to its
@@ -152,24 +171,61 @@ class Trainer:
         self.log_rows = [r for r in rows if int(r["iteration"]) <= self.iteration]
         if self.iteration and (not self.log_rows or int(self.log_rows[-1]["iteration"]) != self.iteration):
             _warn(f"{self.out / LOG_FILE} has no row for the checkpoint's iteration {self.iteration}")
+        pending = read_pending(ck, self.norm.clip)
+        if self.cfg.overlap and pending is not None:
+            self._next, self._next_rng, self._started = pending, workers, False
+        elif self.cfg.overlap and self.iteration:
+            _warn(f"{ck} was written by a run without overlap: this overlapped run collects its first batch with "
+                  "the checkpoint's parameters, which an uninterrupted overlapped run would not")
+        elif pending is not None:
+            _warn(f"{ck} was written by an overlapped run: without overlap, its next batch is collected with the "
+                  "checkpoint's parameters (not an exact continuation of that run)")
 
     # ---- training ----------------------------------------------------------------------------------------
     def params(self, deterministic: bool = False) -> Params:
         return params_from(self.policy.state_dict(), self.value.state_dict(), self.norm.mean, self.norm.var,
                            self.norm.clip, deterministic)
 
+    def learner_batch(self, batches: list[dict]) -> dict[str, np.ndarray]:
+        """The update's input: the workers' batches end to end, with each row's next observation
+        (:func:`~egopose.rl.rollout.next_observations`)."""
+        keys = ("obs", "act", "logp", "adv", "ret", "rew", "has_next")
+        out = {k: np.concatenate([b[k] for b in batches]) for k in keys}
+        out["obs_next"] = np.concatenate([next_observations(b) for b in batches])
+        return out
+
+    def norm_update(self, batch: dict) -> None:
+        """The z-filter takes in the raw observations of one worker's batch (their moments)."""
+        self.norm.merge(*batch["obs_moments"])
+
+    def _collect(self, per_worker: int) -> list[dict]:
+        """This iteration's batches: collected now with the current parameters, or (overlap) the collection
+        started last iteration, and the next one started with the current parameters before returning."""
+        cfg = self.cfg
+        args = (per_worker, cfg.ppo.gamma, cfg.ppo.lam)
+        if not cfg.overlap:
+            return self.pool.collect(self.params(), *args)
+        if self._next is None:  # the first iteration
+            self._next, self._next_rng = self.params(), self.pool.rng_states()
+        if not self._started:  # the first iteration, or the first after a resume
+            self.pool.start_collect(self._next, *args)
+        batches = self.pool.finish_collect()
+        self._next, self._next_rng = self.params(), self.pool.rng_states()
+        self.pool.start_collect(self._next, *args)
+        self._started = True
+        return batches
+
     def iterate(self) -> dict:
         cfg = self.cfg
         t0 = time.time()
         per_worker = -(-cfg.steps_per_iter // cfg.num_workers)
-        batches = self.pool.collect(self.params(), per_worker, cfg.ppo.gamma, cfg.ppo.lam)
+        batches = self._collect(per_worker)
         t1 = time.time()
-        keys = ("obs", "act", "logp", "adv", "ret", "rew", "obs_next", "has_next")
-        batch = {k: np.concatenate([b[k] for b in batches]) for k in keys}
+        batch = self.learner_batch(batches)
         stats = ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, cfg.ppo, self.rng)
         t2 = time.time()
         for b in batches:  # z-filter: the states seen this iteration, used from the next one on
-            self.norm.update(b["obs_raw"])
+            self.norm_update(b)
         n = sum(b["samples"] for b in batches)
         self.samples += n
         self.iteration += 1
