@@ -81,7 +81,7 @@ def physics(ds, takes, args, threads: int, seconds: float) -> float:
 
     cfg = _env(args)
     h = Humanoid.load()
-    m = pd_model(h, cfg.gains)
+    m = pd_model(h, cfg.gains, cfg.joint_ranges, cfg.self_collision)  # the model the env steps
     refs = load_references(ds, list(takes), h)
     rng = np.random.default_rng(0)
     n = args.envs * threads
