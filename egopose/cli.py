@@ -84,6 +84,9 @@ def _add_ppo_args(p) -> None:
                         "policy's correction (default 0)")
     _add_step_control(p, kl="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = "
                       "fixed)", kl_default=0.0, epochs=10, minibatch=2048)
+    p.add_argument("--torch-threads", type=int, metavar="N",
+                   help="torch threads of the learner (default: torch's, one per core); 1 where two runs or an "
+                        "in-process worker share the cores (docs/sim.md: two threads each spin against each other)")
     p.add_argument("--overlap", action="store_true",
                    help="collect the next batch (with the parameters before this update) while the learner updates: "
                         "a one-iteration policy lag; pays when the learner has cores beside the workers' (docs/sim.md)")
@@ -104,7 +107,7 @@ def _ppo_run(args):
                   minutes=args.minutes, ray_address=args.ray_address, action_std=args.action_std,
                   smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial, action_l2=args.action_l2,
                   desired_kl=args.desired_kl, epochs=args.epochs, minibatch=args.minibatch, policy_lr=args.policy_lr,
-                  overlap=args.overlap)
+                  overlap=args.overlap, torch_threads=args.torch_threads)
 
 
 # ---- the commands: each calls one job ---------------------------------------------------------------------
@@ -143,7 +146,7 @@ def cmd_train_tracker(args) -> None:
 
     train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
-                  joint_ranges=args.joint_ranges, self_collision=args.self_collision)
+                  joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise)
 
 
 def cmd_train_regressor(args) -> None:
@@ -344,6 +347,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--pose-half-angle", action="store_true", help="Eq. 3 on half the rotation angle (the authors' code)")
     p.add_argument("--gains", choices=("builder", "authors"), default="builder",
                    help="PD gains and torque limits: the humanoid's own or the authors' released ones")
+    p.add_argument("--init-noise", type=float, default=0.0, metavar="RAD",
+                   help="std of Gaussian noise on every hinge angle of an episode's start state (default 0: the "
+                   "reference state, the paper's)")
     p.add_argument("--residual-force", type=float, default=0.0, metavar="S",
                    help="residual force control (not in the paper): a root wrench of S body weights per unit action "
                    "(default 0 = off, the paper's mode)")

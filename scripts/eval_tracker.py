@@ -6,7 +6,8 @@
 Held-out takes: every take of each DATASET:SUBJECT pair (mirrored takes left out). Episodes start at fixed
 frames spread over each take and run up to 200 steps or a fall; the policy acts deterministically (its
 mean). The no-learning controller sets the PD targets to the next reference pose (the tracking policy's
-zero action). ``--joint-ranges`` and ``--self-collision`` set those env options for every controller (default:
+zero action). Every episode starts in the reference state (a run's training ``init_noise`` is not used).
+``--joint-ranges`` and ``--self-collision`` set those env options for every controller (default:
 each run's own, the paper's for the no-learning controller), e.g. to score a policy trained without them in a
 model with them. Prints and writes a markdown table; with one run, also its training curves (PNG).
 """
@@ -39,7 +40,7 @@ def main() -> None:
     def env(cfg):
         over = {k: v for k, v in (("joint_ranges", args.joint_ranges), ("self_collision", args.self_collision))
                 if v is not None}
-        return dataclasses.replace(cfg, **over)
+        return dataclasses.replace(cfg, init_noise=0.0, **over)  # every episode starts in the reference state
 
     h = Humanoid.load()
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]

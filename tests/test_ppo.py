@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from safetensors.numpy import load_file
 
 from egopose.rl.normalizer import RunningNorm
@@ -335,3 +336,23 @@ def csv_rows(path):
     import csv
 
     return list(csv.DictReader(path.open()))
+
+
+def test_torch_threads_is_a_process_setting():
+    import torch
+
+    from egopose.cli import build_parser
+    from egopose.pipelines.train import PPORun
+
+    before = torch.get_num_threads()
+    try:
+        PPORun(torch_threads=1).set_threads()
+        assert torch.get_num_threads() == 1
+        PPORun().set_threads()  # None leaves it alone
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="at least 1"):
+        PPORun(torch_threads=0).set_threads()
+    args = build_parser().parse_args(["train", "tracker", "--out", "x", "--torch-threads", "1"])
+    assert args.torch_threads == 1

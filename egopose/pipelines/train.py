@@ -62,6 +62,16 @@ class PPORun:
     minibatch: int | None = None
     policy_lr: float | None = None
     overlap: bool = False
+    torch_threads: int | None = None      # the learner process's torch threads (None: torch's default)
+
+    def set_threads(self) -> None:
+        """Apply ``torch_threads`` to this process (a process setting, not part of the run's config)."""
+        if self.torch_threads is not None:
+            import torch
+
+            if self.torch_threads < 1:
+                raise ValueError(f"--torch-threads must be at least 1, not {self.torch_threads}")
+            torch.set_num_threads(self.torch_threads)
 
     def trainer_fields(self) -> dict:
         """:class:`~egopose.rl.trainer.PPOTrainConfig` fields of these options."""
@@ -91,10 +101,10 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
 def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
-                  echo: Echo = print) -> list[dict]:
+                  init_noise: float = 0.0, echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
-    ``joint_ranges``, ``self_collision``: see :class:`~egopose.sim.env.EnvConfig`."""
+    ``joint_ranges``, ``self_collision``, ``init_noise``: see :class:`~egopose.sim.env.EnvConfig`."""
     import dataclasses
 
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
@@ -107,8 +117,10 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
         raise InputError(ds.path, f"--held-out names subjects this dataset does not have: {', '.join(sorted(missing))}")
     takes = [n for n in single_subject_takes(ds, "train") if ds.entry(n)["subject"] not in set(held_out)]
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
-                              residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision)
+                              residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision,
+                              init_noise=init_noise)
     cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, **run.trainer_fields())
+    run.set_threads()
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)
     return rows
@@ -222,6 +234,7 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
                          guides=str(model / "guides_train.npz"),
                          env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate),
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
+    run.set_threads()
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
     return rows
