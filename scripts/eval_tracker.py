@@ -28,7 +28,7 @@ def main() -> None:
     ap.add_argument("--out", help="folder for tracker_eval.md (and the curves of a single run)")
     ap.add_argument("--episodes-per-take", type=int, default=6)
     ap.add_argument("--every", type=int, default=1, metavar="N",
-                    help="only every N-th take of the held-out people (a sample of a large pool; default 1: all)")
+                    help="only every N-th take of each held-out person (a sample of a large pool; default 1: all)")
     ap.add_argument("--joint-ranges", choices=("none", "data"), help="hinge ranges (default: as each run trained)")
     ap.add_argument("--self-collision", action=argparse.BooleanOptionalAction,
                     help="bodies collide with each other (default: as each run trained)")
@@ -44,7 +44,7 @@ def main() -> None:
 
     h = Humanoid.load()
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
-    refs = held_out_references(specs, h)[::args.every]
+    refs = held_out_references(specs, h, every=args.every)
     frames = sum(r.num_frames for r in refs)
     rows = [("no learning (PD targets = next reference pose)",
              evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV), args.episodes_per_take))]

@@ -67,9 +67,10 @@ def env_config_of(run_config: dict) -> EnvConfig:
     return EnvConfig(**{k: v for k, v in env.items() if k in known})
 
 
-def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool = False):
+def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool = False, every: int = 1):
     """References of whole held-out people: ``specs`` = [(dataset folder, subject), ...]; mirrored takes
-    are left out unless ``mirrored``. Returns the ReferenceFeatures list (take names in ``.name``)."""
+    are left out unless ``mirrored``; ``every``: only every N-th take of each person (a sample of a large pool,
+    the others not loaded). Returns the ReferenceFeatures list (take names in ``.name``)."""
     from egopose.data.dataset import Dataset
     from egopose.sim.reference import load_references
 
@@ -80,5 +81,5 @@ def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool =
             raise KeyError(f"no subject {subject!r} in {folder}; subjects: {', '.join(ds.subjects)}")
         names = [n for n in ds.take_names if ds.entry(n)["subject"] == subject
                  and (mirrored or "mirror_of" not in ds.entry(n))]
-        refs += load_references(ds, names, humanoid)
+        refs += load_references(ds, names[::every], humanoid)
     return refs
