@@ -146,7 +146,8 @@ def cmd_train_tracker(args) -> None:
 
     train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
-                  joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise)
+                  joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise,
+                  person_balance=args.balance_people)
 
 
 def cmd_train_regressor(args) -> None:
@@ -350,6 +351,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--init-noise", type=float, default=0.0, metavar="RAD",
                    help="std of Gaussian noise on every hinge angle of an episode's start state (default 0: the "
                    "reference state, the paper's)")
+    p.add_argument("--balance-people", type=float, default=0.0, metavar="ALPHA",
+                   help="even out the people episodes start with: person p's share ∝ frames_p^(1-ALPHA) (default 0: "
+                   "∝ frames, so a large pool dominates; 1: every person the same share)")
     p.add_argument("--residual-force", type=float, default=0.0, metavar="S",
                    help="residual force control (not in the paper): a root wrench of S body weights per unit action "
                    "(default 0 = off, the paper's mode)")

@@ -38,6 +38,20 @@ class EvalSet:
     takes: tuple[str, ...]
 
 
+def person_balance_weights(dataset, takes: Sequence[str], alpha: float) -> tuple[float, ...]:
+    """Per-take sampling factors that even out people: take k of person p gets ``F_p ** -alpha``, where F_p is
+    the frames of p's takes in ``takes``; with episodes started ∝ frames × factor
+    (:func:`egopose.sim.env.take_probabilities`) person p's share of episodes is ∝ ``F_p ** (1 - alpha)``:
+    alpha 0 the frames (one large pool dominates), 1 every person the same share."""
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"person balance must be in [0, 1], not {alpha!r}")
+    frames: dict[str, int] = {}
+    for n in takes:
+        e = dataset.entry(n)
+        frames[e["subject"]] = frames.get(e["subject"], 0) + int(e["num_frames"])
+    return tuple(float(frames[dataset.entry(n)["subject"]]) ** -alpha for n in takes)
+
+
 def held_out_subject(dataset, held_out: str | None = None) -> str:
     subjects = dataset.subjects
     if held_out is None:

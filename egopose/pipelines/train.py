@@ -101,10 +101,12 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
 def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
-                  init_noise: float = 0.0, echo: Echo = print) -> list[dict]:
+                  init_noise: float = 0.0, person_balance: float = 0.0, echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
-    ``joint_ranges``, ``self_collision``, ``init_noise``: see :class:`~egopose.sim.env.EnvConfig`."""
+    ``joint_ranges``, ``self_collision``, ``init_noise``: see :class:`~egopose.sim.env.EnvConfig`;
+    ``person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`;
+    0: ∝ frames)."""
     import dataclasses
 
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
@@ -119,7 +121,13 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
                               residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision,
                               init_noise=init_noise)
-    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, **run.trainer_fields())
+    weights = None
+    if person_balance > 0:
+        from egopose.data.protocols import person_balance_weights
+
+        weights = person_balance_weights(ds, takes, person_balance)
+    cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, take_weights=weights,
+                         **run.trainer_fields())
     run.set_threads()
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)

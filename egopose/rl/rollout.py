@@ -31,6 +31,7 @@ class WorkerSpec:
     num_envs: int = 16
     humanoid: str | None = None     # MJCF path (default humanoid if None)
     guides: str | None = None       # .npz of per-take video guides (egopose.rl.guides.save_guides)
+    take_weights: tuple[float, ...] | None = None   # per-take sampling factors (sim.env.take_probabilities)
 
 
 def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
@@ -79,7 +80,8 @@ class RolloutWorker:
                 if len(g.obs) != r.num_frames:
                     raise InputError(spec.guides, f"the guides of take {n} have {len(g.obs)} frames, the take "
                                      f"{r.num_frames} (guides of another dataset?)")
-        self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides)
+        self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides,
+                                  take_weights=None if spec.take_weights is None else np.array(spec.take_weights))
         self.rng = np.random.default_rng(seed + 7919)
 
     @staticmethod

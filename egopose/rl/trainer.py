@@ -69,6 +69,7 @@ class PPOTrainConfig:
     guides: str | None = None             # per-take video guides (.npz), appended to the observation
     init_from: str | None = None          # warm start: a run or model folder whose obs is a prefix of ours
     overlap: bool = False                 # collect batch k + 1 (parameters of iteration k) during update k
+    take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
 
 
 def config_to_json(cfg: PPOTrainConfig) -> dict:
@@ -83,7 +84,8 @@ class Trainer:
         self.callback = callback
         torch.manual_seed(cfg.seed)
         torch.use_deterministic_algorithms(True)
-        spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker, guides=cfg.guides)
+        spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker, guides=cfg.guides,
+                          take_weights=cfg.take_weights)
         self.pool = make_pool(spec, cfg.num_workers, cfg.seed, cfg.ray_address, cfg.inline)
         try:
             self._setup()

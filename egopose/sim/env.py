@@ -164,14 +164,28 @@ class Guide:
     state: np.ndarray | None = None   # (T, S) a state estimate per frame (episodes may start there)
 
 
+def take_probabilities(lengths: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Probability that an episode starts in each take: ∝ its frames (lengths (K,)), times its weight (K,)
+    when given (e.g. :func:`egopose.data.protocols.person_balance_weights`). Shape: (K,)"""
+    p = np.asarray(lengths, dtype=float)
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != p.shape or not np.isfinite(w).all() or (w < 0).any() or not (w > 0).any():
+            raise ValueError(f"take weights must be {p.size} finite numbers >= 0, not all 0")
+        p = p * w
+    return p / p.sum()
+
+
 class ImitationBatch:
     """N environments imitating references. Shapes: actions (N, H), observations (N, obs_dim).
+
+    Episodes start in a take drawn with :func:`take_probabilities` (``take_weights``: optional per-take factors).
 
     Observation: z_t, then the next reference frame's z (``cfg.obs_reference``), then the take's
     ``Guide.obs`` row for the next frame (when ``guides`` are given)."""
 
     def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
-                 seed: int = 0, guides: list[Guide] | None = None):
+                 seed: int = 0, guides: list[Guide] | None = None, take_weights: np.ndarray | None = None):
         self.h = humanoid
         self.m = pd_model(humanoid, cfg.gains, cfg.joint_ranges, cfg.self_collision)
         self.cfg = cfg
@@ -184,7 +198,7 @@ class ImitationBatch:
         self.dt = self.m.opt.timestep * cfg.substeps
         self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
         lengths = np.array([r.num_frames for r in refs], dtype=float)
-        self._take_p = lengths / lengths.sum()
+        self._take_p = take_probabilities(lengths, take_weights)
         # every take's reference tables end to end, so a batch looks its frames up with one index
         self._offset = np.concatenate([[0], np.cumsum(lengths[:-1])]).astype(int)
         self._ref = {a: np.concatenate([getattr(r, a) for r in refs]) for a in
