@@ -264,7 +264,7 @@ def cmd_data_build(args) -> None:
     from egopose.pipelines import build_data
 
     build_data(args.bvh, args.out, args.stitch, args.mapping, progress=args.progress, mirror=args.mirror,
-               workers=args.workers, strict=args.strict, cache=not args.no_cache)
+               workers=args.workers, strict=args.strict, cache=not args.no_cache, level_feet=args.level_feet)
 
 
 def cmd_data_info(args) -> None:
@@ -689,6 +689,9 @@ def _data_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="dataset folder (default: $EGOPOSE_HOME/datasets/cmu-embedded)")
     p.add_argument("--stitch", action="store_true", help="with --bvh: stitch each subject's files into long takes")
     p.add_argument("--mirror", action="store_true", help="also add every take's left/right mirror image")
+    p.add_argument("--level-feet", action="store_true",
+                   help="turn each clip's feet by the constant rotation that puts their soles flat where they stand "
+                   "(retargeted feet otherwise stand 18-27 degrees off flat on average; docs/mocap.md)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="retargeting processes (default: all cores)")
     p.add_argument("--strict", action="store_true", help="fail (exit 2, no dataset) if any file cannot be built")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the per-clip cache")

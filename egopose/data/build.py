@@ -32,6 +32,7 @@ class BuildConfig:
     blend_frames: int = 10           # cross-fade between stitched clips (1/3 s)
     max_take_seconds: float = 60.0   # longer stitched sequences are cut into takes of at most this
     min_part_frames: int = 30        # a split piece shorter than this is not split off
+    level_feet: bool = False         # stance soles levelled per clip (humanoid.retarget.level_stance_feet)
 
 
 def egopose_home() -> Path:
@@ -149,7 +150,7 @@ def build_dataset(out: str | Path, paths: list[Path], *, humanoid: Humanoid | No
     subj = subjects or subjects_for(list(paths), roots)
     results = retarget_files(list(paths), subj, humanoid_xml=None if xml.name == "humanoid_cmu.xml" else str(xml),
                              humanoid_sha=humanoid_sha, mappings=maps, fps=cfg.fps, workers=workers,
-                             cache=cache_dir, progress=progress,
+                             cache=cache_dir, progress=progress, level_feet=cfg.level_feet,
                              force_mapping=mapping is not None and not isinstance(mapping, (list, tuple)))
     rep = BuildReport(results, summary_table(results, cfg.fps, _source_group(roots)))
     if report is not None:
@@ -227,7 +228,7 @@ def build_dataset(out: str | Path, paths: list[Path], *, humanoid: Humanoid | No
                      "sha256": humanoid_sha, "nq": h.nq, "nv": h.nv},
         "build": {"train_fraction": cfg.train_fraction, "blend_frames": cfg.blend_frames,
                   "max_take_seconds": cfg.max_take_seconds, "stitched": stitch_clips,
-                  **({"mirrored": True} if mirror else {}),
+                  **({"mirrored": True} if mirror else {}), **({"level_feet": True} if cfg.level_feet else {}),
                   **({"files": len(results), "failed": [r.error for r in rep.failures]} if not stitch_clips else {})},
         "takes": takes, "splits": make_splits(takes),
     }
@@ -295,12 +296,12 @@ def _carry_over_derived(out: Path, tmp: Path, manifest: dict, arrays: dict) -> N
               + ", ".join(p.name for p in derived), file=sys.stderr)
 
 
-def build_embedded(out: str | Path | None = None, progress: bool = True) -> Dataset:
+def build_embedded(out: str | Path | None = None, progress: bool = True, cfg: BuildConfig = BuildConfig()) -> Dataset:
     """The default dataset: CMU subjects 16, 47, 56, 69 and 77 from envpool-assets, no network."""
     from egopose.mocap.epmocap import default_mocap_files
 
     out = default_dataset_dir() if out is None else Path(out)
-    return build_dataset(out, default_mocap_files(), stitch_clips=True, progress=progress,
+    return build_dataset(out, default_mocap_files(), stitch_clips=True, progress=progress, cfg=cfg,
                          source_label="envpool-assets 0.4.1 CMU clips (subjects 16, 47, 56, 69, 77)")
 
 

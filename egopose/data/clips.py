@@ -191,12 +191,13 @@ def _load(cache: Path, key: str, subject: str, path: Path) -> FileResult | None:
 _WORKER: dict = {}
 
 
-def _init_worker(humanoid_xml: str | None, fps: float) -> None:
+def _init_worker(humanoid_xml: str | None, fps: float, level_feet: bool = False) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from egopose.humanoid.model import Humanoid
 
     _WORKER["humanoid"] = Humanoid.load(humanoid_xml) if humanoid_xml else Humanoid.load()
     _WORKER["fps"] = fps
+    _WORKER["level_feet"] = level_feet
 
 
 def _pick_mapping(path: Path, mappings: list[tuple[str, dict]], force: bool = False):
@@ -233,7 +234,7 @@ def retarget_file(path: Path, subject: str, mappings: list[tuple[str, dict]], ca
                 return hit
         res = FileResult(str(path), mapping=mname)
         for motion, roles in load_motions(path, spec):
-            ref = retarget(motion, roles, h, fps=fps)
+            ref = retarget(motion, roles, h, fps=fps, level_feet=_WORKER.get("level_feet", False))
             file_part, _, clip_part = motion.source.partition("#")
             label = Path(file_part).name + (f"#{clip_part}" if clip_part else "")
             res.clips.append(Clip(label, motion.subject or subject, ref.qpos, ref.source_pos.astype(np.float32),
@@ -251,19 +252,21 @@ def retarget_file(path: Path, subject: str, mappings: list[tuple[str, dict]], ca
 
 def retarget_files(paths: list[Path], subjects: dict[Path, str], *, humanoid_xml: str | None = None,
                    humanoid_sha: str = "", mappings: list[Path] = (), fps: float = 30.0, workers: int = 1,
-                   cache: Path | None = None, progress: bool = True, force_mapping: bool = False) -> list[FileResult]:
+                   cache: Path | None = None, progress: bool = True, force_mapping: bool = False,
+                   level_feet: bool = False) -> list[FileResult]:
     """Retarget ``paths`` on ``workers`` processes (1: in this process), in the order given. ``force_mapping``:
-    every file uses the first mapping (else each the first whose joints its rig has)."""
+    every file uses the first mapping (else each the first whose joints its rig has). ``level_feet``: see
+    :func:`egopose.humanoid.retarget.level_stance_feet` (part of each clip's cache key)."""
     from egopose.mocap.naming import load_mapping
 
     specs = [(str(m), load_mapping(m)) for m in mappings]
-    code = code_digest()
+    code = code_digest() + (":level-feet" if level_feet else "")
     args = [(p, subjects[p], specs, cache, humanoid_sha, code, force_mapping) for p in paths]
     bar = tqdm(total=len(paths), desc="retarget", unit="file", disable=not progress)
     out: list[FileResult] = []
     try:
         if workers <= 1:
-            _init_worker(humanoid_xml, fps)
+            _init_worker(humanoid_xml, fps, level_feet)
             for a in args:
                 out.append(retarget_file(*a))
                 bar.update(1)
@@ -271,7 +274,7 @@ def retarget_files(paths: list[Path], subjects: dict[Path, str], *, humanoid_xml
             import multiprocessing as mp
 
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                     initargs=(humanoid_xml, fps)) as ex:
+                                     initargs=(humanoid_xml, fps, level_feet)) as ex:
                 for r in ex.map(retarget_file, *zip(*args), chunksize=4):
                     out.append(r)
                     bar.update(1)

@@ -97,8 +97,10 @@ def _chain_child(h: Humanoid, body: str) -> str | None:
     return kids[0]
 
 
-def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS) -> Reference:
-    """Retarget a canonical motion (z up, metres) onto ``humanoid`` at ``fps``."""
+def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS, level_feet: bool = False) -> Reference:
+    """Retarget a canonical motion (z up, metres) onto ``humanoid`` at ``fps``. ``level_feet``: turn each foot by
+    the constant rotation that puts its sole flat on the floor on average where it stands
+    (:func:`level_stance_feet`; ``meta["foot_levelling_deg"]`` records the turn)."""
     h = humanoid
     m = motion.resampled(fps)
     T = m.num_frames
@@ -186,12 +188,15 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS)
     scale = lt / ls
     qpos[:, h.root_pos_slice] = scale * m.positions[:, roles["pelvis"]]
     qpos[:, 2] -= floor_offsets(h, qpos, fps)
+    levelled = {}
+    if level_feet:
+        qpos, levelled = level_stance_feet(h, qpos, fps)
 
     qvel = finite_difference_qvel(h, qpos, fps)
     src_ids = [src_of[b] for b in bodies]
     src_rel = scale * (m.positions[:, src_ids] - m.positions[:, [roles["pelvis"]]])
     return Reference(qpos=qpos, qvel=qvel, fps=fps, source=m.source, subject=m.subject, source_pos=src_rel,
-                     meta={"scale": float(scale), **m.meta})
+                     meta={"scale": float(scale), **m.meta, **({"foot_levelling_deg": levelled} if level_feet else {})})
 
 
 def _two_vector_orientation(d_rest, a_rest, upper, lower, fallback, straight_deg: float = 15.0):
@@ -255,6 +260,70 @@ def floor_offsets(h: Humanoid, qpos: np.ndarray, fps: float) -> np.ndarray:
     ok = np.isfinite(med)
     offset = np.interp(np.arange(T), np.flatnonzero(ok), med[ok])
     return np.minimum(offset, lowest + MAX_PENETRATION)
+
+
+#: A foot stands where it moves slower than STANCE_SPEED and its sole is within this of the body's lowest point (m).
+STANCE_SOLE_MARGIN = 0.03
+#: Fewest standing frames a foot needs before its sole is levelled (fewer: the foot is left as it is).
+MIN_STANCE_FRAMES = 10
+
+
+def stance_frames(h: Humanoid, qpos: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Where each foot stands: slower than ``STANCE_SPEED`` horizontally (central differences) with its sole
+    within ``STANCE_SOLE_MARGIN`` of the body's lowest point. Shape: (T, 2) bool, left then right."""
+    T = len(qpos)
+    feet = h.body_positions(qpos, [h.body_by_role["foot_l"], h.body_by_role["foot_r"]])
+    vel = np.zeros((T, 2))
+    if T > 2:
+        vel[1:-1] = np.linalg.norm(feet[2:, :, :2] - feet[:-2, :, :2], axis=-1) * fps / 2
+        vel[0], vel[-1] = vel[1], vel[-2]
+    soles = h.geom_bottoms(qpos, h.foot_geoms)
+    return (vel < STANCE_SPEED) & (soles <= h.lowest_points(qpos)[:, None] + STANCE_SOLE_MARGIN)
+
+
+def sole_up_in_foot_frames(h: Humanoid, qpos: np.ndarray) -> np.ndarray:
+    """The world's up direction in each foot's frame (the sole's normal at rest is the foot's +z: a flat sole
+    sees (0, 0, 1)). Shape: (T, 2, 3), left then right."""
+    ids = [h.body_id(h.body_by_role["foot_l"]), h.body_id(h.body_by_role["foot_r"])]
+    d = h.make_data()
+    out = np.empty((len(qpos), 2, 3))
+    for t, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(h.model, d)
+        out[t] = d.xmat[ids].reshape(2, 3, 3)[:, 2, :]   # row z of R = world z in the body frame
+    return out
+
+
+def level_stance_feet(h: Humanoid, qpos: np.ndarray, fps: float = FPS) -> tuple[np.ndarray, dict[str, float]]:
+    """Turn each foot by one constant rotation so that, on average over the frames it stands
+    (:func:`stance_frames`), its sole lies flat on the floor; then ground the take again (:func:`floor_offsets`).
+
+    Why: a source rig's foot bone (ankle to toe joint) rarely matches the humanoid's box foot, so copied
+    rotations stand the retargeted foot on an edge or its toes — 18-27° off flat on average in stance over
+    the CMU and Bandai takes, which a PD controller must fight at every step. The turn is the smallest rotation
+    taking the mean world-up (seen from the foot in stance) to the foot's +z, applied in the foot's own frame,
+    so the foot's motion relative to itself is unchanged. A foot with fewer than ``MIN_STANCE_FRAMES`` standing
+    frames is left alone. Returns the new qpos (T, nq) and each foot's turn in degrees (body name -> deg)."""
+    q = np.array(qpos, dtype=float, copy=True)
+    stance = stance_frames(h, q, fps)
+    up = sole_up_in_foot_frames(h, q)
+    turned = {}
+    z = np.array([0.0, 0.0, 1.0])
+    for k, role in enumerate(("foot_l", "foot_r")):
+        body = h.body_by_role[role]
+        if stance[:, k].sum() < MIN_STANCE_FRAMES:
+            continue
+        u = up[stance[:, k], k].mean(axis=0)
+        u /= np.linalg.norm(u)
+        hs = h.hinges_of(body)
+        order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
+        addr = [x.qpos_addr for x in hs]
+        c = quat_between(z, u)                      # the foot turned by c sees world up along its +z
+        local = quat_mul(euler_to_quat(q[:, addr], order), np.broadcast_to(c, (len(q), 4)))
+        q[:, addr] = center_turns(continuous_euler(local, order))
+        turned[body] = float(np.degrees(np.arccos(np.clip(u @ z, -1.0, 1.0))))
+    q[:, 2] -= floor_offsets(h, q, fps)
+    return q, turned
 
 
 def floor_contact(h: Humanoid, qpos: np.ndarray, fps: float = FPS, still: float = 0.2

@@ -100,11 +100,14 @@ def show_mocap(take: str, out: str | Path, data=None, frames: int | None = None,
 
 def build_data(bvh: Sequence[str | Path] | str | Path | None = None, out: str | Path | None = None,
                stitch: bool = False, mapping: Sequence[str | Path] | str | Path | None = None, progress: bool = True,
-               mirror: bool = False, workers: int = 1, strict: bool = False, cache: bool = True, echo: Echo = print):
+               mirror: bool = False, workers: int = 1, strict: bool = False, cache: bool = True,
+               level_feet: bool = False, echo: Echo = print):
     """``egopose data build``: the embedded dataset, or one from folders of mocap files (``bvh``): parallel
-    retargeting, a per-clip cache (a killed build resumes), per-file failures in one summary table."""
-    from egopose.data.build import build_dataset, build_embedded, default_dataset_dir, mocap_files_in
+    retargeting, a per-clip cache (a killed build resumes), per-file failures in one summary table.
+    ``level_feet``: stance soles levelled per clip (:func:`egopose.humanoid.retarget.level_stance_feet`)."""
+    from egopose.data.build import BuildConfig, build_dataset, build_embedded, default_dataset_dir, mocap_files_in
 
+    cfg = BuildConfig(level_feet=level_feet)
     if bvh and not out:
         raise InputError(None, "--out is required with --bvh")
     if out:
@@ -116,11 +119,14 @@ def build_data(bvh: Sequence[str | Path] | str | Path | None = None, out: str | 
         maps = None if mapping is None else ([mapping] if isinstance(mapping, (str, Path)) else list(mapping))
         report: list = []
         ds = build_dataset(out, mocap_files_in(*roots), mapping=maps, stitch_clips=stitch, roots=roots,
-                           workers=workers, cache=cache, strict=strict, mirror=mirror, report=report,
+                           workers=workers, cache=cache, strict=strict, mirror=mirror, report=report, cfg=cfg,
                            source_label="egopose data build --bvh " + " ".join(map(str, roots)), progress=progress)
         echo(report[0].table + "\n")
     else:
-        ds = build_embedded(out or default_dataset_dir(), progress=progress)
+        if level_feet and not out:
+            raise InputError(None, "--level-feet builds the embedded clips into another folder: give --out "
+                             "(the default folder holds the dataset the shipped models were trained on)")
+        ds = build_embedded(out or default_dataset_dir(), progress=progress, cfg=cfg)
     echo(ds.summary())
     echo(f"\nwrote {ds.path}")
     return ds
