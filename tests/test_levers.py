@@ -122,3 +122,31 @@ def test_rfc_step_logs_its_force_and_penalty(humanoid, refs):
     assert info["terms"]["residual_force"][0] == pytest.approx(np.exp(-0.25))
     base = R.total_reward({k: info["terms"][k] for k in R.TERMS}, cfg.weights)
     assert r[0] == pytest.approx(base[0] + cfg.residual_force_weight * np.exp(-0.25))
+
+
+def test_inference_steps_the_physics_its_policy_trained_in(humanoid):
+    """Estimation and forecasting step the PD gains, joint ranges and self-collision of the policy's training
+    env (they used to take the defaults whatever the policy trained with)."""
+    import copy
+
+    from egopose.infer.estimate import EstimationModel
+    from egopose.infer.stepper import EstimationStepper
+    from egopose.pipelines import default_model_dir
+    from egopose.sim.env import inference_env_config
+
+    trained = EnvConfig(gains="authors", joint_ranges="data", self_collision=True, substeps=10, fall_margin=0.2,
+                        init_noise=0.3, pose_half_angle=True, horizon=120)
+    cfg = inference_env_config(trained)
+    assert (cfg.gains, cfg.joint_ranges, cfg.self_collision, cfg.substeps, cfg.fall_margin) == (
+        "authors", "data", True, 10, 0.2)
+    assert cfg.horizon > 10 ** 8 and not cfg.obs_reference and cfg.init_noise == 0.0
+    assert inference_env_config(None) == inference_env_config(EnvConfig())
+    model = EstimationModel.load(default_model_dir())
+    policy = copy.copy(model.policy)
+    policy.env = dataclasses.replace(model.policy.env or EnvConfig(), gains="authors")
+    st = EstimationStepper(model, policy=policy)
+    st.start_state(humanoid.model.qpos0.copy(), np.zeros(humanoid.nv))
+    np.testing.assert_array_equal(st.env.m.actuator_gainprm[:, 0], pd_model(humanoid, "authors").actuator_gainprm[:, 0])
+    plain = EstimationStepper(model)
+    plain.start_state(humanoid.model.qpos0.copy(), np.zeros(humanoid.nv))
+    assert plain.env.m is model.humanoid.model     # the shipped policy trained with the builder's gains

@@ -23,7 +23,7 @@ import numpy as np
 from egopose.errors import InputError
 from egopose.geometry import heading_angle
 from egopose.infer.failsafe import FailSafe
-from egopose.sim.env import EnvConfig, ImitationBatch
+from egopose.sim.env import ImitationBatch, inference_env_config
 from egopose.sim.features import pose_from_state
 from egopose.sim.reference import reference_features
 
@@ -84,10 +84,7 @@ class EstimationStepper:
         Returns the qpos (nq,) it is in."""
         # the env needs a reference; inference computes no reward, only the fall threshold (head_z_min) is used
         self._ref = reference_features(self.h, "estimate", np.asarray(qpos, float)[None], np.asarray(qvel, float)[None])
-        # physics as the policy was trained (its config's substeps and fall margin)
-        trained = getattr(self.policy, "env", None) or EnvConfig()
-        cfg = EnvConfig(horizon=1 << 30, obs_reference=False, substeps=trained.substeps, fall_margin=trained.fall_margin)
-        self.env = ImitationBatch(self.h, [self._ref], 1, cfg)
+        self.env = ImitationBatch(self.h, [self._ref], 1, inference_env_config(getattr(self.policy, "env", None)))
         self.env.reset_to(0, qpos, qvel, lift=lift)
         self.frame = 0
         self._prev_qpos = self.qpos

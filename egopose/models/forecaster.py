@@ -77,7 +77,7 @@ class ControlForecaster:
     @torch.no_grad()
     def forecast(self, inp: ForecastInput) -> ForecastOutput:
         """The next ``inp.horizon`` poses (world frame) and the first frame the humanoid fell at. qpos (horizon, nq)"""
-        from egopose.sim.env import EnvConfig, ImitationBatch
+        from egopose.sim.env import ImitationBatch, inference_env_config
         from egopose.sim.reference import reference_features
 
         h, pol = self.humanoid, self.policy
@@ -92,10 +92,7 @@ class ControlForecaster:
         ref = reference_features(h, "start", q0[None], v0[None])
         if inp.head_z_min is not None:
             ref.head_z_min = float(inp.head_z_min)
-        cfg = EnvConfig(horizon=1 << 30, obs_reference=False, substeps=self.env.substeps,
-                        fall_margin=self.env.fall_margin, gains=self.env.gains, joint_ranges=self.env.joint_ranges,
-                        self_collision=self.env.self_collision)
-        env = ImitationBatch(h, [ref], 1, cfg)
+        env = ImitationBatch(h, [ref], 1, inference_env_config(self.env))
         env.reset_to(0, q0, v0)
         phi = pol.context(torch.as_tensor(psi)[None])
         hc = pol.initial_state(1)

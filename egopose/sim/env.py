@@ -151,6 +151,15 @@ class EnvConfig:
         return cls(**d)
 
 
+def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
+    """The env inference steps in (estimation, streaming, forecasting): the physics a policy was trained with
+    (substeps, fall margin, PD gains, joint ranges, self-collision; ``None``: the defaults), one endless
+    episode, no reference in the observation."""
+    t = trained or EnvConfig()
+    return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
+                     gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision)
+
+
 @dataclass
 class Guide:
     """Per-frame inputs of one take that come from its video, not from the reference motion.
