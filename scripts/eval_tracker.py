@@ -29,6 +29,8 @@ def main() -> None:
     ap.add_argument("--episodes-per-take", type=int, default=6)
     ap.add_argument("--every", type=int, default=1, metavar="N",
                     help="only every N-th take of each held-out person (a sample of a large pool; default 1: all)")
+    ap.add_argument("--part", choices=("train", "test"),
+                    help="only these single-subject takes of each person (test: a validation set from training people)")
     ap.add_argument("--joint-ranges", choices=("none", "data"), help="hinge ranges (default: as each run trained)")
     ap.add_argument("--self-collision", action=argparse.BooleanOptionalAction,
                     help="bodies collide with each other (default: as each run trained)")
@@ -44,7 +46,7 @@ def main() -> None:
 
     h = Humanoid.load()
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
-    refs = held_out_references(specs, h, every=args.every)
+    refs = held_out_references(specs, h, every=args.every, part=args.part)
     frames = sum(r.num_frames for r in refs)
     rows = [("no learning (PD targets = next reference pose)",
              evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV), args.episodes_per_take))]
@@ -59,7 +61,8 @@ def main() -> None:
         lines.append(f"| {name} | {r['reward']:.3f} | {r['episode_len']:.1f} | {r['E_pose_hinges']:.3f} | "
                      f"{r['falls_per_min']:.1f} | {r['force_bw']:.3f} |")
     table = "\n".join(lines)
-    head = (f"Held-out people: {', '.join(f'{Path(d).name}:{s}' for d, s in specs)} ({len(refs)} takes, {frames} frames); "
+    head = (f"{'Held-out people' if args.part is None else 'People (' + args.part + ' takes)'}: "
+            f"{', '.join(f'{Path(d).name}:{s}' for d, s in specs)} ({len(refs)} takes, {frames} frames); "
             f"{args.episodes_per_take} episodes per take, up to 200 steps"
             + (f"; joint ranges {args.joint_ranges}" if args.joint_ranges else "")
             + ("" if args.self_collision is None else f"; self-collision {'on' if args.self_collision else 'off'}")

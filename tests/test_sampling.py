@@ -78,3 +78,19 @@ def test_env_starts_follow_the_weights(embedded_dataset, humanoid):
         a.reset_env(0)
         b.reset_env(0)
         assert (a.take[0], a.start[0]) == (b.take[0], b.start[0])
+
+
+def test_held_out_references_whole_people_or_one_part(embedded_dataset, humanoid):
+    from egopose.rl.tracking import held_out_references
+
+    spec = [(str(embedded_dataset.path), "47")]
+    split = embedded_dataset.split("single-subject", "47")
+    whole = held_out_references(spec, humanoid)
+    test = held_out_references(spec, humanoid, part="test")
+    train = held_out_references(spec, humanoid, part="train")
+    assert sorted(r.name for r in whole) == sorted(split["train"] + split["test"])
+    assert [r.name for r in test] == split["test"] and [r.name for r in train] == split["train"]
+    with pytest.raises(ValueError):
+        held_out_references(spec, humanoid, part="val")
+    with pytest.raises(KeyError):
+        held_out_references([(str(embedded_dataset.path), "999")], humanoid)

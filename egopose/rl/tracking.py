@@ -67,10 +67,13 @@ def env_config_of(run_config: dict) -> EnvConfig:
     return EnvConfig(**{k: v for k, v in env.items() if k in known})
 
 
-def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool = False, every: int = 1):
+def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool = False, every: int = 1,
+                        part: str | None = None):
     """References of whole held-out people: ``specs`` = [(dataset folder, subject), ...]; mirrored takes
     are left out unless ``mirrored``; ``every``: only every N-th take of each person (a sample of a large pool,
-    the others not loaded). Returns the ReferenceFeatures list (take names in ``.name``)."""
+    the others not loaded); ``part``: only the person's single-subject ``"train"`` or ``"test"`` takes (a
+    validation set from a training person: its test part). Returns the ReferenceFeatures list (take names in
+    ``.name``)."""
     from egopose.data.dataset import Dataset
     from egopose.sim.reference import load_references
 
@@ -81,5 +84,9 @@ def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool =
             raise KeyError(f"no subject {subject!r} in {folder}; subjects: {', '.join(ds.subjects)}")
         names = [n for n in ds.take_names if ds.entry(n)["subject"] == subject
                  and (mirrored or "mirror_of" not in ds.entry(n))]
+        if part is not None:
+            if part not in ("train", "test"):
+                raise ValueError(f"part must be 'train' or 'test', not {part!r}")
+            names = [n for n in names if n in set(ds.split("single-subject", subject)[part])]
         refs += load_references(ds, names[::every], humanoid)
     return refs
