@@ -37,7 +37,7 @@ def main() -> None:
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.checkpoint import load_policy
-    from egopose.rl.tracking import TRACKING_ENV, env_config_of, evaluate, held_out_references
+    from egopose.rl.tracking import TRACKING_ENV, combine_results, env_config_of, evaluate, held_out_references
 
     def env(cfg):
         over = {k: v for k, v in (("joint_ranges", args.joint_ranges), ("self_collision", args.self_collision))
@@ -46,20 +46,36 @@ def main() -> None:
 
     h = Humanoid.load()
     specs = [tuple(x.rsplit(":", 1)) for x in args.held_out]
-    refs = held_out_references(specs, h, every=args.every, part=args.part)
+    people = [(f"{Path(d).name}:{s}", held_out_references([(d, s)], h, every=args.every, part=args.part))
+              for d, s in specs]
+    people = [(who, rs) for who, rs in people if rs]   # a person without takes in --part scores nothing
+    refs = [r for _, rs in people for r in rs]
     frames = sum(r.num_frames for r in refs)
+
+    def score(policy_fn, cfg):
+        """Per person, and all people together (the same episodes: every start is fixed, the policy deterministic)."""
+        each = [(who, evaluate(h, rs, policy_fn, cfg, args.episodes_per_take)) for who, rs in people]
+        return combine_results([r for _, r in each]), each
+
     rows = [("no learning (PD targets = next reference pose)",
-             evaluate(h, refs, lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV), args.episodes_per_take))]
+             score(lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV)))]
     for run in map(Path, args.run):
         tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
         state = tracker.state
         rows.append((f"{run.name} (it {state['iteration']}, {state['samples'] / 1e6:.2f}M samples)",
-                     evaluate(h, refs, tracker.act, env(env_config_of(tracker.config)), args.episodes_per_take)))
+                     score(tracker.act, env(env_config_of(tracker.config)))))
     lines = ["| controller | reward / step | mean episode length (steps) | E_pose, hinges (rad) | falls / min | "
              "residual force (body weights) |", "| --- | --- | --- | --- | --- | --- |"]
-    for name, r in rows:
+    for name, (r, _) in rows:
         lines.append(f"| {name} | {r['reward']:.3f} | {r['episode_len']:.1f} | {r['E_pose_hinges']:.3f} | "
                      f"{r['falls_per_min']:.1f} | {r['force_bw']:.3f} |")
+    if len(people) > 1:
+        lines += ["", "Per person (mean episode length / falls per min / E_pose):", "",
+                  "| controller | " + " | ".join(who for who, _ in people) + " |",
+                  "| --- |" + " --- |" * len(people)]
+        for name, (_, each) in rows:
+            lines.append(f"| {name} | " + " | ".join(f"{r['episode_len']:.1f} / {r['falls_per_min']:.1f} / "
+                                                    f"{r['E_pose_hinges']:.3f}" for _, r in each) + " |")
     table = "\n".join(lines)
     head = (f"{'Held-out people' if args.part is None else 'People (' + args.part + ' takes)'}: "
             f"{', '.join(f'{Path(d).name}:{s}' for d, s in specs)} ({len(refs)} takes, {frames} frames); "

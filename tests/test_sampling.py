@@ -94,3 +94,19 @@ def test_held_out_references_whole_people_or_one_part(embedded_dataset, humanoid
         held_out_references(spec, humanoid, part="val")
     with pytest.raises(KeyError):
         held_out_references([(str(embedded_dataset.path), "999")], humanoid)
+
+
+def test_results_per_person_combine_to_the_joint_evaluation(embedded_dataset, humanoid):
+    from egopose.rl.tracking import TRACKING_ENV, combine_results, evaluate
+
+    names = [n for n in embedded_dataset.take_names if embedded_dataset.entry(n)["subject"] in ("47", "77")]
+    refs = load_references(embedded_dataset, names, humanoid)
+    zero = lambda o: np.zeros((len(o), humanoid.num_hinges))  # noqa: E731
+    a = [r for r in refs if embedded_dataset.entry(r.name)["subject"] == "47"]
+    b = [r for r in refs if embedded_dataset.entry(r.name)["subject"] == "77"]
+    joint = evaluate(humanoid, a + b, zero, TRACKING_ENV, episodes_per_take=2)
+    parts = [evaluate(humanoid, x, zero, TRACKING_ENV, episodes_per_take=2) for x in (a, b)]
+    got = combine_results(parts)
+    assert got["steps"] == joint["steps"] and got["episodes"] == joint["episodes"]
+    for k in ("reward", "E_pose_hinges", "episode_len", "falls_per_min", "force_bw"):
+        assert got[k] == pytest.approx(joint[k], rel=1e-12, abs=1e-12), k

@@ -54,6 +54,19 @@ def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_
             "steps": steps, "force_bw": float(np.mean(force)) if force else 0.0}
 
 
+def combine_results(parts: list[dict[str, float]]) -> dict[str, float]:
+    """One :func:`evaluate` result from results on disjoint sets of takes (e.g. one per person): per-step means
+    weighted by steps, episode length by episodes, falls summed over the simulated minutes."""
+    steps = sum(p["steps"] for p in parts)
+    episodes = sum(p["episodes"] for p in parts)
+    falls = sum(p["falls_per_min"] * p["steps"] / 1800.0 for p in parts)
+    per_step = {k: sum(p[k] * p["steps"] for p in parts) / steps for k in ("reward", "E_pose_hinges")}
+    # the residual force is averaged over the steps that logged one (RFC runs log it at every step)
+    return {**per_step, "episode_len": sum(p["episode_len"] * p["episodes"] for p in parts) / episodes,
+            "falls_per_min": falls / (steps / 1800.0), "episodes": episodes, "steps": steps,
+            "force_bw": sum(p["force_bw"] * p["steps"] for p in parts) / steps}
+
+
 def env_config_of(run_config: dict) -> EnvConfig:
     """The EnvConfig a training run's ``config.json`` records (fields it lacks keep their defaults)."""
     import dataclasses
