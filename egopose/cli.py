@@ -26,6 +26,25 @@ def _size(s: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"--size must look like 480x360, got {s!r}") from None
 
 
+def _number(low: float = 0.0, high: float | None = None, positive: bool = False):
+    """An argparse type: a finite float in [low, high] (``positive``: > low), else a usage error (exit 2)."""
+    import math
+
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            v = math.nan
+        ok = math.isfinite(v) and (v > low if positive else v >= low) and (high is None or v <= high)
+        if not ok:
+            want = f"> {low:g}" if positive else f">= {low:g}"
+            raise argparse.ArgumentTypeError(f"expected a number {want}" + (f" and <= {high:g}" if high is not None
+                                                                             else "") + f", got {s!r}")
+        return v
+
+    return parse
+
+
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser that also enforces the options that are required but have a deprecated alias
     (argparse's ``required`` cannot see the alias)."""
@@ -71,15 +90,15 @@ def _add_ppo_args(p) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--envs", type=int, default=16, help="environments per worker")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
+    p.add_argument("--minutes", type=_number(positive=True), help="stop after this much wall time (checkpointed)")
     p.add_argument("--ray-address", metavar="ADDR", help="run rollout workers on this Ray cluster ('local' starts one)")
-    p.add_argument("--action-std", type=float, metavar="SIGMA",
+    p.add_argument("--action-std", type=_number(positive=True), metavar="SIGMA",
                    help="σ of the policy's fixed Gaussian, rad (default: 0.316, σ² = 0.1 as the paper's text reads)")
-    p.add_argument("--smooth-temporal", type=float, default=0.0, metavar="LAMBDA",
+    p.add_argument("--smooth-temporal", type=_number(), default=0.0, metavar="LAMBDA",
                    help="weight of the action-smoothness term ‖μ(s_t) − μ(s_t+1)‖² in the policy loss (default 0)")
-    p.add_argument("--smooth-spatial", type=float, default=0.0, metavar="LAMBDA",
+    p.add_argument("--smooth-spatial", type=_number(), default=0.0, metavar="LAMBDA",
                    help="weight of ‖μ(s) − μ(s + ε)‖², ε ~ N(0, 0.05²) on the normalised state (default 0)")
-    p.add_argument("--action-l2", type=float, default=0.0, metavar="LAMBDA",
+    p.add_argument("--action-l2", type=_number(), default=0.0, metavar="LAMBDA",
                    help="weight of the action-magnitude term ‖μ(s)‖² in the policy loss: shrinks a residual "
                         "policy's correction (default 0)")
     _add_step_control(p, kl="adapt the policy learning rate to this KL per minibatch (rsl_rl's rule; default 0 = "
@@ -94,10 +113,10 @@ def _add_ppo_args(p) -> None:
 
 def _add_step_control(p, kl: str, kl_default: float | None, epochs: int, minibatch: int) -> None:
     """PPO's step-size options (target KL, epochs, minibatch, policy rate) with each trainer's defaults in the help."""
-    p.add_argument("--desired-kl", type=float, default=kl_default, metavar="KL", help=kl)
+    p.add_argument("--desired-kl", type=_number(), default=kl_default, metavar="KL", help=kl)
     p.add_argument("--epochs", type=int, help=f"PPO epochs per iteration (default {epochs})")
     p.add_argument("--minibatch", type=int, help=f"PPO minibatch in samples (default {minibatch})")
-    p.add_argument("--policy-lr", type=float, help="policy learning rate (default 5e-5; the start with --desired-kl)")
+    p.add_argument("--policy-lr", type=_number(positive=True), help="policy learning rate (default 5e-5; the start with --desired-kl)")
 
 
 def _ppo_run(args):
@@ -348,13 +367,13 @@ def _train_parser(sub) -> None:
     p.add_argument("--pose-half-angle", action="store_true", help="Eq. 3 on half the rotation angle (the authors' code)")
     p.add_argument("--gains", choices=("builder", "authors"), default="builder",
                    help="PD gains and torque limits: the humanoid's own or the authors' released ones")
-    p.add_argument("--init-noise", type=float, default=0.0, metavar="RAD",
+    p.add_argument("--init-noise", type=_number(), default=0.0, metavar="RAD",
                    help="std of Gaussian noise on every hinge angle of an episode's start state (default 0: the "
                    "reference state, the paper's)")
-    p.add_argument("--balance-people", type=float, default=0.0, metavar="ALPHA",
+    p.add_argument("--balance-people", type=_number(0.0, 1.0), default=0.0, metavar="ALPHA",
                    help="even out the people episodes start with: person p's share ∝ frames_p^(1-ALPHA) (default 0: "
                    "∝ frames, so a large pool dominates; 1: every person the same share)")
-    p.add_argument("--residual-force", type=float, default=0.0, metavar="S",
+    p.add_argument("--residual-force", type=_number(), default=0.0, metavar="S",
                    help="residual force control (not in the paper): a root wrench of S body weights per unit action "
                    "(default 0 = off, the paper's mode)")
     p.add_argument("--joint-ranges", choices=("none", "data"), default="none",
@@ -394,7 +413,7 @@ def _train_parser(sub) -> None:
                      help="train a randomly initialised encoder together with F (no --encoder)")
     e2e.add_argument("--encoder-width", type=int, default=16, metavar="W",
                      help="with --scratch-encoder: base width (default 16)")
-    e2e.add_argument("--encoder-lr", type=float, default=1e-4, metavar="LR",
+    e2e.add_argument("--encoder-lr", type=_number(positive=True), default=1e-4, metavar="LR",
                      help="the encoder's learning rate (default 1e-4; "
                      "F's is 1e-3)")
     e2e.add_argument("--eval-every", type=int, default=100, metavar="STEPS",
@@ -411,7 +430,7 @@ def _train_parser(sub) -> None:
                       "OUT/policy/checkpoint when it exists.")
     _add_out(p, "estimation model folder (from 'train regressor'); the policy is written into it", deprecated="--model")
     p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. egopose/pretrained/tracker)")
-    p.add_argument("--start-from-estimate", type=float, default=0.0, metavar="P",
+    p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
     _add_ppo_args(p)
@@ -434,8 +453,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--envs", type=int, default=16, help="environments stepped together (default 16)")
     p.add_argument("--chunk", type=int, default=30, help="sequence length of the PPO minibatches (default 30)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, help="stop after this much wall time (checkpointed)")
-    p.add_argument("--action-std", type=float, metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
+    p.add_argument("--minutes", type=_number(positive=True), help="stop after this much wall time (checkpointed)")
+    p.add_argument("--action-std", type=_number(positive=True), metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)
@@ -451,7 +470,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="model folder to write")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject never trained on (default: the estimation model's)")
-    p.add_argument("--minutes", type=float, default=6.0, help="wall-time budget of the training steps (default 6, on one core; estimating the start states takes 2-3 min more)")
+    p.add_argument("--minutes", type=_number(positive=True), default=6.0, help="wall-time budget of the training steps (default 6, on one core; estimating the start states takes 2-3 min more)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--estimator", metavar="DIR", help="estimation model whose flow encoder gives psi "
                    "(default: the shipped egopose/pretrained/estimator)")

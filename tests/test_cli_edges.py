@@ -224,3 +224,20 @@ def test_a_model_mujoco_rejects_names_no_temporary_file(tmp_path, monkeypatch, c
     assert ".tmp" not in err and str(tmp_path) + os.sep + "." not in err
     assert err.startswith(f"egopose: error: {out}: ") and "MuJoCo" in err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args, message", [
+    (["train", "tracker", "--balance-people", "2"], "--balance-people: expected a number >= 0 and <= 1, got '2'"),
+    (["train", "tracker", "--init-noise", "-0.1"], "--init-noise: expected a number >= 0, got '-0.1'"),
+    (["train", "tracker", "--residual-force", "nan"], "--residual-force: expected a number >= 0"),
+    (["train", "tracker", "--minutes", "0"], "--minutes: expected a number > 0"),
+    (["train", "tracker", "--action-std", "x"], "--action-std: expected a number > 0, got 'x'"),
+    (["train", "estimator", "--start-from-estimate", "1.5"], "--start-from-estimate: expected a number >= 0 and <= 1"),
+])
+def test_out_of_range_training_numbers_are_usage_errors(args, message, tmp_path, capsys):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--out", str(out)])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
