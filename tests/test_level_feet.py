@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from egopose.geometry import continuous_euler, euler_to_quat, quat_angle, quat_conj, quat_from_axis_angle, quat_mul
-from egopose.humanoid.retarget import (MAX_PENETRATION, level_stance_feet, retarget,
+from egopose.humanoid.retarget import (MAX_PENETRATION, euler_order, level_stance_feet, retarget,
                                        sole_up_in_foot_frames, stance_frames)
 
 
@@ -68,7 +68,7 @@ def test_levelling_does_not_depend_on_how_the_foot_bone_was_calibrated(humanoid,
     q_ref, _ = level_stance_feet(h, walk)
     body = h.body_by_role["foot_l"]
     hs = h.hinges_of(body)
-    order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
+    order = euler_order(hs)
     addr = [x.qpos_addr for x in hs]
     off = quat_from_axis_angle(np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2]), np.array(0.45))
     tilted = walk.copy()

@@ -171,7 +171,7 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
             ang = center_turns(np.unwrap(twist_angle(L, hs[0].axis), axis=0)[:, None])
             L_got = quat_from_axis_angle(np.broadcast_to(hs[0].axis, (T, 3)), ang[:, 0])
         else:
-            order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
+            order = euler_order(hs)
             ang = center_turns(continuous_euler(L, order))
             L_got = euler_to_quat(ang, order)
         achieved[b] = quat_mul(achieved[h.parent(b)], L_got)
@@ -197,6 +197,11 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
     src_rel = scale * (m.positions[:, src_ids] - m.positions[:, [roles["pelvis"]]])
     return Reference(qpos=qpos, qvel=qvel, fps=fps, source=m.source, subject=m.subject, source_pos=src_rel,
                      meta={"scale": float(scale), **m.meta, **({"foot_levelling_deg": levelled} if level_feet else {})})
+
+
+def euler_order(hinges) -> str:
+    """The intrinsic Euler order of a body's three hinges (their axes, in chain order: e.g. ``"YXZ"``)."""
+    return "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hinges)
 
 
 def _two_vector_orientation(d_rest, a_rest, upper, lower, fallback, straight_deg: float = 15.0):
@@ -316,7 +321,7 @@ def level_stance_feet(h: Humanoid, qpos: np.ndarray, fps: float = FPS) -> tuple[
         u = up[stance[:, k], k].mean(axis=0)
         u /= np.linalg.norm(u)
         hs = h.hinges_of(body)
-        order = "".join("XYZ"[int(np.argmax(np.abs(x.axis)))] for x in hs)
+        order = euler_order(hs)
         addr = [x.qpos_addr for x in hs]
         c = quat_between(z, u)                      # the foot turned by c sees world up along its +z
         local = quat_mul(euler_to_quat(q[:, addr], order), np.broadcast_to(c, (len(q), 4)))
