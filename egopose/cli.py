@@ -182,7 +182,8 @@ def cmd_train_regressor(args) -> None:
 def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
-    train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress)
+    train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
+                    pose_half_angle=args.pose_half_angle)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -433,6 +434,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
+    p.add_argument("--pose-half-angle", action="store_true",
+                   help="Eq. 3 on half the rotation angle (the authors' code; the paper-scale trackers train with it)")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
     p = tr.add_parser("forecaster", help="PPO forecasting policy pi(a | nu, phi) (recurrent, paper Sec. 3.2)",

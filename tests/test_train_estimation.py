@@ -34,6 +34,15 @@ def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path
                  "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2"]) == 0
     rows = (model / "policy" / "train_log.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[0].startswith("iteration,samples,reward")
+    env = json.loads((model / "policy" / "checkpoint" / "config.json").read_text())["env"]
+    assert env["pose_half_angle"] is False and env["residual_action"] is True
+    half = tmp_path / "half"
+    import shutil
+
+    shutil.copytree(model, half, ignore=shutil.ignore_patterns("policy"))
+    assert main(["train", "estimator", "--out", str(half), "--init-from", str(pretrained_dir("tracker")),
+                 "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2", "--pose-half-angle"]) == 0
+    assert json.loads((half / "policy" / "checkpoint" / "config.json").read_text())["env"]["pose_half_angle"] is True
     out = tmp_path / "r.npz"
     assert main(["estimate", str(ds.video_dir("lab", takes[0])), "--model", str(model), "--out", str(out)]) == 0
     assert np.load(out)["qpos"].shape[0] == ds.entry(takes[0])["num_frames"]

@@ -225,9 +225,11 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
 
 
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
-                    run: PPORun = PPORun(), progress: bool = True, echo: Echo = print) -> list[dict]:
+                    run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
+                    echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
-    :func:`train_regressor`); resumes from ``out/policy/checkpoint``."""
+    :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``: see
+    :class:`~egopose.sim.env.EnvConfig`."""
     import dataclasses
 
     from egopose.data.dataset import Dataset
@@ -240,7 +242,8 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     check_model_dataset(model, meta, Dataset(meta["dataset"]))
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"),
-                         env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate),
+                         env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate,
+                                                 pose_half_angle=pose_half_angle),
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
     run.set_threads()
     rows = Trainer(cfg, progress=progress).train()
