@@ -37,3 +37,35 @@ def test_shared_clip_is_a_leak_under_another_subject_id(embedded_dataset, tmp_pa
     _, src47 = person_identity(ds, "47")
     found = leaks({"F": tmp_path / "c"}, [("999", src47)])
     assert found and "clips" in found[0]
+
+
+def test_saved_run_keeps_the_run_it_was_resumed_from(embedded_dataset, tmp_path):
+    """scripts/save_run.py --parent: a run resumed on other data records its earlier run as a parent, so a person
+    only the earlier run saw is still found."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("save_run", Path(__file__).resolve().parents[1] / "scripts" / "save_run.py")
+    save_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(save_run)
+    ds = embedded_dataset
+    s16 = [n for n in ds.take_names if ds.entry(n)["subject"] == "16"]
+    others = [n for n in ds.take_names if ds.entry(n)["subject"] != "16"]
+    earlier = tmp_path / "earlier"
+    write_provenance(earlier, "tracker", ds, s16 + others)  # the first data the run trained on had subject 16
+    run = tmp_path / "run"
+    (run / "checkpoint").mkdir(parents=True)
+    (run / "checkpoint" / "config.json").write_text(json.dumps({"dataset": str(ds.path), "takes": others}))
+    (run / "checkpoint" / "policy.safetensors").write_bytes(b"weights")
+    (run / "train_log.csv").write_text("iteration,samples\n1,100\n")
+    people = [person_identity(ds, "16")]
+    save_run.save_run(run, tmp_path / "alone")
+    assert leaks({"t": tmp_path / "alone"}, people) == []  # the last config alone hides the earlier data
+    save_run.save_run(run, tmp_path / "saved", parents=[earlier])
+    rec = read_provenance(tmp_path / "saved")
+    assert [t["take"] for t in rec["takes"]] == others
+    assert rec["parents"][0]["component"] == "tracker"
+    found = leaks({"t": tmp_path / "saved"}, people)
+    assert len(found) == len(s16) and all("t (tracker/tracker)" in f for f in found)
+    assert (tmp_path / "saved" / "checkpoint" / "policy.safetensors").read_bytes() == b"weights"
