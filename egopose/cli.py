@@ -356,6 +356,11 @@ def _mocap_parser(sub) -> None:
     p.set_defaults(func=cmd_mocap_show)
 
 
+def _add_pose_half_angle(p) -> None:
+    p.add_argument("--pose-half-angle", action="store_true",
+                   help="Eq. 3 on half the rotation angle (the authors' code; the paper-scale trackers train with it)")
+
+
 def _train_parser(sub) -> None:
     tr = _group(sub, "train", "train policies")
     p = tr.add_parser("tracker", help="PPO tracking policy on reference motion (state + next reference frame)",
@@ -365,7 +370,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--held-out", nargs="+", metavar="SUBJECT", help="subjects never trained on (cross-subject test people)")
-    p.add_argument("--pose-half-angle", action="store_true", help="Eq. 3 on half the rotation angle (the authors' code)")
+    _add_pose_half_angle(p)
     p.add_argument("--gains", choices=("builder", "authors"), default="builder",
                    help="PD gains and torque limits: the humanoid's own or the authors' released ones")
     p.add_argument("--init-noise", type=_number(), default=0.0, metavar="RAD",
@@ -434,8 +439,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
-    p.add_argument("--pose-half-angle", action="store_true",
-                   help="Eq. 3 on half the rotation angle (the authors' code; the paper-scale trackers train with it)")
+    _add_pose_half_angle(p)
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
     p = tr.add_parser("forecaster", help="PPO forecasting policy pi(a | nu, phi) (recurrent, paper Sec. 3.2)",
