@@ -191,7 +191,8 @@ def cmd_train_forecaster(args) -> None:
 
     run = ForecastRun(iterations=args.iterations, steps=args.steps, envs=args.envs, chunk=args.chunk, seed=args.seed,
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
-                      minibatch=args.minibatch, policy_lr=args.policy_lr)
+                      minibatch=args.minibatch, policy_lr=args.policy_lr,
+                      start_from_estimate=args.start_from_estimate, estimator=args.estimator)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -461,6 +462,12 @@ def _train_parser(sub) -> None:
     p.add_argument("--chunk", type=int, default=30, help="sequence length of the PPO minibatches (default 30)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--minutes", type=_number(positive=True), help="stop after this much wall time (checkpointed)")
+    p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
+                   help="share of the episodes that start in the estimator's state after the context, as at test "
+                   "time (default 0: the ground truth of the 30th frame, the paper's); the states of every 3rd "
+                   "window are estimated once and cached in OUT/start_states.npz")
+    p.add_argument("--estimator", metavar="DIR", help="estimation model of those start states (default: the shipped "
+                   "egopose/pretrained/estimator)")
     p.add_argument("--action-std", type=_number(positive=True), metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)

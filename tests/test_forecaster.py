@@ -377,3 +377,120 @@ def test_a_killed_run_resumes_to_the_uninterrupted_weights(embedded_dataset, tmp
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f} {k}")
     rows = (tmp_path / "broken" / "train_log.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["1", "2", "3"]
+
+
+def _start_states(refs, humanoid, every=3, shift=0.05):
+    """Start states on every ``every``-th frame from the context on: the reference state with every hinge
+    moved by ``shift`` and the root 1 m along x (so that a start in them is told from one in the reference)."""
+    from egopose.sim.env import StartStates
+
+    out = []
+    for r in refs:
+        q = np.full(r.qpos.shape, np.nan)
+        v = np.full((r.num_frames, humanoid.model.nv), np.nan)
+        rows = np.arange(CONTEXT - 1, r.num_frames, every)
+        q[rows], v[rows] = r.qpos[rows], r.qvel[rows]
+        q[rows, 7:] += shift
+        q[rows, 0] += 1.0
+        out.append(StartStates(q, v))
+    return out
+
+
+def test_episodes_start_in_the_given_states(embedded_dataset, humanoid):
+    """init_from_start = 1: every episode starts in a given state at a frame that has one (x, heading and
+    hinges as given; only raised out of the floor), the horizon still fits the take; 0: the starts and states
+    of an env without start states, draw for draw."""
+    from egopose.sim.env import ImitationBatch
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    starts = _start_states(refs, humanoid)
+    env = ImitationBatch(humanoid, refs, 6, dataclasses.replace(FORECAST_ENV, init_from_start=1.0), seed=3,
+                         start_states=starts)
+    for _ in range(3):
+        env.reset()
+        for i in range(env.n):
+            st, s0 = starts[env.take[i]], int(env.start[i])
+            assert np.isfinite(st.qpos[s0]).all() and s0 >= CONTEXT - 1
+            keep = np.r_[0:2, 3:st.qpos.shape[1]]
+            np.testing.assert_allclose(env.qpos[i, keep], st.qpos[s0, keep], atol=1e-9)
+            assert env.qpos[i, 2] >= st.qpos[s0, 2] - 1e-9
+            assert 1 <= env.limit[i] <= HORIZON and s0 + env.limit[i] <= refs[env.take[i]].num_frames - 2
+    plain = ImitationBatch(humanoid, refs, 6, FORECAST_ENV, seed=3)
+    off = ImitationBatch(humanoid, refs, 6, FORECAST_ENV, seed=3, start_states=starts)
+    for _ in range(3):
+        np.testing.assert_array_equal(plain.reset(), off.reset())
+        np.testing.assert_array_equal(plain.start, off.start)
+
+
+def test_half_the_episodes_start_in_the_given_states(embedded_dataset, humanoid):
+    from egopose.sim.env import ImitationBatch
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    starts = _start_states(refs, humanoid)
+    env = ImitationBatch(humanoid, refs, 8, dataclasses.replace(FORECAST_ENV, init_from_start=0.5), seed=4,
+                         start_states=starts)
+    given = []
+    for _ in range(25):
+        env.reset()
+        given += [abs(env.qpos[i, 0] - refs[env.take[i]].qpos[env.start[i], 0]) > 0.5 for i in range(env.n)]
+    assert 0.35 < np.mean(given) < 0.65
+
+
+def test_start_states_are_checked(embedded_dataset, humanoid):
+    from egopose.sim.env import ImitationBatch, StartStates
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    cfg = dataclasses.replace(FORECAST_ENV, init_from_start=0.5)
+    with pytest.raises(ValueError, match="needs start_states"):
+        ImitationBatch(humanoid, refs, 1, cfg)
+    with pytest.raises(ValueError, match="one StartStates per reference"):
+        ImitationBatch(humanoid, refs, 1, cfg, start_states=_start_states(refs, humanoid)[:1])
+    empty = [StartStates(np.full(r.qpos.shape, np.nan), np.full((r.num_frames, humanoid.model.nv), np.nan))
+             for r in refs]
+    with pytest.raises(ValueError, match="no take has a start state"):
+        ImitationBatch(humanoid, refs, 1, cfg, start_states=empty)
+    with pytest.raises(ValueError, match="probability"):
+        dataclasses.replace(FORECAST_ENV, init_from_start=1.5)
+
+
+def test_estimated_start_states_are_the_estimators_and_cached(embedded_dataset, tmp_path, monkeypatch, one_thread):
+    """The training starts are the shipped estimator's state at the end of each 3rd window's context (the same
+    function the evaluation's starts come from), NaN elsewhere; a second call reads the cache, another estimator's
+    key makes it estimate again."""
+    import egopose.pipelines.forecast as fc
+    from egopose.infer.estimate import EstimationModel
+    from egopose.infer.forecasters import estimate_past
+    from egopose.pipelines.train import START_STATES_FILE, forecaster_start_states
+    from egopose.pretrained import pretrained_dir
+
+    est_dir = pretrained_dir("estimator")
+    name = min((n for n in embedded_dataset.take_names if embedded_dataset.take(n).num_frames >= CONTEXT + HORIZON + 4),
+               key=lambda n: embedded_dataset.take(n).num_frames)
+    take = embedded_dataset.take(name)
+    psi = _psi(embedded_dataset, [name])
+    got = forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est_dir, progress=False, echo=lambda m: None)
+    rows = [s - 1 for s in range(CONTEXT, take.num_frames - HORIZON + 1, fc.START_STRIDE)]
+    assert got[0].frames().tolist() == rows
+    s = rows[-1] + 1
+    from egopose.geometry import heading_angle
+
+    _, q, v = estimate_past(EstimationModel.load(est_dir), psi[0][s - CONTEXT:s], take.qpos[s - CONTEXT, :2],
+                            float(heading_angle(take.qpos[s - CONTEXT, 3:7])), embedded_dataset.fps)
+    np.testing.assert_allclose(got[0].qpos[s - 1], q)
+    np.testing.assert_allclose(got[0].qvel[s - 1], v)
+    assert np.abs(got[0].qpos[s - 1, 7:] - take.qpos[s - 1, 7:]).max() > 1e-3   # an estimate, not the truth
+
+    def boom(*a, **k):
+        raise AssertionError("estimated again")
+
+    monkeypatch.setattr(fc, "start_states", boom)
+    again = forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est_dir, progress=False,
+                                    echo=lambda m: None)
+    np.testing.assert_array_equal(again[0].qpos, got[0].qpos)
+    with pytest.raises(AssertionError, match="estimated again"):
+        forecaster_start_states(tmp_path, embedded_dataset, [name, name], psi * 2, est_dir, progress=False,
+                                echo=lambda m: None)
+    assert (tmp_path / START_STATES_FILE).exists()

@@ -267,6 +267,50 @@ class ForecastRun:
     epochs: int | None = None
     minibatch: int | None = None
     policy_lr: float | None = None
+    start_from_estimate: float = 0.0      # share of episodes that start in the estimator's state (test-time starts)
+    estimator: str | None = None          # the estimation model of those starts (default: the shipped one)
+
+
+#: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
+START_STATES_FILE = "start_states.npz"
+
+
+def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, estimator: Path,
+                            progress: bool = True, echo: Echo = print) -> list:
+    """The estimator's state at the end of the context of every START_STRIDE-th training window of each take
+    (:func:`egopose.pipelines.forecast.start_states`: the test-time start), cached in ``model/start_states.npz``
+    (reused when it was made by the same estimator for the same takes). -> [StartStates per take]"""
+    import time
+
+    import numpy as np
+
+    from egopose.features.flow import file_sha256
+    from egopose.infer.estimate import EstimationModel
+    from egopose.io import read_npz, write_npz
+    from egopose.pipelines.forecast import START_STRIDE, start_states
+    from egopose.rl.forecast_trainer import CONTEXT, HORIZON
+    from egopose.sim.env import StartStates
+
+    key = np.array([file_sha256(f) for f in sorted((estimator / "policy").glob("*.safetensors"))
+                    + sorted((estimator / "regressor").glob("*.safetensors"))] + list(takes))
+    cache = model / START_STATES_FILE
+    model.mkdir(parents=True, exist_ok=True)
+    if cache.exists():
+        got = read_npz(cache)
+        if "key" in got and got["key"].shape == key.shape and (got["key"] == key).all():
+            return [StartStates(got[f"qpos{k}"], got[f"qvel{k}"]) for k in range(len(takes))]
+        echo(f"{cache}: made by another estimator or for other takes; estimating the start states again")
+    est = EstimationModel.load(estimator)
+    t0 = time.time()
+    out, arrays = [], {"key": key}
+    for k, (n, p) in enumerate(zip(takes, psi)):
+        q = ds.take(n).qpos
+        sq, sv = start_states(est, p, q, ds.fps, CONTEXT, HORIZON, START_STRIDE, progress, n)
+        out.append(StartStates(sq, sv))
+        arrays[f"qpos{k}"], arrays[f"qvel{k}"] = sq, sv
+    write_npz(cache, **arrays)
+    echo(f"estimated the start states of every {START_STRIDE}rd window in {time.time() - t0:.0f} s ({cache})")
+    return out
 
 
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
@@ -274,7 +318,9 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                      run: ForecastRun = ForecastRun(), progress: bool = True, echo: Echo = print) -> list[dict]:
     """``egopose train forecaster``: the forecasting policy (paper Sec. 3.2) with recurrent PPO on the cross-subject
     training takes (every subject's first 80 % but ``held_out``'s), ψ from their lab video with ``encoder`` (default:
-    the shipped estimator's), optionally warm-started from a tracker (``init_from``). Writes ``out/model.json`` and
+    the shipped estimator's), optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate``
+    = P, that share of the episodes starts in the estimator's state after the context (``run.estimator``, default
+    the shipped one; :func:`forecaster_start_states`) instead of the ground truth. Writes ``out/model.json`` and
     ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
     import dataclasses
 
@@ -282,7 +328,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     from egopose.features.flow import file_sha256
     from egopose.models.forecaster import MODEL_FILE, POLICY_SUBDIR, read_model_meta, write_model_meta
     from egopose.pretrained import pretrained_dir
-    from egopose.rl.forecast_trainer import CONTEXT, FORECAST_PPO, HORIZON, ForecastTrainConfig, ForecastTrainer
+    from egopose.rl.forecast_trainer import (CONTEXT, FORECAST_ENV, FORECAST_PPO, HORIZON, ForecastTrainConfig,
+                                             ForecastTrainer, load_training_psi)
 
     model = check_output_path(out, "dir", "--out")
     ds = open_dataset(data, progress=progress)
@@ -295,6 +342,14 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
             "encoder": str(enc), "encoder_sha256": file_sha256(enc / "encoder.safetensors"),
             "context_frames": CONTEXT, "horizon": HORIZON,
             "init_from": None if init_from is None else str(init_from)}
+    if not 0.0 <= run.start_from_estimate <= 1.0:
+        raise InputError(None, f"--start-from-estimate is a probability, not {run.start_from_estimate}")
+    est_dir = None
+    if run.start_from_estimate > 0:
+        est_dir = Path(run.estimator) if run.estimator is not None else pretrained_dir("estimator")
+        if not (est_dir / "policy" / "policy.safetensors").exists():
+            raise InputError(est_dir / "policy" / "policy.safetensors", "missing: not an estimation model folder")
+        meta.update(start_from_estimate=run.start_from_estimate, start_estimator=str(est_dir))
     if (model / MODEL_FILE).exists():  # a resume must continue the same run
         old = read_model_meta(model)
         for k in ("dataset", "held_out_subject", "training_takes", "encoder_sha256"):
@@ -309,8 +364,11 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               encoder=str(enc), iterations=run.iterations, steps_per_iter=run.steps,
                               num_envs=run.envs, chunk=run.chunk, seed=run.seed, ppo=ppo,
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
-                              init_from=None if init_from is None else str(init_from))
-    trainer = ForecastTrainer(cfg, progress=progress)  # reads ψ of every take first: bad input stops here
+                              init_from=None if init_from is None else str(init_from),
+                              env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate))
+    psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
+    starts = None if est_dir is None else forecaster_start_states(model, ds, takes, psi, est_dir, progress, echo)
+    trainer = ForecastTrainer(cfg, psi=psi, progress=progress, start_states=starts)
     write_model_meta(model, meta)
     rows = trainer.train()
     _trained(rows, f"{model}/model.json, {model}/policy/checkpoint and {model}/policy/train_log.csv", echo)

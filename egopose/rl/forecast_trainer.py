@@ -112,10 +112,12 @@ def load_training_psi(dataset, takes: list[str], encoder: str | Path, family: st
 
 
 class ForecastTrainer:
-    """Recurrent PPO of the forecasting policy. ``psi``: ψ per take (default: computed with ``cfg.encoder``)."""
+    """Recurrent PPO of the forecasting policy. ``psi``: ψ per take (default: computed with ``cfg.encoder``);
+    ``start_states``: per take, the states episodes may start in (``cfg.env.init_from_start``: how often; see
+    :class:`~egopose.sim.env.StartStates`)."""
 
     def __init__(self, cfg: ForecastTrainConfig, psi: list[np.ndarray] | None = None, progress: bool = True,
-                 callback=None):
+                 callback=None, start_states=None):
         from egopose.data.dataset import Dataset
         from egopose.humanoid.model import Humanoid
         from egopose.sim.env import ImitationBatch
@@ -132,7 +134,8 @@ class ForecastTrainer:
             psi = load_training_psi(ds, list(cfg.takes), cfg.encoder)
         h = Humanoid.load()
         self.layout = StateLayout(h.num_hinges)
-        env = ImitationBatch(h, load_references(ds, list(cfg.takes), h), cfg.num_envs, cfg.env, seed=cfg.seed)
+        env = ImitationBatch(h, load_references(ds, list(cfg.takes), h), cfg.num_envs, cfg.env, seed=cfg.seed,
+                             start_states=start_states)
         self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
         S, H = self.layout.size, h.num_hinges
         self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)

@@ -98,6 +98,7 @@ class EnvConfig:
     residual_action: bool = False         # a = reference pose + action (off: a = action)
     init_noise: float = 0.0               # std of noise on the initial hinge angles (rad)
     init_from_guide: float = 0.0          # probability that an episode starts in the guide's state estimate
+    init_from_start: float = 0.0          # probability that an episode starts in a given start state (StartStates)
     lift_estimate: bool = True            # such a start is raised out of the floor (_set_state's lift)
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code); off: the paper's text
     gains: str = "builder"                # PD gains and torque limits: the humanoid's ("builder") or "authors"
@@ -114,12 +115,14 @@ class EnvConfig:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if not isinstance(self.min_start, int) or isinstance(self.min_start, bool) or self.min_start < 0:
             raise ValueError(f"min_start must be an integer >= 0, got {self.min_start!r}")
-        for name in ("fall_margin", "init_noise", "init_from_guide", "residual_force", "residual_force_weight"):
+        for name in ("fall_margin", "init_noise", "init_from_guide", "init_from_start", "residual_force",
+                     "residual_force_weight"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if self.init_from_guide > 1:
-            raise ValueError(f"init_from_guide is a probability, got {self.init_from_guide!r}")
+        for name in ("init_from_guide", "init_from_start"):
+            if getattr(self, name) > 1:
+                raise ValueError(f"{name} is a probability, got {getattr(self, name)!r}")
         for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
@@ -173,6 +176,20 @@ class Guide:
     state: np.ndarray | None = None   # (T, S) a state estimate per frame (episodes may start there)
 
 
+@dataclass(frozen=True)
+class StartStates:
+    """Simulated states of one take that episodes may start in instead of the reference state (forecasting: the
+    estimator's state at the end of each window's context, as at test time). ``qpos`` (T, nq) and ``qvel``
+    (T, nv), row t for an episode starting at frame t; NaN rows where there is none."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+
+    def frames(self) -> np.ndarray:
+        """The frames that have a start state (sorted). Shape: (K,)"""
+        return np.flatnonzero(np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1))
+
+
 def take_probabilities(lengths: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Probability that an episode starts in each take: ∝ its frames (lengths (K,)), times its weight (K,)
     when given (e.g. :func:`egopose.data.protocols.person_balance_weights`). Shape: (K,)"""
@@ -191,10 +208,15 @@ class ImitationBatch:
     Episodes start in a take drawn with :func:`take_probabilities` (``take_weights``: optional per-take factors).
 
     Observation: z_t, then the next reference frame's z (``cfg.obs_reference``), then the take's
-    ``Guide.obs`` row for the next frame (when ``guides`` are given)."""
+    ``Guide.obs`` row for the next frame (when ``guides`` are given).
+
+    ``start_states`` (one :class:`StartStates` per take): with probability ``cfg.init_from_start`` an episode
+    starts in the one of them nearest its drawn start frame (same take; the horizon shortened where that frame
+    leaves less), placed as it is (its own position and heading), raised out of the floor (``lift_estimate``)."""
 
     def __init__(self, humanoid: Humanoid, refs: list[ReferenceFeatures], num_envs: int, cfg: EnvConfig = EnvConfig(),
-                 seed: int = 0, guides: list[Guide] | None = None, take_weights: np.ndarray | None = None):
+                 seed: int = 0, guides: list[Guide] | None = None, take_weights: np.ndarray | None = None,
+                 start_states: list[StartStates] | None = None):
         self.h = humanoid
         self.m = pd_model(humanoid, cfg.gains, cfg.joint_ranges, cfg.self_collision)
         self.cfg = cfg
@@ -225,6 +247,20 @@ class ImitationBatch:
                                  "run 'egopose train regressor' again)")
             self._guide_obs = np.concatenate([g.obs for g in guides]).astype(float)
             self._guide_base = np.concatenate([g.base for g in guides]).astype(float)
+        self.start_states = start_states
+        self._start_frames: list[np.ndarray] = []
+        if cfg.init_from_start > 0 and start_states is None:
+            raise ValueError("init_from_start > 0 needs start_states")
+        if start_states is not None:
+            if len(start_states) != len(refs) or any(
+                    st.qpos.shape != (r.num_frames, self.m.nq) or st.qvel.shape != (r.num_frames, self.m.nv)
+                    for st, r in zip(start_states, refs)):
+                raise ValueError(f"one StartStates per reference, qpos (T, {self.m.nq}) and qvel (T, {self.m.nv})")
+            for st, r in zip(start_states, refs):
+                f = st.frames()
+                self._start_frames.append(f[(f >= min(cfg.min_start, r.num_frames - 3)) & (f <= r.num_frames - 3)])
+            if cfg.init_from_start > 0 and not any(len(f) for f in self._start_frames):
+                raise ValueError("init_from_start > 0 but no take has a start state at an allowed start frame")
         self._head_z_min = np.array([r.head_z_min for r in refs])
         self._last = np.array([r.num_frames - 1 for r in refs])
         self.take = np.zeros(num_envs, dtype=int)
@@ -307,6 +343,15 @@ class ImitationBatch:
             self.start[i] = start or 0
             self.limit[i] = min(self.cfg.horizon, self.refs[take].num_frames - 2 - self.start[i])
         ref = self.refs[self.take[i]]
+        if (self.cfg.init_from_start > 0 and take is None and len(self._start_frames[self.take[i]])
+                and self.rng.random() < self.cfg.init_from_start):
+            f = self._start_frames[self.take[i]]
+            s0 = int(f[np.argmin(np.abs(f - self.start[i]))])
+            self.start[i] = s0
+            self.limit[i] = min(self.cfg.horizon, ref.num_frames - 2 - s0)
+            st = self.start_states[self.take[i]]
+            self._set_state(i, st.qpos[s0].copy(), st.qvel[s0].copy(), lift=self.cfg.lift_estimate)
+            return
         s0 = self.start[i]
         q, v = ref.qpos[s0].copy(), ref.qvel[s0]
         g = None if self.guides is None else self.guides[self.take[i]]
