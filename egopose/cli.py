@@ -214,13 +214,18 @@ def cmd_eval(args) -> None:
     from egopose.pipelines import evaluate, evaluate_forecast
 
     if args.task == "forecast":
+        from egopose.pipelines.forecast import forecaster_dirs
+
         if args.no_ablation:
             raise InputError(None, "--no-ablation is for --task estimate")
+        dirs = forecaster_dirs(args.forecaster_model or [])
         evaluate_forecast(args.out, args.protocol, args.methods, args.start, args.frames, args.model, args.data,
-                          command=args.command_line, progress=args.progress)
+                          model_dirs=dirs, command=args.command_line, progress=args.progress)
         return
     if args.start != "estimate":
         raise InputError(None, "--start is for --task forecast")
+    if args.forecaster_model:
+        raise InputError(None, "--forecaster-model is for --task forecast")
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
              command=args.command_line, methods=args.methods, progress=args.progress)
 
@@ -538,6 +543,9 @@ def _eval_parser(sub) -> None:
     p.add_argument("--start", choices=["estimate", "truth"], default="estimate",
                    help="--task forecast: the start state at s - 1 from the estimator on the 30 context frames "
                         "(default, the paper's protocol) or the ground truth")
+    p.add_argument("--forecaster-model", nargs="+", metavar="DIR",
+                   help="--task forecast: trained forecasting model folders (egopose train forecaster / "
+                        "forecast-baseline) scored instead of the shipped model of the same method")
     p.set_defaults(func=cmd_eval)
 
 

@@ -103,3 +103,24 @@ def test_eval_forecast_refuses_bad_options_before_work(tmp_path, capsys):
     assert main(["eval", "--start", "truth", "--out", str(tmp_path / "o")]) == 2
     assert "--task forecast" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_eval_forecast_scores_a_given_model_folder(tiny_erd, tmp_path, capsys):
+    """--forecaster-model: the folder's own method is scored from that folder (named in the table's header);
+    a folder that holds no forecasting model, two of one method, or the option without --task forecast are one
+    error each, before any work."""
+    from egopose.pipelines.forecast import forecaster_dirs
+
+    assert forecaster_dirs([tiny_erd]) == {"erd": tiny_erd}
+    out = tmp_path / "o"
+    for argv, why in ((["--task", "forecast", "--forecaster-model", str(tmp_path)], "not a forecasting model folder"),
+                      (["--task", "forecast", "--forecaster-model", str(tiny_erd), str(tiny_erd)], "a second erd"),
+                      (["--forecaster-model", str(tiny_erd)], "is for --task forecast")):
+        assert main(["eval", *argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0]
+        assert not out.exists()
+    assert main(["eval", "--task", "forecast", "--protocol", "cross-subject", "--methods", "erd", "--frames", "120",
+                 "--forecaster-model", str(tiny_erd), "--out", str(out), "--quiet"]) == 0
+    md = (out / "forecast.md").read_text()
+    assert str(tiny_erd) in md and "ERD" in md

@@ -121,6 +121,20 @@ def _method_of_folder(folder: Path) -> str | None:
     return None
 
 
+def forecaster_dirs(folders: Sequence[str | Path]) -> dict[str, Path]:
+    """Method -> folder of trained forecasting models (``egopose eval --forecaster-model``), each folder's method
+    read from the folder itself (:func:`_method_of_folder`); one folder per method."""
+    out: dict[str, Path] = {}
+    for f in map(Path, folders):
+        method = _method_of_folder(f)
+        if method is None:
+            raise InputError(f, "not a forecasting model folder (neither baseline.json nor model.json with policy/)")
+        if method in out:
+            raise InputError(f, f"a second {method} model (the first: {out[method]}); give one folder per method")
+        out[method] = f
+    return out
+
+
 def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = None) -> list:
     """The forecasters of ``methods`` (default: every shipped one, ``ours`` only when its model exists). PyTorch
     runs on one thread from here on: batch-1 LSTM steps are far slower on two threads of a busy machine."""
@@ -133,7 +147,7 @@ def load_forecasters(methods: Sequence[str] | None, model_dirs: dict | None = No
         unknown = [m for m in methods if m not in METHODS]
         if unknown:
             raise InputError(None, f"unknown forecasting method {unknown[0]!r}; choose from: {', '.join(METHODS)}")
-    names = list(dict.fromkeys(methods or available_methods()))
+    names = list(dict.fromkeys(methods or [*available_methods(), *(model_dirs or {})]))
     if not methods and names == ["hold"]:
         raise InputError(None, "no forecasting model is shipped; train one with 'egopose train forecast-baseline'")
     return [load_method(n, (model_dirs or {}).get(n)) for n in names]
