@@ -494,3 +494,29 @@ def test_estimated_start_states_are_the_estimators_and_cached(embedded_dataset, 
         forecaster_start_states(tmp_path, embedded_dataset, [name, name], psi * 2, est_dir, progress=False,
                                 echo=lambda m: None)
     assert (tmp_path / START_STATES_FILE).exists()
+
+
+def test_start_state_cache_is_keyed_by_psi(embedded_dataset, tmp_path, monkeypatch, one_thread):
+    """Other ψ for the same takes (another encoder) must not reuse the cached start states."""
+    import egopose.pipelines.forecast as fc
+    from egopose.pipelines.train import forecaster_start_states
+    from egopose.pretrained import pretrained_dir
+
+    name = min((n for n in embedded_dataset.take_names if embedded_dataset.take(n).num_frames >= CONTEXT + HORIZON + 4),
+               key=lambda n: embedded_dataset.take(n).num_frames)
+    psi = _psi(embedded_dataset, [name])
+    calls = []
+    real = fc.start_states
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(fc, "start_states", counted)
+    est = pretrained_dir("estimator")
+    forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est, progress=False, echo=lambda m: None)
+    forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est, progress=False, echo=lambda m: None)
+    assert len(calls) == 1
+    forecaster_start_states(tmp_path, embedded_dataset, [name], [psi[0] + 1.0], est, progress=False,
+                            echo=lambda m: None)
+    assert len(calls) == 2

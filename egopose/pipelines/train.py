@@ -279,7 +279,7 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
                             progress: bool = True, echo: Echo = print) -> list:
     """The estimator's state at the end of the context of every START_STRIDE-th training window of each take
     (:func:`egopose.pipelines.forecast.start_states`: the test-time start), cached in ``model/start_states.npz``
-    (reused when it was made by the same estimator for the same takes). -> [StartStates per take]"""
+    (reused when it was made by the same estimator for the same takes and ψ). -> [StartStates per take]"""
     import time
 
     import numpy as np
@@ -291,8 +291,11 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
     from egopose.rl.forecast_trainer import CONTEXT, HORIZON
     from egopose.sim.env import StartStates
 
+    import hashlib
+
     key = np.array([file_sha256(f) for f in sorted((estimator / "policy").glob("*.safetensors"))
-                    + sorted((estimator / "regressor").glob("*.safetensors"))] + list(takes))
+                    + sorted((estimator / "regressor").glob("*.safetensors"))] + list(takes)
+                   + [hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest() for p in psi])
     cache = model / START_STATES_FILE
     model.mkdir(parents=True, exist_ok=True)
     if cache.exists():
