@@ -294,6 +294,11 @@ class ImitationBatch:
         return self.layout.size * (2 if self.cfg.obs_reference else 1) + extra
 
     # ---- episode control ------------------------------------------------------------------------------
+    def _steps_left(self, take: int, start: int) -> int:
+        """Policy steps an episode starting at frame ``start`` of ``take`` may run: the horizon, or fewer where
+        the take ends first."""
+        return min(self.cfg.horizon, self.refs[take].num_frames - 2 - int(start))
+
     def _sample_start(self, i: int) -> None:
         k = int(self.rng.choice(len(self.refs), p=self._take_p))
         T = self.refs[k].num_frames
@@ -305,7 +310,7 @@ class ImitationBatch:
         else:  # forecasting: frames before min_start are the context; a take too short for the horizon gets less
             lo = min(self.cfg.min_start, T - 3)
             self.start[i] = int(self.rng.integers(lo, T - horizon - 1)) if T - horizon - 1 > lo else lo
-            self.limit[i] = min(self.cfg.horizon, T - 2 - self.start[i])
+            self.limit[i] = self._steps_left(k, self.start[i])
         self.t[i] = 0
 
     def _set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> None:
@@ -341,14 +346,14 @@ class ImitationBatch:
         if take is not None:
             self.take[i] = take
             self.start[i] = start or 0
-            self.limit[i] = min(self.cfg.horizon, self.refs[take].num_frames - 2 - self.start[i])
+            self.limit[i] = self._steps_left(take, self.start[i])
         ref = self.refs[self.take[i]]
         if (self.cfg.init_from_start > 0 and take is None and len(self._start_frames[self.take[i]])
                 and self.rng.random() < self.cfg.init_from_start):
             f = self._start_frames[self.take[i]]
             s0 = int(f[np.argmin(np.abs(f - self.start[i]))])
             self.start[i] = s0
-            self.limit[i] = min(self.cfg.horizon, ref.num_frames - 2 - s0)
+            self.limit[i] = self._steps_left(self.take[i], s0)
             st = self.start_states[self.take[i]]
             self._set_state(i, st.qpos[s0].copy(), st.qvel[s0].copy(), lift=self.cfg.lift_estimate)
             return
