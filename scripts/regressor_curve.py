@@ -127,13 +127,20 @@ def main() -> None:
         steps = args.steps or int(min(6000, max(1500, 1500 * m / 2)))
         rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch)
         t0 = time.time()
+
+        def progress(rec: dict, m=m, t0=t0) -> None:  # one line per validation: a long run shows where it is
+            print(f"{m:g} min: step {rec['step']}, loss {rec['loss']:.3f}"
+                  + (f", validation {rec['val']:.3f}" if "val" in rec else "") + f", {time.time() - t0:.0f} s",
+                  flush=True)
+
         if args.end_to_end:
             enc_m, tr = train_end_to_end(seqs, enc, rcfg, EndToEndConfig(encoder_lr=args.encoder_lr, eval_every=250,
                                                                          val_frames=args.val_frames, device=args.device),
-                                         val=[cache[n] for n in val])
+                                         val=[cache[n] for n in val], callback=progress)
             run = lambda x: predict(enc_m, tr, x)[0]
         else:
-            enc_m, tr = None, train_regressor(seqs, rcfg, val=[cache[n] for n in val], eval_every=250)
+            enc_m, tr = None, train_regressor(seqs, rcfg, val=[cache[n] for n in val], eval_every=250,
+                                              callback=progress)
             run = lambda x: tr.predict(x)[0]
         t_train = time.time() - t0
         mean_state = np.concatenate([z for _, z in seqs]).mean(0)

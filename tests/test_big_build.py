@@ -115,6 +115,48 @@ def test_bandai_walk_turn_keeps_its_knees_and_spine(humanoid):
     assert np.abs(ref.qpos[:, twist]).max() < np.deg2rad(30)
 
 
+@pytest.mark.skipif(not (SHARED_MOCAP / "bandai").is_dir(), reason="../shared/data/mocap not present")
+def test_hands_without_a_bone_turn_with_their_forearms(humanoid):
+    """The Bandai rig's hands end in zero-length end sites, so no bone lines them up with the humanoid's.
+    With the source's hands held rigid to its forearms, the humanoid's hands must keep their rest angle to
+    the forearm in every frame (before the fix they pointed sideways from a hanging arm: 70-80° off)."""
+    import mujoco
+
+    from egopose.geometry import quat_conj, quat_rotate
+    from egopose.mocap.load import load_motions
+
+    m, roles = load_motions(SHARED_MOCAP / "bandai" / "dataset-1" / "dataset-1_walk_normal_001.bvh")[0]
+    rot = m.rotations.copy()
+    for s in "lr":
+        f, k = roles[f"forearm_{s}"], roles[f"hand_{s}"]
+        assert np.allclose(m.end_pos[k], m.rest_pos[k])            # no hand bone in the source
+        turn = quat_mul(rot[:, f], quat_conj(np.broadcast_to(m.rest_quat[f], rot[:, f].shape)))
+        rot[:, k] = quat_mul(turn, np.broadcast_to(m.rest_quat[k], rot[:, k].shape))
+    ref = retarget(dataclasses.replace(m, rotations=rot), roles, humanoid)
+    model, data = humanoid.model, mujoco.MjData(humanoid.model)
+
+    def hand_to_forearm_deg(qpos, rest_quat):
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        out = []
+        for s in "lr":
+            hand, fore = humanoid.body_by_role[f"hand_{s}"], humanoid.body_by_role[f"forearm_{s}"]
+            hb, fb = humanoid.body_id(hand), humanoid.body_id(fore)
+            d_hand = quat_rotate(quat_mul(data.xquat[hb], quat_conj(rest_quat[hb])), humanoid.rest_end(hand))
+            d_fore = data.xpos[hb] - data.xpos[fb]
+            out.append(np.degrees(np.arccos(d_hand @ d_fore / np.linalg.norm(d_hand) / np.linalg.norm(d_fore))))
+        return np.array(out)
+
+    q0 = np.zeros(model.nq)
+    q0[3] = 1.0
+    data.qpos[:] = q0
+    mujoco.mj_kinematics(model, data)
+    rest_quat = data.xquat.copy()
+    at_rest = hand_to_forearm_deg(q0, rest_quat)
+    for t in range(0, ref.num_frames, 10):
+        assert np.abs(hand_to_forearm_deg(ref.qpos[t], rest_quat) - at_rest).max() < 3.0, t
+
+
 def test_subject_names():
     assert clipmod.normalise_subject("CMU 02") == "2"
     assert clipmod.normalise_subject("Bandai (one of 3 actors, not labelled per clip)") == "bandai"

@@ -110,7 +110,7 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
     D = quat_continuous(m.delta_rotations())  # (T, J, 4)
 
     # fixed rest alignment B per body
-    align = {}
+    align, boneless = {}, []
     for b in bodies:
         role = h.role(b)
         s = src_of[b]
@@ -129,11 +129,17 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
             dt = rest_t[c] - rest_t[b]
             ds = m.rest_pos[src_of[c]] - m.rest_pos[s]
         if np.linalg.norm(ds) < 1e-6 or np.linalg.norm(dt) < 1e-6:
-            align[b] = np.array([1.0, 0, 0, 0])
+            # no bone to line up (a rig whose hands or head end in a zero-length end site): the body keeps
+            # its rest pose relative to its parent, i.e. takes the parent's alignment. (The identity would
+            # copy the source's rotation away from *its* rest: where that rest is a stand-in frame with the
+            # arms down and the humanoid's has them out, the hands stayed pointing sideways.)
+            align[b] = align.get(h.parent(b), np.array([1.0, 0, 0, 0]))
+            boneless.append(b)
         else:
             align[b] = quat_between(dt, ds)
 
     G = {b: quat_mul(D[:, src_of[b]], np.broadcast_to(align[b], (T, 4))) for b in bodies}
+    copied = dict(G)
     # Aim every bone with a child at the source joint that child follows: exact when both rigs split a
     # chain the same way, and still right when they do not (three spine bones driving two).
     for b in bodies:
@@ -158,6 +164,14 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
             upper=m.positions[:, src_of[c]] - m.positions[:, src_of[b]],
             lower=m.positions[:, src_of[g]] - m.positions[:, src_of[c]],
             fallback=G[b])
+
+    # A body without a source bone of its own cannot be aimed: it turns with its parent's correction, so
+    # that it keeps the source's rotation relative to the parent (a hand stays in line with its forearm
+    # where the source's does).
+    for b in boneless:
+        p = h.parent(b)
+        if p is not None and p in G:
+            G[b] = quat_mul(quat_mul(G[p], quat_conj(copied[p])), G[b])
 
     qpos = np.zeros((T, h.nq))
     qpos[:, h.root_quat_slice] = quat_continuous(G[h.root_body])
