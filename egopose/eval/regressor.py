@@ -36,9 +36,20 @@ def states_to_qpos(z: np.ndarray, layout: StateLayout) -> np.ndarray:
     return pose_from_state(z, layout, np.zeros((T, 2)), np.zeros(T))[0]
 
 
+#: The groups a head camera's view of the scene says most about (the body under it and its stance); the rest
+#: (arms, neck, head) it sees little of. E_pose is split by these in :class:`RegressorScore`.
+LOWER_BODY = ("root", "hip", "knee", "ankle", "spine")
+
+
 @dataclass
 class RegressorScore:
-    """F and the constant pose on one test set: E_pose (rad), E_vel (rad/s), R² per group, frames."""
+    """F and the constant pose on one test set: E_pose (rad), E_vel (rad/s), R² per group, frames.
+
+    ``e_pose_own_mean`` is E_pose of the test set's *own* mean pose: the best any constant can do there. The
+    gap between it and ``e_pose_constant`` is the offset between the training and the test people's mean
+    poses, which no regressor of the wearer's motion removes unless it recognises the person (or the rig).
+    ``e_pose_lower*`` / ``e_pose_upper*``: E_pose over the :data:`LOWER_BODY` dimensions and over the others.
+    """
 
     frames: int
     e_pose: float
@@ -46,6 +57,11 @@ class RegressorScore:
     e_pose_constant: float
     e_vel_constant: float
     r2: dict[str, float]
+    e_pose_own_mean: float = float("nan")
+    e_pose_lower: float = float("nan")
+    e_pose_lower_constant: float = float("nan")
+    e_pose_upper: float = float("nan")
+    e_pose_upper_constant: float = float("nan")
 
     @property
     def gain(self) -> float:
@@ -58,7 +74,7 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
     """Score F's state estimates ``pred`` against ``truth`` (lists of (T_i, S) per take), next to the
     constant ``mean_state`` (S,). Frame-weighted over takes."""
     layout = StateLayout(humanoid.num_hinges)
-    errs, verrs, cerrs, cverrs, P, Y = [], [], [], [], [], []
+    errs, verrs, cerrs, cverrs, P, Y, C = [], [], [], [], [], [], []
     for zp, zt in zip(pred, truth):
         qp, qt = states_to_qpos(zp, layout), states_to_qpos(zt, layout)
         qc = states_to_qpos(np.broadcast_to(mean_state, zt.shape).copy(), layout)
@@ -68,24 +84,34 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
         cverrs.append(velocity_error_per_frame(qc, qt, fps))
         P.append(pose_angles(qp))
         Y.append(pose_angles(qt))
-    P, Y = np.concatenate(P), np.concatenate(Y)
+        C.append(pose_angles(qc))
+    P, Y, C = np.concatenate(P), np.concatenate(Y), np.concatenate(C)
     sse = ((P - Y) ** 2).sum(0)
     sst = ((Y - Y.mean(0)) ** 2).sum(0)
     r2 = 1.0 - sse / np.maximum(sst, 1e-12)
     groups = pose_groups(humanoid)
     by = {g: float(np.mean([r for r, gg in zip(r2, groups) if gg == g])) for g in dict.fromkeys(groups)}
+    lower = np.isin(groups, LOWER_BODY)
+
+    def e(x: np.ndarray, dims: np.ndarray) -> float:  # E_pose of the frames x over some pose dimensions
+        return float(np.linalg.norm((x - Y)[:, dims], axis=1).mean())
+
     cat = np.concatenate
     return RegressorScore(len(P), float(cat(errs).mean()), float(cat(verrs).mean()), float(cat(cerrs).mean()),
-                          float(cat(cverrs).mean()), by)
+                          float(cat(cverrs).mean()), by, e_pose_own_mean=e(Y.mean(0), np.ones_like(lower)),
+                          e_pose_lower=e(P, lower), e_pose_lower_constant=e(C, lower),
+                          e_pose_upper=e(P, ~lower), e_pose_upper_constant=e(C, ~lower))
 
 
 def score_table(rows: dict[str, RegressorScore], groups=("hip", "knee", "ankle", "spine", "shoulder", "elbow")) -> str:
     """Markdown: one row per (label, score)."""
-    head = ("| test set | frames | E_pose F | E_pose constant | F below constant | E_vel F | E_vel constant | "
+    head = ("| test set | frames | E_pose F | E_pose constant | F below constant | E_pose own mean | "
+            "lower body F / constant | upper body F / constant | E_vel F | E_vel constant | "
             + " | ".join(f"R² {g}" for g in groups) + " |")
-    lines = [head, "| " + " | ".join(["---"] * (7 + len(groups))) + " |"]
+    lines = [head, "| " + " | ".join(["---"] * (10 + len(groups))) + " |"]
     for label, s in rows.items():
         lines.append(f"| {label} | {s.frames} | {s.e_pose:.3f} | {s.e_pose_constant:.3f} | {100 * s.gain:.1f} % | "
-                     f"{s.e_vel:.2f} | {s.e_vel_constant:.2f} | "
+                     f"{s.e_pose_own_mean:.3f} | {s.e_pose_lower:.3f} / {s.e_pose_lower_constant:.3f} | "
+                     f"{s.e_pose_upper:.3f} / {s.e_pose_upper_constant:.3f} | {s.e_vel:.2f} | {s.e_vel_constant:.2f} | "
                      + " | ".join(f"{s.r2.get(g, float('nan')):.2f}" for g in groups) + " |")
     return "\n".join(lines)
