@@ -49,6 +49,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, help="fragments per step (default 16; 4 end to end)")
     ap.add_argument("--val-frames", type=int, default=4096, help="end to end: validation frames per evaluation")
     ap.add_argument("--device", default="cpu", help="end to end: torch device")
+    ap.add_argument("--std-floor", type=float, default=0.0,
+                    help="no state dimension standardised by less than this × its block's median std (0: off)")
     args = ap.parse_args()
     if args.scratch_encoder and not args.end_to_end:
         ap.error("--scratch-encoder is for --end-to-end")
@@ -125,7 +127,8 @@ def main() -> None:
         frames = sum(len(p) for p, _ in seqs)
         seqs += [extra[(n, k)] for n in train_sets[m] for k in range(1, scenes)]
         steps = args.steps or int(min(6000, max(1500, 1500 * m / 2)))
-        rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch)
+        rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch,
+                                    std_floor=args.std_floor)
         t0 = time.time()
 
         def progress(rec: dict, m=m, t0=t0) -> None:  # one line per validation: a long run shows where it is

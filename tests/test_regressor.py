@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from egopose.geometry import heading_angle
-from egopose.models.regressor import RegressorConfig, StateRegressor, StateScaler, integrate_states
+from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, StateRegressor, StateScaler,
+                                      integrate_states, state_std_floor, train_regressor)
 from egopose.sim.features import StateLayout, state_vector
 
 
@@ -44,6 +45,34 @@ def test_scaler_round_trip():
     z = np.random.default_rng(2).normal(3, 2, (100, 4))
     s = StateScaler.fit(z)
     np.testing.assert_allclose(s.decode(s.encode(z)), z)
+
+
+def test_std_floor_per_block_by_hand():
+    """Two hinges (S = 15): a hinge angle that never moves is standardised by half its block's median std."""
+    rng = np.random.default_rng(3)
+    z = rng.normal(0, 1, (4000, 15))
+    lay = StateLayout(2)
+    z[:, lay.hinge_pos] = np.stack([rng.normal(0, 0.2, 4000), np.full(4000, 0.7)], axis=1)  # one still hinge
+    floor = state_std_floor(z, 0.5)
+    assert floor.shape == (15,)
+    np.testing.assert_allclose(floor[lay.hinge_pos], 0.5 * np.median(z[:, lay.hinge_pos].std(0)))
+    np.testing.assert_allclose(floor[lay.hinge_vel], 0.5 * np.median(z[:, lay.hinge_vel].std(0)))
+    s = StateScaler.fit(z, floor)
+    assert np.isclose(s.std[lay.hinge_pos][1], 0.05, rtol=0.05)    # 0.5 × median(0.2, 0) = 0.05, not 1e-3
+    assert np.isclose(s.std[lay.hinge_pos][0], 0.2, rtol=0.05)     # a moving one keeps its own std
+    np.testing.assert_allclose(s.decode(s.encode(z)), z)
+    assert np.all(StateScaler.fit(z).std[lay.hinge_pos][1] == 1e-3)  # without a floor: the old 1e-3
+
+
+def test_std_floor_is_used_by_training_and_off_by_default():
+    rng = np.random.default_rng(4)
+    seqs = [(rng.normal(size=(40, 6)).astype(np.float32), rng.normal(size=(40, 15))) for _ in range(2)]
+    for z in (z for _, z in seqs):
+        z[:, 5] = 0.3                                                   # a still hinge angle
+    cfg = dict(steps=2, window=10, pad=2, batch=2)
+    off = train_regressor(seqs, RegressorTrainConfig(**cfg))
+    on = train_regressor(seqs, RegressorTrainConfig(**cfg, std_floor=0.5))
+    assert off.z_scaler.std[5] == 1e-3 and on.z_scaler.std[5] > 0.1
 
 
 def test_posereg_reproduces_a_reference_from_its_own_states(embedded_dataset):

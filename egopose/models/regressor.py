@@ -67,14 +67,33 @@ class StateScaler:
     std: np.ndarray
 
     @classmethod
-    def fit(cls, z: np.ndarray) -> "StateScaler":
-        return cls(z.mean(axis=0), np.maximum(z.std(axis=0), 1e-3))
+    def fit(cls, z: np.ndarray, floor: np.ndarray | float = 1e-3) -> "StateScaler":
+        """Mean and std per dimension; no std below ``floor`` (a number or one per dimension)."""
+        return cls(z.mean(axis=0), np.maximum(z.std(axis=0), np.maximum(floor, 1e-3)))
 
     def encode(self, z: np.ndarray) -> np.ndarray:
         return (z - self.mean) / self.std
 
     def decode(self, zn: np.ndarray) -> np.ndarray:
         return zn * self.std + self.mean
+
+
+def state_std_floor(z: np.ndarray, fraction: float) -> np.ndarray:
+    """Per state dimension, ``fraction`` × the median std of its block of z (root height, root orientation,
+    hinge angles, root linear velocity, root angular velocity, hinge velocities). (T, S) -> (S,)
+
+    Why: a pool of mixed rigs has dimensions that barely move in most of it (the Bandai rig drives the
+    humanoid's upper back and upper neck from neighbours, std 0.006–0.04 there) but do move in other people.
+    Standardised by their own std, those few dimensions made 85 % of F's validation loss on new people and
+    picked its step (the 250th of 3,000) by noise; a floor relative to their block keeps every dimension in
+    the loss without letting a near-constant one dominate it."""
+    layout = StateLayout((z.shape[1] - 11) // 2)
+    std = z.std(axis=0)
+    out = np.zeros(z.shape[1])
+    for sl in (layout.root_height, layout.root_quat, layout.hinge_pos, layout.root_linvel, layout.root_angvel,
+               layout.hinge_vel):
+        out[sl] = fraction * np.median(std[sl])
+    return out
 
 
 def integrate_states(z: np.ndarray, layout: StateLayout, fps: float = 30.0, start_xy=(0.0, 0.0),
@@ -112,6 +131,8 @@ class RegressorTrainConfig:
     weight_decay: float = 1e-4
     input_noise: float = 0.1       # std of Gaussian noise on standardised ψ while training (regularises)
     seed: int = 0
+    std_floor: float = 0.0         # > 0: no state dimension standardised by less than this × its block's median
+    #                                std (state_std_floor); 0: its own std (the shipped models)
 
 
 @dataclass
@@ -172,7 +193,8 @@ def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = Regre
     rng = np.random.default_rng(cfg.seed)
     psi_all = np.concatenate([p for p, _ in seqs])
     z_all = np.concatenate([z for _, z in seqs])
-    psi_sc, z_sc = StateScaler.fit(psi_all), StateScaler.fit(z_all)
+    psi_sc = StateScaler.fit(psi_all)
+    z_sc = StateScaler.fit(z_all, state_std_floor(z_all, cfg.std_floor) if cfg.std_floor > 0 else 1e-3)
     mcfg = model_cfg or RegressorConfig(feature_dim=psi_all.shape[1], state_dim=z_all.shape[1])
     net = StateRegressor(mcfg)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

@@ -151,6 +151,7 @@ class RegressorRun:
     eval_every: int = 100
     val_frames: int = 4096
     device: str = "cpu"
+    std_floor: float = 0.0
 
     @property
     def end_to_end(self) -> bool:
@@ -168,9 +169,11 @@ class RegressorRun:
                 raise InputError(None, f"--{name.replace('_', '-')} must be at least 1, not {v}")
         if self.encoder_lr <= 0:
             raise InputError(None, f"--encoder-lr must be positive, not {self.encoder_lr}")
+        if not 0 <= self.std_floor < 10:
+            raise InputError(None, f"--std-floor must be in [0, 10), not {self.std_floor}")
         window, batch = (60, 4) if self.end_to_end else (120, 16)
         cfg = RegressorTrainConfig(steps=self.steps, seed=self.seed, window=self.window or window,
-                                   batch=self.batch or batch)
+                                   batch=self.batch or batch, std_floor=self.std_floor)
         if not self.end_to_end:
             return cfg, None
         from egopose.models.end_to_end import EndToEndConfig
