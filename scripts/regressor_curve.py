@@ -35,6 +35,8 @@ def main() -> None:
     ap.add_argument("--test-people", nargs="+", metavar="DATASET:SUBJECT",
                     default=[f"{Path.home() / '.cache/egopose/datasets/cmu-embedded'}:16"])
     ap.add_argument("--val-subjects", nargs="+", default=["7", "8"])
+    ap.add_argument("--exclude-subjects", nargs="+", default=[], metavar="SUBJECT",
+                    help="people left out of the training pool (e.g. bandai: a pool of the CMU people only)")
     ap.add_argument("--single-subject-minutes", type=float, default=3.0,
                     help="minutes of the training people's test takes scored as the single-subject set")
     ap.add_argument("--encoder", help="flow encoder folder (default: the shipped estimator's)")
@@ -77,13 +79,15 @@ def main() -> None:
     val_subjects = set(args.val_subjects)
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
     rng = np.random.default_rng(args.seed)
-    pool = [n for n in originals if ds.entry(n)["part"] == "train" and ds.entry(n)["subject"] not in held | val_subjects]
+    pool = [n for n in originals if ds.entry(n)["part"] == "train"
+            and ds.entry(n)["subject"] not in held | val_subjects | set(args.exclude_subjects)]
     pool = [pool[i] for i in rng.permutation(len(pool))]
     cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
     budget_frames = [int(m * 60 * ds.fps) for m in args.minutes]
     train_sets = {m: pool[:int(np.searchsorted(cum, f, side="right"))] for m, f in zip(args.minutes, budget_frames)}
     val = [n for n in originals if ds.entry(n)["subject"] in val_subjects]
-    single = [n for n in originals if ds.entry(n)["part"] == "test" and ds.entry(n)["subject"] not in held | val_subjects]
+    single = [n for n in originals if ds.entry(n)["part"] == "test"
+              and ds.entry(n)["subject"] not in held | val_subjects | set(args.exclude_subjects)]
     single = [single[i] for i in rng.permutation(len(single))]
     cs = np.cumsum([ds.entry(n)["num_frames"] for n in single])
     single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
@@ -157,7 +161,7 @@ def main() -> None:
         best = (m, tr, train_sets[m], enc_m)
     table = score_table(rows)
     head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
-            f"{', '.join(sorted(held | val_subjects))}; validation subjects {', '.join(sorted(val_subjects))}; "
+            f"{', '.join(sorted(held | val_subjects | set(args.exclude_subjects)))}; validation subjects {', '.join(sorted(val_subjects))}; "
             + ("encoder trained end to end with F; " if args.end_to_end else "frozen encoder; ") +
             f"rendering {t_render:.0f} s, features {t_feat:.0f} s on this machine (2 cores, shared with training).\n\n"
             + "\n".join(lines))
