@@ -170,7 +170,7 @@ def retarget(motion: Motion, roles: Roles, humanoid: Humanoid, fps: float = FPS,
     # where the source's does).
     for b in boneless:
         p = h.parent(b)
-        if p is not None and p in G:
+        if p is not None and p in G and G[b] is copied[b]:  # (a body the passes above oriented keeps that)
             G[b] = quat_mul(quat_mul(G[p], quat_conj(copied[p])), G[b])
 
     qpos = np.zeros((T, h.nq))
