@@ -31,7 +31,7 @@ from egopose.errors import InputError
 from egopose.features.cnn import EncoderConfig, FlowEncoder, TrainedEncoder, flow_to_tensor
 from egopose.features.flow import FlowConfig
 from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, StateRegressor, StateScaler,
-                                      TrainedRegressor, _fragments, state_std_floor)
+                                      TrainedRegressor, _fragments, fit_state_scaler)
 
 Clip = tuple[np.ndarray, np.ndarray]  # normalised flow (T, H, W, 2) (float16 memmaps of the cache too), z (T, S)
 
@@ -127,8 +127,7 @@ def train_end_to_end(clips: Sequence[Clip], encoder: TrainedEncoder,
     pick = index[np.sort(rng.permutation(len(index))[:e2e.scaler_frames])]
     sample = np.stack([clips[c][0][t] for c, t in pick])
     psi_sc = StateScaler.fit(encode_flow(enc, sample, e2e.encode_batch, e2e.device).astype(np.float64))
-    z_all = np.concatenate([z for _, z in clips])
-    z_sc = StateScaler.fit(z_all, state_std_floor(z_all, cfg.std_floor) if cfg.std_floor > 0 else 1e-3)
+    z_sc = fit_state_scaler(np.concatenate([z for _, z in clips]), cfg.std_floor)
     mcfg = model_cfg or RegressorConfig(feature_dim=enc.cfg.feature_dim, state_dim=clips[0][1].shape[1])
     net = StateRegressor(mcfg).to(dev)
     opt = torch.optim.AdamW([{"params": net.parameters(), "lr": cfg.lr},

@@ -96,6 +96,12 @@ def state_std_floor(z: np.ndarray, fraction: float) -> np.ndarray:
     return out
 
 
+def fit_state_scaler(z: np.ndarray, std_floor: float = 0.0) -> StateScaler:
+    """F's output standardisation on training states (T, S): with ``std_floor`` > 0, floored by
+    :func:`state_std_floor` (``RegressorTrainConfig.std_floor``)."""
+    return StateScaler.fit(z, state_std_floor(z, std_floor) if std_floor > 0 else 1e-3)
+
+
 def integrate_states(z: np.ndarray, layout: StateLayout, fps: float = 30.0, start_xy=(0.0, 0.0),
                      start_heading: float = 0.0) -> np.ndarray:
     """PoseReg: a global qpos sequence from states z (T, S) by integrating the root's heading-frame linear
@@ -194,7 +200,7 @@ def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = Regre
     psi_all = np.concatenate([p for p, _ in seqs])
     z_all = np.concatenate([z for _, z in seqs])
     psi_sc = StateScaler.fit(psi_all)
-    z_sc = StateScaler.fit(z_all, state_std_floor(z_all, cfg.std_floor) if cfg.std_floor > 0 else 1e-3)
+    z_sc = fit_state_scaler(z_all, cfg.std_floor)
     mcfg = model_cfg or RegressorConfig(feature_dim=psi_all.shape[1], state_dim=z_all.shape[1])
     net = StateRegressor(mcfg)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
