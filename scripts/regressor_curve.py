@@ -77,17 +77,18 @@ def main() -> None:
     tests = [(Dataset(d), s) for d, s in (x.rsplit(":", 1) for x in args.test_people)]
     held = {s for d, s in tests if d.path.resolve() == ds.path.resolve()}
     val_subjects = set(args.val_subjects)
+    left_out = held | val_subjects | set(args.exclude_subjects)  # nobody here trains F or counts as its training people
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
     rng = np.random.default_rng(args.seed)
     pool = [n for n in originals if ds.entry(n)["part"] == "train"
-            and ds.entry(n)["subject"] not in held | val_subjects | set(args.exclude_subjects)]
+            and ds.entry(n)["subject"] not in left_out]
     pool = [pool[i] for i in rng.permutation(len(pool))]
     cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
     budget_frames = [int(m * 60 * ds.fps) for m in args.minutes]
     train_sets = {m: pool[:int(np.searchsorted(cum, f, side="right"))] for m, f in zip(args.minutes, budget_frames)}
     val = [n for n in originals if ds.entry(n)["subject"] in val_subjects]
     single = [n for n in originals if ds.entry(n)["part"] == "test"
-              and ds.entry(n)["subject"] not in held | val_subjects | set(args.exclude_subjects)]
+              and ds.entry(n)["subject"] not in left_out]
     single = [single[i] for i in rng.permutation(len(single))]
     cs = np.cumsum([ds.entry(n)["num_frames"] for n in single])
     single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
@@ -161,7 +162,7 @@ def main() -> None:
         best = (m, tr, train_sets[m], enc_m)
     table = score_table(rows)
     head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
-            f"{', '.join(sorted(held | val_subjects | set(args.exclude_subjects)))}; validation subjects {', '.join(sorted(val_subjects))}; "
+            f"{', '.join(sorted(left_out))}; validation subjects {', '.join(sorted(val_subjects))}; "
             + ("encoder trained end to end with F; " if args.end_to_end else "frozen encoder; ") +
             f"rendering {t_render:.0f} s, features {t_feat:.0f} s on this machine (2 cores, shared with training).\n\n"
             + "\n".join(lines))

@@ -93,12 +93,12 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
     by = {g: float(np.mean([r for r, gg in zip(r2, groups) if gg == g])) for g in dict.fromkeys(groups)}
     lower = np.isin(groups, LOWER_BODY)
 
-    def e(x: np.ndarray, dims: np.ndarray) -> float:  # E_pose of the frames x over some pose dimensions
+    def e(x: np.ndarray, dims) -> float:  # E_pose of the frames x over some pose dimensions
         return float(np.linalg.norm((x - Y)[:, dims], axis=1).mean())
 
     cat = np.concatenate
     return RegressorScore(len(P), float(cat(errs).mean()), float(cat(verrs).mean()), float(cat(cerrs).mean()),
-                          float(cat(cverrs).mean()), by, e_pose_own_mean=e(Y.mean(0), np.ones_like(lower)),
+                          float(cat(cverrs).mean()), by, e_pose_own_mean=e(Y.mean(0), slice(None)),
                           e_pose_lower=e(P, lower), e_pose_lower_constant=e(C, lower),
                           e_pose_upper=e(P, ~lower), e_pose_upper_constant=e(C, ~lower))
 
