@@ -51,6 +51,13 @@ def main() -> None:
     ap.add_argument("--batch", type=int, help="fragments per step (default 16; 4 end to end)")
     ap.add_argument("--val-frames", type=int, default=4096, help="end to end: validation frames per evaluation")
     ap.add_argument("--device", default="cpu", help="end to end: torch device")
+    ap.add_argument("--first-subjects", nargs="+", default=[], metavar="SUBJECT",
+                    help="these people's training takes come first in the seeded order (every budget starts with them)")
+    ap.add_argument("--mirrors", action="store_true",
+                    help="also train on the left/right mirror of every training take (minutes count the originals)")
+    ap.add_argument("--align-subjects", nargs="+", default=[], metavar="SUBJECT",
+                    help="shift these training people's upper-body hinge targets by the median offset from the rest "
+                         "of the pool (egopose.data.conventions: a rig's arm convention)")
     ap.add_argument("--std-floor", type=float, default=0.0,
                     help="no state dimension standardised by less than this × its block's median std (0: off)")
     args = ap.parse_args()
@@ -59,7 +66,9 @@ def main() -> None:
 
     from egopose.data.dataset import Dataset
     from egopose.data.provenance import write_provenance
-    from egopose.eval.regressor import score_regressor, score_table
+    from egopose.data.conventions import convention_offset, upper_body_state_dims
+    from egopose.eval.regressor import LOWER_BODY, pose_groups, score_regressor, score_table
+    from egopose.sim.features import StateLayout
     from egopose.data.dataset import check_scenes
     from egopose.features.cache import features_for_take
     from egopose.features.cnn import EncoderConfig, load_encoder, save_encoder
@@ -83,6 +92,7 @@ def main() -> None:
     pool = [n for n in originals if ds.entry(n)["part"] == "train"
             and ds.entry(n)["subject"] not in left_out]
     pool = [pool[i] for i in rng.permutation(len(pool))]
+    pool = sorted(pool, key=lambda n: ds.entry(n)["subject"] not in args.first_subjects)  # stable: order kept within
     cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
     budget_frames = [int(m * 60 * ds.fps) for m in args.minutes]
     train_sets = {m: pool[:int(np.searchsorted(cum, f, side="right"))] for m, f in zip(args.minutes, budget_frames)}
@@ -95,7 +105,9 @@ def main() -> None:
 
     cfg = RenderConfig(side=False, mp4=False)
     scenes = check_scenes(args.scenes)
-    needed = sorted(set(train_sets[max(args.minutes)]) | set(val) | set(single))
+    mirror_of = {ds.entry(n)["mirror_of"]: n for n in ds.take_names if "mirror_of" in ds.entry(n)}
+    mirrors = [mirror_of[n] for n in train_sets[max(args.minutes)] if n in mirror_of] if args.mirrors else []
+    needed = sorted(set(train_sets[max(args.minutes)]) | set(val) | set(single) | set(mirrors))
     t0 = time.time()
     render_dataset(ds.path, "lab", takes=needed, config=cfg, workers=args.workers, resume=True)
     for k in range(1, scenes):
@@ -128,9 +140,19 @@ def main() -> None:
     best = None
     window, batch = (60, 4) if args.end_to_end else (120, 16)
     for m in args.minutes:
-        seqs = [cache[n] for n in train_sets[m]]
-        frames = sum(len(p) for p, _ in seqs)
-        seqs += [extra[(n, k)] for n in train_sets[m] for k in range(1, scenes)]
+        names = list(train_sets[m])
+        frames = sum(ds.entry(n)["num_frames"] for n in names)
+        names += [mirror_of[n] for n in train_sets[m] if n in mirror_of] if args.mirrors else []
+        seqs = [cache[n] for n in names] + [extra[(n, k)] for n in train_sets[m] for k in range(1, scenes)]
+        owners = names + [n for n in train_sets[m] for k in range(1, scenes)]
+        if args.align_subjects:  # one rig's arms onto the rest of the pool's convention
+            src = [i for i, n in enumerate(owners) if ds.entry(n)["subject"] in args.align_subjects]
+            ref = [i for i, n in enumerate(owners) if ds.entry(n)["subject"] not in args.align_subjects]
+            dims = upper_body_state_dims(pose_groups(h), StateLayout(h.num_hinges), LOWER_BODY)
+            offset = convention_offset([seqs[i][1] for i in ref], [seqs[i][1] for i in src], dims)
+            seqs = [(x, z + offset) if i in set(src) else (x, z) for i, (x, z) in enumerate(seqs)]
+            print(f"{m:g} min: {len(src)} of {len(seqs)} sequences shifted; largest |offset| "
+                  f"{np.abs(offset).max():.3f} rad", flush=True)
         steps = args.steps or int(min(6000, max(1500, 1500 * m / 2)))
         rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch,
                                     std_floor=args.std_floor)
@@ -157,8 +179,10 @@ def main() -> None:
             pred = [run(p) for p, _ in items]
             rows[f"{m:g} min ({frames} frames, {len(train_sets[m])} takes{scene_note}) → {label}"] = score_regressor(
                 pred, [z for _, z in items], mean_state, h, ds.fps)
-        lines.append(f"- {m:g} min: {len(train_sets[m])} takes, {frames} frames, {scenes} scene(s) each, {steps} steps "
-                     f"at most, trained in {t_train:.0f} s")
+        lines.append(f"- {m:g} min: {len(train_sets[m])} takes, {frames} frames, {scenes} scene(s) each"
+                     + (", + mirrors" if args.mirrors else "")
+                     + (f", {', '.join(args.align_subjects)} aligned" if args.align_subjects else "")
+                     + f", {steps} steps at most, trained in {t_train:.0f} s")
         best = (m, tr, train_sets[m], enc_m)
     table = score_table(rows)
     head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
@@ -170,6 +194,7 @@ def main() -> None:
     out = Path(args.out)
     write_text(out / "regressor_curve.md", head + "\n\n" + table + "\n")
     m, tr, takes, enc_m = best
+    takes = list(takes) + ([mirror_of[n] for n in takes if n in mirror_of] if args.mirrors else [])
     info = {"dataset": str(ds.path), "takes": takes, "held_out": sorted(held),
             "validation_subjects": sorted(val_subjects), "minutes": m, "scenes": scenes}
     save_regressor(out / "regressor", tr, info)
