@@ -53,3 +53,19 @@ def test_constant_pose_scores_zero_r2_and_no_gain(humanoid):
     # explain, no error): the group is their average
     assert sum(g == "knee" for g in pose_groups(humanoid)) == 2
     assert np.isclose(s.r2["knee"], 0.5)
+
+
+def test_centred_motion_removes_each_takes_offset(humanoid):
+    """An F that gets the knee's motion right but 0.3 rad off in every frame scores zero centred error and
+    correlation 1; the centred zero scores the motion's own spread."""
+    knee = _hinge(humanoid, "knee")
+    a, b = np.array([0.2, 0.4, 0.2, 0.4]), np.array([0.1, 0.1, 0.5, 0.5])
+    truth = [_states(humanoid, {knee: a}), _states(humanoid, {knee: b})]
+    pred = [_states(humanoid, {knee: a + 0.3}), _states(humanoid, {knee: b - 0.2})]
+    s = score_regressor(pred, truth, truth[0].mean(0), humanoid)
+    assert np.isclose(s.e_pose_lower, 0.25)                 # uncentred: 0.3 on four frames, 0.2 on four
+    assert np.isclose(s.e_pose_lower_centred, 0.0)
+    assert np.isclose(s.e_pose_lower_centred_zero, 0.15)    # a centred: ±0.1 on four frames, b: ±0.2 on four
+    assert np.isclose(s.corr["knee"], 1.0)                  # the still knee adds zeros to both sides
+    assert np.isnan(s.corr["hip"])                          # nothing moves there
+    assert "| 0.000 / 0.150 | nan / 1.00 |" in score_table({"x": s}).splitlines()[2]

@@ -8,7 +8,7 @@ constant training pose scores at most 0; groups average their dimensions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +49,10 @@ class RegressorScore:
     gap between it and ``e_pose_constant`` is the offset between the training and the test people's mean
     poses, which no regressor of the wearer's motion removes unless it recognises the person (or the rig).
     ``e_pose_lower*`` / ``e_pose_upper*``: E_pose over the :data:`LOWER_BODY` dimensions and over the others.
+    ``e_pose_lower_centred`` / ``..._zero``: the lower body's E_pose with F's and the true angles each centred on
+    their take's own mean, and of zero there (the centred constant): the motion F sees, without the per-take
+    offset of a person's (or a rig's) mean pose. ``corr``: per group, the correlation of the centred angles
+    (all frames and the group's dimensions pooled).
     """
 
     frames: int
@@ -62,6 +66,9 @@ class RegressorScore:
     e_pose_lower_constant: float = float("nan")
     e_pose_upper: float = float("nan")
     e_pose_upper_constant: float = float("nan")
+    e_pose_lower_centred: float = float("nan")
+    e_pose_lower_centred_zero: float = float("nan")
+    corr: dict[str, float] = field(default_factory=dict)
 
     @property
     def gain(self) -> float:
@@ -74,7 +81,7 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
     """Score F's state estimates ``pred`` against ``truth`` (lists of (T_i, S) per take), next to the
     constant ``mean_state`` (S,). Frame-weighted over takes."""
     layout = StateLayout(humanoid.num_hinges)
-    errs, verrs, cerrs, cverrs, P, Y, C = [], [], [], [], [], [], []
+    errs, verrs, cerrs, cverrs, P, Y, C, Pc, Yc = [], [], [], [], [], [], [], [], []
     for zp, zt in zip(pred, truth):
         qp, qt = states_to_qpos(zp, layout), states_to_qpos(zt, layout)
         qc = states_to_qpos(np.broadcast_to(mean_state, zt.shape).copy(), layout)
@@ -85,7 +92,9 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
         P.append(pose_angles(qp))
         Y.append(pose_angles(qt))
         C.append(pose_angles(qc))
-    P, Y, C = np.concatenate(P), np.concatenate(Y), np.concatenate(C)
+        Pc.append(P[-1] - P[-1].mean(0))
+        Yc.append(Y[-1] - Y[-1].mean(0))
+    P, Y, C, Pc, Yc = (np.concatenate(x) for x in (P, Y, C, Pc, Yc))
     sse = ((P - Y) ** 2).sum(0)
     sst = ((Y - Y.mean(0)) ** 2).sum(0)
     r2 = 1.0 - sse / np.maximum(sst, 1e-12)
@@ -96,22 +105,34 @@ def score_regressor(pred: list[np.ndarray], truth: list[np.ndarray], mean_state:
     def e(x: np.ndarray, dims) -> float:  # E_pose of the frames x over some pose dimensions
         return float(np.linalg.norm((x - Y)[:, dims], axis=1).mean())
 
+    def corr(g: str) -> float:
+        d = np.asarray(groups) == g
+        a, b = Pc[:, d].ravel(), Yc[:, d].ravel()
+        return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
+
     cat = np.concatenate
     return RegressorScore(len(P), float(cat(errs).mean()), float(cat(verrs).mean()), float(cat(cerrs).mean()),
                           float(cat(cverrs).mean()), by, e_pose_own_mean=e(Y.mean(0), slice(None)),
                           e_pose_lower=e(P, lower), e_pose_lower_constant=e(C, lower),
-                          e_pose_upper=e(P, ~lower), e_pose_upper_constant=e(C, ~lower))
+                          e_pose_upper=e(P, ~lower), e_pose_upper_constant=e(C, ~lower),
+                          e_pose_lower_centred=float(np.linalg.norm((Pc - Yc)[:, lower], axis=1).mean()),
+                          e_pose_lower_centred_zero=float(np.linalg.norm(Yc[:, lower], axis=1).mean()),
+                          corr={g: corr(g) for g in ("hip", "knee")})
 
 
 def score_table(rows: dict[str, RegressorScore], groups=("hip", "knee", "ankle", "spine", "shoulder", "elbow")) -> str:
     """Markdown: one row per (label, score)."""
     head = ("| test set | frames | E_pose F | E_pose constant | F below constant | E_pose own mean | "
-            "lower body F / constant | upper body F / constant | E_vel F | E_vel constant | "
+            "lower body F / constant | upper body F / constant | lower body centred per take: F / zero | "
+            "correlation centred: hip / knee | E_vel F | E_vel constant | "
             + " | ".join(f"R² {g}" for g in groups) + " |")
-    lines = [head, "| " + " | ".join(["---"] * (10 + len(groups))) + " |"]
+    lines = [head, "| " + " | ".join(["---"] * (12 + len(groups))) + " |"]
     for label, s in rows.items():
         lines.append(f"| {label} | {s.frames} | {s.e_pose:.3f} | {s.e_pose_constant:.3f} | {100 * s.gain:.1f} % | "
                      f"{s.e_pose_own_mean:.3f} | {s.e_pose_lower:.3f} / {s.e_pose_lower_constant:.3f} | "
-                     f"{s.e_pose_upper:.3f} / {s.e_pose_upper_constant:.3f} | {s.e_vel:.2f} | {s.e_vel_constant:.2f} | "
+                     f"{s.e_pose_upper:.3f} / {s.e_pose_upper_constant:.3f} | "
+                     f"{s.e_pose_lower_centred:.3f} / {s.e_pose_lower_centred_zero:.3f} | "
+                     f"{s.corr.get('hip', float('nan')):.2f} / {s.corr.get('knee', float('nan')):.2f} | "
+                     f"{s.e_vel:.2f} | {s.e_vel_constant:.2f} | "
                      + " | ".join(f"{s.r2.get(g, float('nan')):.2f}" for g in groups) + " |")
     return "\n".join(lines)
