@@ -175,7 +175,8 @@ def cmd_train_regressor(args) -> None:
     run = RegressorRun(steps=args.steps, seed=args.seed, scenes=args.scenes, window=args.window, batch=args.batch,
                        finetune_encoder=args.finetune_encoder, scratch_encoder=args.scratch_encoder,
                        encoder_width=args.encoder_width, encoder_lr=args.encoder_lr, eval_every=args.eval_every,
-                       val_frames=args.val_frames, device=args.device, std_floor=args.std_floor)
+                       val_frames=args.val_frames, device=args.device, std_floor=args.std_floor,
+                       val_on=args.val_on)
     train_regressor(args.out, args.data, args.held_out, args.encoder, run, progress=args.progress)
 
 
@@ -417,6 +418,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--window", type=int, metavar="FRAMES",
                    help="frames scored per training fragment (default 120; 60 end to end)")
     p.add_argument("--batch", type=int, metavar="N", help="fragments per step (default 16; 4 end to end)")
+    p.add_argument("--val-on", choices=["state", "pose"], default="state",
+                   help="what picks F's best step on the held-out takes: every state dimension (default) or the "
+                   "pose ones only (root tilt and hinge angles, what E_pose scores; rare velocity spikes at take "
+                   "joins otherwise dominate the sum)")
     p.add_argument("--std-floor", type=_number(), default=0.0, metavar="FRACTION",
                    help="standardise no state dimension by less than FRACTION × the median std of its block "
                    "(hinge angles, hinge velocities, ...): a pool of mixed rigs has near-still dimensions that "

@@ -40,8 +40,11 @@ def camera_path(humanoid, qpos: np.ndarray, camera: str) -> tuple[np.ndarray, np
     return pos, mat
 
 
-def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int) -> np.ndarray:
+def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int, rotation_only: bool = False) -> np.ndarray:
     """Per-frame windows of the camera path in the camera's heading frame. (T, 3), (T, 3, 3) -> (T, F)
+
+    ``rotation_only``: the camera's axes only (no positions, no height): what a flow encoder that sees the
+    head's rotation but not its translation could pass on.
 
     MuJoCo cameras look along their −z axis with +y up; the heading is the horizontal part of the view axis."""
     T = len(pos)
@@ -56,7 +59,16 @@ def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int) -> np.ndar
     rel = np.einsum("tij,tkj->tki", R, pos[idx] - pos[:, None])             # (T, K, 3)
     up = np.einsum("tij,tkj->tki", R, mat[idx][:, :, :, 1])
     fw = np.einsum("tij,tkj->tki", R, fwd[idx])
+    if rotation_only:
+        return np.concatenate([up.reshape(T, -1), fw.reshape(T, -1)], 1)
     return np.concatenate([rel.reshape(T, -1), up.reshape(T, -1), fw.reshape(T, -1), pos[:, 2:3]], 1)
+
+
+def window_stack(x: np.ndarray, half_window: int) -> np.ndarray:
+    """Frames t + k (k = −W … W, every second frame; clamped at the ends) side by side. (T, D) -> (T, D·K)"""
+    T = len(x)
+    idx = np.clip(np.arange(T)[:, None] + np.arange(-half_window, half_window + 1, 2)[None], 0, T - 1)
+    return x[idx].reshape(T, -1)
 
 
 def main() -> None:
@@ -69,6 +81,11 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--half-window", type=int, default=15, help="frames each side of t (default 15: 0.5 s at 30 fps)")
     ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--input", choices=["path", "rotation", "velocities", "encoder"], default="path",
+                    help="path: the camera's positions and axes; rotation: its axes only; velocities: the flow "
+                         "encoder's ten pretext targets, true (egopose.features.cnn.motion_targets); encoder: the "
+                         "same ten as --encoder's pretext head predicts them from the rendered video's flow")
+    ap.add_argument("--encoder", help="with --input encoder: the flow encoder folder")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -80,6 +97,7 @@ def main() -> None:
     from egopose.io import write_text
     from egopose.models.regressor import state_std_floor
     from egopose.sim.features import state_vector
+    from egopose.features.cnn import motion_targets
     from egopose.video.camera import EGO_CAMERA
 
     torch.manual_seed(args.seed)
@@ -96,9 +114,25 @@ def main() -> None:
     train = pool[:int(np.searchsorted(cum, args.minutes * 60 * ds.fps, side="right"))]
     val = [n for n in originals if ds.entry(n)["subject"] in set(args.val_subjects)]
 
+    enc = None
+    if args.input == "encoder":
+        from egopose.features.cache import features_for_take
+        from egopose.features.cnn import load_encoder
+        enc = load_encoder(args.encoder)
+
+    def inputs(d, n, t) -> np.ndarray:
+        if args.input in ("path", "rotation"):
+            return path_features(*camera_path(h, t.qpos, EGO_CAMERA), args.half_window, args.input == "rotation")
+        if args.input == "velocities":
+            return window_stack(motion_targets(h, t.qpos, d.fps), args.half_window)
+        psi = torch.as_tensor(features_for_take(d.scene_dirs("lab", n, 1)[0], enc), dtype=torch.float32)
+        with torch.no_grad():  # the pretext head on ψ: the ten motion targets, in their units
+            v = (enc.head(psi) * torch.as_tensor(enc.target_std) + torch.as_tensor(enc.target_mean)).numpy()
+        return window_stack(v, args.half_window)
+
     def seq(d, n):
         t = d.take(n)
-        return path_features(*camera_path(h, t.qpos, EGO_CAMERA), args.half_window), state_vector(t.qpos, t.qvel)
+        return inputs(d, n, t), state_vector(t.qpos, t.qvel)
 
     t0 = time.time()
     tr = [seq(ds, n) for n in train]
@@ -144,8 +178,8 @@ def main() -> None:
 
     rows = {f"head-motion oracle ({len(train)} takes, {len(X)} frames) → {k}": score_regressor(
         [run(x) for x, _ in items], [z for _, z in items], zm, h, ds.fps) for k, items in test_sets.items()}
-    head = (f"Head-motion oracle (`scripts/head_motion_oracle.py`): the true egocentric camera path, ±"
-            f"{args.half_window} frames, → z_t by an MLP; training people = {ds.path.name} minus "
+    head = (f"Head-motion oracle (`scripts/head_motion_oracle.py`): input {args.input}"
+            + (f" ({args.encoder})" if enc else "") + f", ±{args.half_window} frames, → z_t by an MLP; training people = {ds.path.name} minus "
             f"{', '.join(sorted(left_out))} ({args.minutes:g} min of the seeded order); best validation at step "
             f"{best_step} of {args.steps}; features {t_feat:.0f} s, training {t_train:.0f} s.")
     table = score_table(rows)

@@ -53,11 +53,19 @@ def main() -> None:
     ap.add_argument("--device", default="cpu", help="end to end: torch device")
     ap.add_argument("--first-subjects", nargs="+", default=[], metavar="SUBJECT",
                     help="these people's training takes come first in the seeded order (every budget starts with them)")
+    ap.add_argument("--motion-inputs", action="store_true",
+                    help="frozen encoder only: F reads the encoder's ten pretext predictions (head and root motion) "
+                         "instead of ψ")
     ap.add_argument("--mirrors", action="store_true",
                     help="also train on the left/right mirror of every training take (minutes count the originals)")
     ap.add_argument("--align-subjects", nargs="+", default=[], metavar="SUBJECT",
                     help="shift these training people's upper-body hinge targets by the median offset from the rest "
                          "of the pool (egopose.data.conventions: a rig's arm convention)")
+    ap.add_argument("--context", choices=["bilstm", "window"], default="bilstm",
+                    help="F's visual context (RegressorConfig.context): the paper's BiLSTM or a window of ±W frames")
+    ap.add_argument("--half-window", type=int, default=10, help="W of --context window")
+    ap.add_argument("--val-on", choices=["state", "pose"], default="state",
+                    help="what picks F's best step on the validation people (RegressorTrainConfig.val_on)")
     ap.add_argument("--std-floor", type=float, default=0.0,
                     help="no state dimension standardised by less than this × its block's median std (0: off)")
     args = ap.parse_args()
@@ -76,7 +84,7 @@ def main() -> None:
     from egopose.models.end_to_end import EndToEndConfig, predict, scratch_encoder, train_end_to_end
     from egopose.humanoid.model import Humanoid
     from egopose.io import write_text
-    from egopose.models.regressor import RegressorTrainConfig, save_regressor, train_regressor
+    from egopose.models.regressor import RegressorConfig, RegressorTrainConfig, save_regressor, train_regressor
     from egopose.pretrained import pretrained_dir
     from egopose.sim.features import state_vector
     from egopose.video.render import RenderConfig, render_dataset
@@ -103,6 +111,8 @@ def main() -> None:
     cs = np.cumsum([ds.entry(n)["num_frames"] for n in single])
     single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
 
+    if args.motion_inputs and args.end_to_end:
+        raise SystemExit("--motion-inputs needs a frozen encoder (not --end-to-end)")
     cfg = RenderConfig(side=False, mp4=False)
     scenes = check_scenes(args.scenes)
     mirror_of = {ds.entry(n)["mirror_of"]: n for n in ds.take_names if "mirror_of" in ds.entry(n)}
@@ -125,6 +135,8 @@ def main() -> None:
     def seq(d, n, k=0):  # (ψ or, end to end, the cached flow; z) of scene k of take n
         t, v = d.take(n), d.scene_dirs("lab", n, k + 1)[k]
         x = flow_for_take(v, enc.flow, mmap=True) if args.end_to_end else features_for_take(v, enc)
+        if args.motion_inputs:
+            x = enc.motion_from_features(x)
         return x, state_vector(t.qpos, t.qvel)
 
     t0 = time.time()
@@ -155,7 +167,7 @@ def main() -> None:
                   f"{np.abs(offset).max():.3f} rad", flush=True)
         steps = args.steps or int(min(6000, max(1500, 1500 * m / 2)))
         rcfg = RegressorTrainConfig(steps=steps, seed=args.seed, window=args.window or window, batch=args.batch or batch,
-                                    std_floor=args.std_floor)
+                                    std_floor=args.std_floor, val_on=args.val_on)
         t0 = time.time()
 
         def progress(rec: dict, m=m, t0=t0) -> None:  # one line per validation: a long run shows where it is
@@ -163,13 +175,15 @@ def main() -> None:
                   + (f", validation {rec['val']:.3f}" if "val" in rec else "") + f", {time.time() - t0:.0f} s",
                   flush=True)
 
+        mcfg = RegressorConfig(feature_dim=enc.config.feature_dim if args.end_to_end else seqs[0][0].shape[1],
+                               state_dim=seqs[0][1].shape[1], context=args.context, half_window=args.half_window)
         if args.end_to_end:
             enc_m, tr = train_end_to_end(seqs, enc, rcfg, EndToEndConfig(encoder_lr=args.encoder_lr, eval_every=250,
                                                                          val_frames=args.val_frames, device=args.device),
-                                         val=[cache[n] for n in val], callback=progress)
+                                         val=[cache[n] for n in val], callback=progress, model_cfg=mcfg)
             run = lambda x: predict(enc_m, tr, x)[0]
         else:
-            enc_m, tr = None, train_regressor(seqs, rcfg, val=[cache[n] for n in val], eval_every=250,
+            enc_m, tr = None, train_regressor(seqs, rcfg, mcfg, val=[cache[n] for n in val], eval_every=250,
                                               callback=progress)
             run = lambda x: tr.predict(x)[0]
         t_train = time.time() - t0
@@ -187,7 +201,10 @@ def main() -> None:
     table = score_table(rows)
     head = (f"F's learning curve (`scripts/regressor_curve.py`): training people = {ds.path.name} minus "
             f"{', '.join(sorted(left_out))}; validation subjects {', '.join(sorted(val_subjects))}; "
-            + ("encoder trained end to end with F; " if args.end_to_end else "frozen encoder; ") +
+            + ("encoder trained end to end with F; " if args.end_to_end else "frozen encoder; ")
+            + ("F reads the encoder's ten pretext predictions, not ψ; " if args.motion_inputs else "")
+            + (f"window context ±{args.half_window}; " if args.context == "window" else "")
+            + (f"best step by pose error; " if args.val_on == "pose" else "") +
             f"rendering {t_render:.0f} s, features {t_feat:.0f} s on this machine (2 cores, shared with training).\n\n"
             + "\n".join(lines))
     print(head + "\n\n" + table)

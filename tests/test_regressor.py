@@ -8,7 +8,7 @@ import torch
 
 from egopose.geometry import heading_angle
 from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, StateRegressor, StateScaler,
-                                      integrate_states, state_std_floor, train_regressor)
+                                      integrate_states, state_std_floor, train_regressor, validation_dims)
 from egopose.sim.features import StateLayout, state_vector
 
 
@@ -75,6 +75,28 @@ def test_std_floor_is_used_by_training_and_off_by_default():
     assert off.z_scaler.std[5] == 1e-3 and on.z_scaler.std[5] > 0.1
 
 
+def test_pose_validation_ignores_velocity_spikes():
+    """With val_on="pose" the validation error sums the root tilt and hinge angles only: a spike in a
+    velocity dimension of the validation take changes the "state" criterion and leaves the "pose" one."""
+    lay = StateLayout(2)
+    assert validation_dims(15, "pose").tolist() == [1, 2, 3, 4, 5, 6]
+    assert validation_dims(15, "state").tolist() == list(range(15))
+    rng = np.random.default_rng(5)
+    seqs = [(rng.normal(size=(40, 6)).astype(np.float32), rng.normal(size=(40, 15))) for _ in range(2)]
+    val = (rng.normal(size=(30, 6)).astype(np.float32), rng.normal(size=(30, 15)))
+    spiked = (val[0], val[1].copy())
+    spiked[1][7, lay.hinge_vel] = 50.0                                  # a join between two clips
+    cfg = dict(steps=2, window=10, pad=2, batch=2)
+    runs = {(on, name): train_regressor(seqs, RegressorTrainConfig(**cfg, val_on=on), val=[v], eval_every=1).history
+            for on in ("state", "pose") for name, v in (("clean", val), ("spiked", spiked))}
+    vals = lambda h: [r["val"] for r in h if "val" in r]
+    np.testing.assert_allclose(vals(runs["pose", "clean"]), vals(runs["pose", "spiked"]), rtol=1e-6)
+    assert vals(runs["state", "spiked"])[0] > vals(runs["state", "clean"])[0] + 10
+    assert vals(runs["pose", "clean"])[0] < vals(runs["state", "clean"])[0]   # fewer dimensions summed
+    with pytest.raises(ValueError):
+        RegressorTrainConfig(val_on="velocity")
+
+
 def test_posereg_reproduces_a_reference_from_its_own_states(embedded_dataset):
     """Integrating the exact states of a take gives back its path and heading (up to integration error)."""
     t = embedded_dataset.take("cmu047_train0")
@@ -100,3 +122,35 @@ def test_posereg_by_hand():
     np.testing.assert_allclose(q[1, :2], [0.1, 0.0], atol=1e-12)
     np.testing.assert_allclose(q[2, :2], [0.1 + 0.1 * np.cos(0.5), 0.1 * np.sin(0.5)], atol=1e-12)
     assert heading_angle(q[2, 3:7]) == pytest.approx(1.0)
+
+
+def test_window_context_sees_exactly_its_window_and_round_trips(tmp_path):
+    """φ_t of the "window" context depends on ψ_{t−W..t+W} and nothing else; a trained F with it saves and
+    loads to the same predictions; streaming refuses it (it runs the BiLSTM's state)."""
+    from egopose.models.regressor import load_regressor, save_regressor
+    from egopose.stream.context import LookaheadContext
+
+    torch.manual_seed(0)
+    W, t = 3, 10
+    net = StateRegressor(RegressorConfig(feature_dim=6, context_dim=8, hidden=(16,), state_dim=15, context="window",
+                                         half_window=W)).eval()
+    psi = torch.randn(1, 25, 6)
+    phi = net.context(psi)
+    assert phi.shape == (1, 25, 8)
+    for k, inside in ((t + W, True), (t - W, True), (t + W + 1, False), (t - W - 1, False)):
+        p2 = psi.clone()
+        p2[0, k] += 5.0
+        changed = not torch.allclose(net.context(p2)[0, t], phi[0, t])
+        assert changed == inside, (k, inside)
+    with pytest.raises(ValueError):
+        RegressorConfig(context="transformer")
+    rng = np.random.default_rng(6)
+    seqs = [(rng.normal(size=(40, 6)).astype(np.float32), rng.normal(size=(40, 15))) for _ in range(2)]
+    mcfg = RegressorConfig(feature_dim=6, state_dim=15, context="window", half_window=W)
+    tr = train_regressor(seqs, RegressorTrainConfig(steps=2, window=10, pad=2, batch=2), mcfg)
+    save_regressor(tmp_path / "f", tr)
+    back = load_regressor(tmp_path / "f")
+    assert back.net.cfg.context == "window" and back.net.cfg.half_window == W
+    np.testing.assert_allclose(back.predict(seqs[0][0])[0], tr.predict(seqs[0][0])[0], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="BiLSTM"):
+        LookaheadContext(back)

@@ -201,6 +201,15 @@ class TrainedEncoder:
         mean, std = torch.from_numpy(self.target_mean), torch.from_numpy(self.target_std)
         return self.head(self.encoder(flow)) * std + mean
 
+    def motion_from_features(self, psi: np.ndarray) -> np.ndarray:
+        """The pretext head on cached ψ: the wearer's motion (:data:`TARGET_NAMES`) in its units. (T, 128) -> (T, 10)
+
+        A ten-number summary of what the flow says about the head and root; a regressor fed these instead
+        of ψ has far fewer inputs to fit a pool's people by (docs/dataset.md, "Eighth session")."""
+        mean, std = torch.from_numpy(self.target_mean), torch.from_numpy(self.target_std)
+        with torch.no_grad():
+            return (self.head(torch.as_tensor(np.asarray(psi), dtype=torch.float32)) * std + mean).numpy()
+
 
 Clip = tuple[np.ndarray, np.ndarray]  # normalised flow (T, H, W, 2), targets (T, D)
 

@@ -31,7 +31,7 @@ from egopose.errors import InputError
 from egopose.features.cnn import EncoderConfig, FlowEncoder, TrainedEncoder, flow_to_tensor
 from egopose.features.flow import FlowConfig
 from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, StateRegressor, StateScaler,
-                                      TrainedRegressor, _fragments, fit_state_scaler)
+                                      TrainedRegressor, _fragments, fit_state_scaler, validation_dims)
 
 Clip = tuple[np.ndarray, np.ndarray]  # normalised flow (T, H, W, 2) (float16 memmaps of the cache too), z (T, S)
 
@@ -149,6 +149,8 @@ def train_end_to_end(clips: Sequence[Clip], encoder: TrainedEncoder,
             x = x + cfg.input_noise * torch.randn_like(x)
         return net(x)
 
+    dims = torch.as_tensor(validation_dims(val[0][1].shape[1], cfg.val_on), device=dev) if val else None
+
     def val_mse() -> float:
         net.eval()
         errs = []
@@ -157,7 +159,7 @@ def train_end_to_end(clips: Sequence[Clip], encoder: TrainedEncoder,
                 x = torch.as_tensor(psi_sc.encode(encode_flow(enc, f, e2e.encode_batch, e2e.device)),
                                     dtype=torch.float32, device=dev)
                 y = torch.as_tensor(z_sc.encode(z), dtype=torch.float32, device=dev)
-                errs.append(((net(x[None])[0] - y) ** 2).sum(-1).cpu())
+                errs.append(((net(x[None])[0] - y) ** 2)[:, dims].sum(-1).cpu())
         net.train()
         enc.train()
         return float(torch.cat(errs).mean())

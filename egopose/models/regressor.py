@@ -32,6 +32,15 @@ class RegressorConfig:
     hidden: tuple[int, ...] = (300, 200)
     state_dim: int = 115          # z_t of the default humanoid
     dropout: float = 0.2          # on φ before the MLP, while training only
+    context: str = "bilstm"       # φ from ψ: "bilstm" (the paper's; whole sequence) or "window" (a 1-D
+    #                               convolution over ψ_{t−W..t+W}: a fixed, short receptive field)
+    half_window: int = 10         # W of the "window" context (10: the streaming look-ahead)
+
+    def __post_init__(self):
+        if self.context not in ("bilstm", "window"):
+            raise ValueError(f"context must be 'bilstm' or 'window', not {self.context!r}")
+        if self.half_window < 0:
+            raise ValueError(f"half_window must be >= 0, not {self.half_window}")
 
 
 class VisualContext(nn.Module):
@@ -45,13 +54,31 @@ class VisualContext(nn.Module):
         return self.lstm(psi)[0]
 
 
+class WindowContext(nn.Module):
+    """φ_t = ReLU(conv(ψ_{t−W..t+W})), the sequence's ends repeated. (B, T, feature_dim) -> (B, T, context_dim)
+
+    What φ_t can depend on is the 2W + 1 frames around t, not the whole take: less to fit a training
+    person's style by (docs/dataset.md, "Eighth session")."""
+
+    def __init__(self, feature_dim: int = 128, context_dim: int = 128, half_window: int = 10):
+        super().__init__()
+        self.half_window = half_window
+        self.conv = nn.Conv1d(feature_dim, context_dim, 2 * half_window + 1)
+
+    def forward(self, psi: torch.Tensor) -> torch.Tensor:
+        x = psi.transpose(1, 2)
+        x = nn.functional.pad(x, (self.half_window, self.half_window), mode="replicate") if self.half_window else x
+        return torch.relu(self.conv(x)).transpose(1, 2)
+
+
 class StateRegressor(nn.Module):
     """F: ψ_{1:T} -> z_{1:T} (normalised state units; see :class:`StateScaler`). (B, T, F) -> (B, T, S)"""
 
     def __init__(self, cfg: RegressorConfig = RegressorConfig()):
         super().__init__()
         self.cfg = cfg
-        self.context = VisualContext(cfg.feature_dim, cfg.context_dim)
+        self.context = (VisualContext(cfg.feature_dim, cfg.context_dim) if cfg.context == "bilstm"
+                        else WindowContext(cfg.feature_dim, cfg.context_dim, cfg.half_window))
         self.drop = nn.Dropout(cfg.dropout)
         self.head = mlp(cfg.context_dim, cfg.hidden, cfg.state_dim)
 
@@ -94,6 +121,14 @@ def state_std_floor(z: np.ndarray, fraction: float) -> np.ndarray:
                layout.hinge_vel):
         out[sl] = fraction * np.median(std[sl])
     return out
+
+
+def validation_dims(state_dim: int, val_on: str) -> np.ndarray:
+    """The state dimensions F's validation error sums over (:attr:`RegressorTrainConfig.val_on`). -> (K,) int"""
+    if val_on == "state":
+        return np.arange(state_dim)
+    layout = StateLayout((state_dim - 11) // 2)
+    return np.r_[np.arange(state_dim)[layout.root_quat], np.arange(state_dim)[layout.hinge_pos]]
 
 
 def fit_state_scaler(z: np.ndarray, std_floor: float = 0.0) -> StateScaler:
@@ -139,6 +174,13 @@ class RegressorTrainConfig:
     seed: int = 0
     std_floor: float = 0.0         # > 0: no state dimension standardised by less than this × its block's median
     #                                std (state_std_floor); 0: its own std (the shipped models)
+    val_on: str = "state"          # what picks the best step: "state" (every dimension, the shipped models) or
+    #                                "pose" (root tilt and hinge angles only: what E_pose scores; velocities,
+    #                                whose rare spikes at take joins dominated the sum, are left out)
+
+    def __post_init__(self):
+        if self.val_on not in ("state", "pose"):
+            raise ValueError(f"val_on must be 'state' or 'pose', not {self.val_on!r}")
 
 
 @dataclass
@@ -190,7 +232,7 @@ def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = Regre
 
     Each fragment feeds ``pad`` extra frames of ψ on both sides (when the take has them) and scores only
     its inner ``window`` frames. With ``val`` sequences, the validation MSE (whole sequences, summed over
-    the standardised state dimensions) is recorded every ``eval_every`` steps and the weights of the best
+    the standardised state dimensions, or the pose ones with ``cfg.val_on == "pose"``) is recorded every ``eval_every`` steps and the weights of the best
     evaluation are the ones returned. Deterministic for a seed.
     """
     if not seqs:
@@ -211,11 +253,13 @@ def train_regressor(seqs: Sequence[Sequence_], cfg: RegressorTrainConfig = Regre
     history = []
     best = (float("inf"), None, 0)
 
+    dims = torch.as_tensor(validation_dims(z_all.shape[1], cfg.val_on))
+
     def val_mse() -> float:
         net.eval()
         with torch.no_grad():
             errs = [((net(torch.as_tensor(psi_sc.encode(p), dtype=torch.float32)[None])[0]
-                      - torch.as_tensor(z_sc.encode(z), dtype=torch.float32)) ** 2).sum(-1) for p, z in val]
+                      - torch.as_tensor(z_sc.encode(z), dtype=torch.float32)) ** 2)[:, dims].sum(-1) for p, z in val]
         net.train()
         return float(torch.cat(errs).mean())
 

@@ -152,6 +152,7 @@ class RegressorRun:
     val_frames: int = 4096
     device: str = "cpu"
     std_floor: float = 0.0
+    val_on: str = "state"
 
     @property
     def end_to_end(self) -> bool:
@@ -171,9 +172,11 @@ class RegressorRun:
             raise InputError(None, f"--encoder-lr must be positive, not {self.encoder_lr}")
         if not 0 <= self.std_floor < 10:
             raise InputError(None, f"--std-floor must be in [0, 10), not {self.std_floor}")
+        if self.val_on not in ("state", "pose"):
+            raise InputError(None, f"--val-on must be 'state' or 'pose', not {self.val_on!r}")
         window, batch = (60, 4) if self.end_to_end else (120, 16)
         cfg = RegressorTrainConfig(steps=self.steps, seed=self.seed, window=self.window or window,
-                                   batch=self.batch or batch, std_floor=self.std_floor)
+                                   batch=self.batch or batch, std_floor=self.std_floor, val_on=self.val_on)
         if not self.end_to_end:
             return cfg, None
         from egopose.models.end_to_end import EndToEndConfig

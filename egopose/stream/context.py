@@ -58,6 +58,8 @@ class LookaheadContext:
     def __init__(self, regressor, lookahead: int = 10):
         if lookahead < 0:
             raise ValueError(f"look-ahead must be ≥ 0 frames, got {lookahead}")
+        if regressor.net.cfg.context != "bilstm":
+            raise ValueError(f"streaming runs F's BiLSTM context; this F has a {regressor.net.cfg.context!r} context")
         lstm = regressor.net.context.lstm
         self.fw, self.bw = _Direction(lstm, ""), _Direction(lstm, "_reverse")
         self.head = mlp_layers({f"net.{k}": v.detach().numpy() for k, v in regressor.net.head.state_dict().items()})
