@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/head_motion_oracle.py --data runs/data/paper-scale-v6 --out runs/oracle \
         --test-people ~/.cache/egopose/datasets/cmu-embedded:16 runs/data/paper-scale-v6:131 \
-        [--exclude-subjects bandai] [--minutes 10] [--half-window 15] [--steps 4000]
+        [--exclude-subjects bandai] [--minutes 10] [--half-window 15] [--steps 4000] \
+        [--input path|rotation|velocities|encoder [--encoder DIR]]
 
 F sees the camera's motion only through optical flow of a rendered scene. This script gives a regressor the
 *exact* egocentric camera path instead (from the mocap, by forward kinematics): for every frame t, the camera's
@@ -13,6 +14,10 @@ takes of every person but the validation and test people, seeded order, the firs
 its validation loss on the validation people, and scored with F's table (:mod:`egopose.eval.regressor`).
 If this oracle cannot beat the constant pose on a new person's legs, no better flow encoder will: the
 information is not in the head's motion. If it can, the gap between it and F is the visual pipeline's.
+
+``--input`` narrows what the regressor reads: ``rotation`` (the camera's axes only), ``velocities`` (the
+ten pretext targets of the flow encoder, true, windowed the same way), ``encoder`` (the same ten as an
+encoder's pretext head predicts them from the rendered flow: no longer an oracle, a two-stage F).
 """
 
 from __future__ import annotations
