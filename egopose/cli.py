@@ -284,7 +284,7 @@ def cmd_features_train_encoder(args) -> None:
     from egopose.pipelines import train_encoder
 
     train_encoder(args.dataset, args.out, args.family, args.width, args.epochs, args.samples, args.seed,
-                  args.held_out, progress=args.progress, scenes=args.scenes)
+                  args.held_out, progress=args.progress, scenes=args.scenes, leave_out=args.leave_out)
 
 
 def cmd_data_build(args) -> None:
@@ -721,6 +721,8 @@ def _features_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for initialisation and sampling (default 0)")
     p.add_argument("--held-out", metavar="SUBJECT", help="leave this subject out of training entirely (the "
                    "estimation model's cross-subject protocol; see egopose/data/protocols.py)")
+    p.add_argument("--leave-out", nargs="+", default=[], metavar="SUBJECT",
+                   help="more people left out of training entirely (e.g. F's validation and second test people)")
     p.add_argument("--scenes", type=int, default=1, metavar="N",
                    help="train on the first N scenes of every train take (validation: the original scene)")
     p.set_defaults(func=cmd_features_train_encoder)

@@ -66,6 +66,21 @@ def tiny_encoder(videos, tmp_path_factory):
     return out
 
 
+def test_train_encoder_leaves_out_more_people(videos, tiny_encoder, tmp_path):
+    """--leave-out drops those people's takes from the pretext training (and their test takes from its
+    validation), next to --held-out's person."""
+    from egopose.data.protocols import training_takes
+
+    out = tmp_path / "enc"
+    assert main(["features", "train-encoder", str(videos.path), "--out", str(out), "--width", "4", "--epochs", "1",
+                 "--samples", "16", "--held-out", "16", "--leave-out", "47", "--scenes", "2"]) == 0
+    both = json.loads((out / "encoder.json").read_text())["takes"]
+    one = json.loads((tiny_encoder / "encoder.json").read_text())["takes"]
+    expect = [n for n in training_takes(videos, "16") if videos.entry(n)["subject"] != "47"]
+    assert both["train"] == 2 * len(expect) < one["train"]       # two scenes per take
+    assert both["test"] < one["test"]
+
+
 # ---- end-to-end training on synthetic flow -------------------------------------------------------------
 def _synthetic(n: int = 2, T: int = 24, size: int = 32, seed: int = 0):
     """Flow fields of random constant motion per frame; the state is that motion (learnable from flow)."""

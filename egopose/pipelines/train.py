@@ -13,9 +13,9 @@ from egopose.pipelines.common import Echo, open_dataset
 
 def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", width: int = 16, epochs: int = 10,
                   samples: int = 4096, seed: int = 0, held_out: str | None = None, progress: bool = True,
-                  scenes: int = 1, echo: Echo = print):
+                  scenes: int = 1, echo: Echo = print, leave_out: list[str] | tuple[str, ...] = ()):
     """``egopose features train-encoder``: the flow CNN from scratch on the motion pretext task (``scenes``:
-    on every train take's first that many scenes)."""
+    on every train take's first that many scenes; ``leave_out``: people none of whose takes it sees)."""
     from tqdm import tqdm
 
     from egopose.features.cache import train_encoder_for_dataset
@@ -28,10 +28,11 @@ def train_encoder(dataset: str | Path, out: str | Path, family: str = "lab", wid
         tqdm.write(f"epoch {rec['epoch']}: loss {rec['loss']:.3f}{val}")
 
     takes = None
-    if held_out is not None:
+    if held_out is not None or leave_out:
         from egopose.data.protocols import training_takes
 
-        takes = training_takes(open_dataset(dataset, progress=progress), held_out)
+        ds = open_dataset(dataset, progress=progress)
+        takes = [n for n in training_takes(ds, held_out) if ds.entry(n)["subject"] not in set(leave_out)]
     trained = train_encoder_for_dataset(
         dataset, out, family, EncoderConfig(width=width),
         EncoderTrainConfig(epochs=epochs, samples_per_epoch=samples, seed=seed), callback=report, progress=progress,
