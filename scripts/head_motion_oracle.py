@@ -45,6 +45,11 @@ def camera_path(humanoid, qpos: np.ndarray, camera: str) -> tuple[np.ndarray, np
     return pos, mat
 
 
+def window_index(T: int, half_window: int) -> np.ndarray:
+    """Frame t + k for k = −W … W, every second frame, clamped at the ends. -> (T, K) int"""
+    return np.clip(np.arange(T)[:, None] + np.arange(-half_window, half_window + 1, 2)[None], 0, T - 1)
+
+
 def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int, rotation_only: bool = False) -> np.ndarray:
     """Per-frame windows of the camera path in the camera's heading frame. (T, 3), (T, 3, 3) -> (T, F)
 
@@ -59,8 +64,7 @@ def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int, rotation_o
     # world -> heading frame at t: rotate by −yaw about z
     R = np.zeros((T, 3, 3))
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, s, -s, c, 1.0
-    offsets = np.arange(-half_window, half_window + 1, 2)
-    idx = np.clip(np.arange(T)[:, None] + offsets[None], 0, T - 1)          # (T, K)
+    idx = window_index(T, half_window)                                       # (T, K)
     rel = np.einsum("tij,tkj->tki", R, pos[idx] - pos[:, None])             # (T, K, 3)
     up = np.einsum("tij,tkj->tki", R, mat[idx][:, :, :, 1])
     fw = np.einsum("tij,tkj->tki", R, fwd[idx])
@@ -70,10 +74,8 @@ def path_features(pos: np.ndarray, mat: np.ndarray, half_window: int, rotation_o
 
 
 def window_stack(x: np.ndarray, half_window: int) -> np.ndarray:
-    """Frames t + k (k = −W … W, every second frame; clamped at the ends) side by side. (T, D) -> (T, D·K)"""
-    T = len(x)
-    idx = np.clip(np.arange(T)[:, None] + np.arange(-half_window, half_window + 1, 2)[None], 0, T - 1)
-    return x[idx].reshape(T, -1)
+    """Frames t + k (:func:`window_index`) side by side. (T, D) -> (T, D·K)"""
+    return x[window_index(len(x), half_window)].reshape(len(x), -1)
 
 
 def main() -> None:
@@ -109,7 +111,7 @@ def main() -> None:
     h = Humanoid.load()
     ds = Dataset(args.data)
     tests = [(Dataset(d), s) for d, s in (x.rsplit(":", 1) for x in args.test_people)]
-    held = {s for d, s in tests if d.path.resolve() == ds.path.resolve()}
+    held = {s for _, s in tests}  # by subject id in every dataset: the embedded 16 is the BVH 16 too
     left_out = held | set(args.val_subjects) | set(args.exclude_subjects)
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
     rng = np.random.default_rng(args.seed)
@@ -130,10 +132,8 @@ def main() -> None:
             return path_features(*camera_path(h, t.qpos, EGO_CAMERA), args.half_window, args.input == "rotation")
         if args.input == "velocities":
             return window_stack(motion_targets(h, t.qpos, d.fps), args.half_window)
-        psi = torch.as_tensor(features_for_take(d.scene_dirs("lab", n, 1)[0], enc), dtype=torch.float32)
-        with torch.no_grad():  # the pretext head on ψ: the ten motion targets, in their units
-            v = (enc.head(psi) * torch.as_tensor(enc.target_std) + torch.as_tensor(enc.target_mean)).numpy()
-        return window_stack(v, args.half_window)
+        return window_stack(enc.motion_from_features(features_for_take(d.scene_dirs("lab", n, 1)[0], enc)),
+                            args.half_window)
 
     def seq(d, n):
         t = d.take(n)

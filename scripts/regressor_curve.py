@@ -92,7 +92,7 @@ def main() -> None:
     h = Humanoid.load()
     ds = Dataset(args.data)
     tests = [(Dataset(d), s) for d, s in (x.rsplit(":", 1) for x in args.test_people)]
-    held = {s for d, s in tests if d.path.resolve() == ds.path.resolve()}
+    held = {s for _, s in tests}  # by subject id in every dataset: the embedded 16 is the BVH 16 too
     val_subjects = set(args.val_subjects)
     left_out = held | val_subjects | set(args.exclude_subjects)  # nobody here trains F or counts as its training people
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
