@@ -60,7 +60,7 @@ def main() -> None:
                     help="also train on the left/right mirror of every training take (minutes count the originals)")
     ap.add_argument("--align-subjects", nargs="+", default=[], metavar="SUBJECT",
                     help="shift these training people's upper-body hinge targets by the median offset from the rest "
-                         "of the pool (egopose.data.conventions: a rig's arm convention)")
+                         "of the pool (egopose.models.conventions: a rig's arm convention)")
     ap.add_argument("--context", choices=["bilstm", "window"], default="bilstm",
                     help="F's visual context (RegressorConfig.context): the paper's BiLSTM or a window of ±W frames")
     ap.add_argument("--half-window", type=int, default=10, help="W of --context window")
@@ -74,7 +74,7 @@ def main() -> None:
 
     from egopose.data.dataset import Dataset
     from egopose.data.provenance import write_provenance
-    from egopose.data.conventions import convention_offset, upper_body_state_dims
+    from egopose.models.conventions import convention_offset, upper_body_state_dims
     from egopose.eval.regressor import LOWER_BODY, pose_groups, score_regressor, score_table
     from egopose.sim.features import StateLayout
     from egopose.data.dataset import check_scenes

@@ -1,9 +1,9 @@
-"""Rig conventions: the offset between two pools' upper-body poses (egopose.data.conventions)."""
+"""Rig conventions: the offset between two pools' upper-body poses (egopose.models.conventions)."""
 
 import numpy as np
 import pytest
 
-from egopose.data.conventions import convention_offset, upper_body_state_dims
+from egopose.models.conventions import convention_offset, upper_body_state_dims
 from egopose.sim.features import StateLayout
 
 
