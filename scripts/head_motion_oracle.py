@@ -99,6 +99,7 @@ def main() -> None:
     import torch
 
     from egopose.data.dataset import Dataset
+    from egopose.data.protocols import prefix_within, shuffled_takes
     from egopose.eval.regressor import score_regressor, score_table
     from egopose.humanoid.model import Humanoid
     from egopose.io import write_text
@@ -114,11 +115,8 @@ def main() -> None:
     held = {s for _, s in tests}  # by subject id in every dataset: the embedded 16 is the BVH 16 too
     left_out = held | set(args.val_subjects) | set(args.exclude_subjects)
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
-    rng = np.random.default_rng(args.seed)
-    pool = [n for n in originals if ds.entry(n)["part"] == "train" and ds.entry(n)["subject"] not in left_out]
-    pool = [pool[i] for i in rng.permutation(len(pool))]
-    cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
-    train = pool[:int(np.searchsorted(cum, args.minutes * 60 * ds.fps, side="right"))]
+    train = prefix_within(ds, shuffled_takes(ds, "train", left_out, np.random.default_rng(args.seed)),
+                          int(args.minutes * 60 * ds.fps))
     val = [n for n in originals if ds.entry(n)["subject"] in set(args.val_subjects)]
 
     enc = None

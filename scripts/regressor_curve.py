@@ -73,6 +73,7 @@ def main() -> None:
         ap.error("--scratch-encoder is for --end-to-end")
 
     from egopose.data.dataset import Dataset
+    from egopose.data.protocols import prefix_within, shuffled_takes
     from egopose.data.provenance import write_provenance
     from egopose.models.conventions import convention_offset, upper_body_state_dims
     from egopose.eval.regressor import LOWER_BODY, pose_groups, score_regressor, score_table
@@ -97,19 +98,11 @@ def main() -> None:
     left_out = held | val_subjects | set(args.exclude_subjects)  # nobody here trains F or counts as its training people
     originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
     rng = np.random.default_rng(args.seed)
-    pool = [n for n in originals if ds.entry(n)["part"] == "train"
-            and ds.entry(n)["subject"] not in left_out]
-    pool = [pool[i] for i in rng.permutation(len(pool))]
+    pool = shuffled_takes(ds, "train", left_out, rng)
     pool = sorted(pool, key=lambda n: ds.entry(n)["subject"] not in args.first_subjects)  # stable: order kept within
-    cum = np.cumsum([ds.entry(n)["num_frames"] for n in pool])
-    budget_frames = [int(m * 60 * ds.fps) for m in args.minutes]
-    train_sets = {m: pool[:int(np.searchsorted(cum, f, side="right"))] for m, f in zip(args.minutes, budget_frames)}
+    train_sets = {m: prefix_within(ds, pool, int(m * 60 * ds.fps)) for m in args.minutes}
     val = [n for n in originals if ds.entry(n)["subject"] in val_subjects]
-    single = [n for n in originals if ds.entry(n)["part"] == "test"
-              and ds.entry(n)["subject"] not in left_out]
-    single = [single[i] for i in rng.permutation(len(single))]
-    cs = np.cumsum([ds.entry(n)["num_frames"] for n in single])
-    single = single[:int(np.searchsorted(cs, args.single_subject_minutes * 60 * ds.fps, side="right"))]
+    single = prefix_within(ds, shuffled_takes(ds, "test", left_out, rng), int(args.single_subject_minutes * 60 * ds.fps))
 
     if args.motion_inputs and args.end_to_end:
         raise SystemExit("--motion-inputs needs a frozen encoder (not --end-to-end)")

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from egopose.errors import InputError
 
 PROTOCOLS = ("single-subject", "cross-subject", "wild")
@@ -92,3 +94,17 @@ def video_pool(dataset, train: Sequence[str], test: Sequence[str] = (), scenes: 
     out = {n: dataset.scene_dirs(family, n, scenes) for n in train}
     out.update({n: dataset.scene_dirs(family, n, 1) for n in test})
     return out
+
+
+def shuffled_takes(dataset, part: str, left_out, rng: np.random.Generator) -> list[str]:
+    """The original takes (no mirrors) of ``part`` ("train" or "test") whose subject is not in ``left_out``, in
+    ``rng``'s permutation: the seeded order F's learning curve and the head-motion oracle draw budgets from."""
+    names = [n for n in dataset.take_names if "mirror_of" not in dataset.entry(n)
+             and dataset.entry(n)["part"] == part and dataset.entry(n)["subject"] not in set(left_out)]
+    return [names[i] for i in rng.permutation(len(names))]
+
+
+def prefix_within(dataset, names: list[str], frames: int) -> list[str]:
+    """The longest prefix of ``names`` whose takes hold at most ``frames`` frames together."""
+    cum = np.cumsum([dataset.entry(n)["num_frames"] for n in names])
+    return names[:int(np.searchsorted(cum, frames, side="right"))]
