@@ -109,7 +109,11 @@ def main() -> None:
     cfg = RenderConfig(side=False, mp4=False)
     scenes = check_scenes(args.scenes)
     mirror_of = {ds.entry(n)["mirror_of"]: n for n in ds.take_names if "mirror_of" in ds.entry(n)}
-    mirrors = [mirror_of[n] for n in train_sets[max(args.minutes)] if n in mirror_of] if args.mirrors else []
+
+    def mirrors_of(takes: list[str]) -> list[str]:  # the mirrors trained on beside ``takes`` (none without --mirrors)
+        return [mirror_of[n] for n in takes if n in mirror_of] if args.mirrors else []
+
+    mirrors = mirrors_of(train_sets[max(args.minutes)])
     needed = sorted(set(train_sets[max(args.minutes)]) | set(val) | set(single) | set(mirrors))
     t0 = time.time()
     render_dataset(ds.path, "lab", takes=needed, config=cfg, workers=args.workers, resume=True)
@@ -147,7 +151,7 @@ def main() -> None:
     for m in args.minutes:
         names = list(train_sets[m])
         frames = sum(ds.entry(n)["num_frames"] for n in names)
-        names += [mirror_of[n] for n in train_sets[m] if n in mirror_of] if args.mirrors else []
+        names += mirrors_of(train_sets[m])
         seqs = [cache[n] for n in names] + [extra[(n, k)] for n in train_sets[m] for k in range(1, scenes)]
         owners = names + [n for n in train_sets[m] for k in range(1, scenes)]
         if args.align_subjects:  # one rig's arms onto the rest of the pool's convention
@@ -204,7 +208,7 @@ def main() -> None:
     out = Path(args.out)
     write_text(out / "regressor_curve.md", head + "\n\n" + table + "\n")
     m, tr, takes, enc_m = best
-    takes = list(takes) + ([mirror_of[n] for n in takes if n in mirror_of] if args.mirrors else [])
+    takes = list(takes) + mirrors_of(takes)
     info = {"dataset": str(ds.path), "takes": takes, "held_out": sorted(held),
             "validation_subjects": sorted(val_subjects), "minutes": m, "scenes": scenes}
     save_regressor(out / "regressor", tr, info)
