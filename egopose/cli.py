@@ -468,7 +468,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder with rendered lab video (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject left out of training (default: 16 when present)")
     p.add_argument("--init-from", metavar="DIR", help="warm start the correction network from a tracking policy "
-                   "(e.g. checkpoints/tracker-paper-scale/paper)")
+                   "(e.g. checkpoints/tracker-paper-scale/paper), or policy, value and z-filter from a forecasting "
+                   "model (e.g. egopose/pretrained/forecaster: continue it on another encoder's psi)")
     p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi (default: the shipped estimator's)")
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--steps", type=int, default=4096, help="samples per iteration (default 4096; paper: 50k)")

@@ -520,3 +520,23 @@ def test_start_state_cache_is_keyed_by_psi(embedded_dataset, tmp_path, monkeypat
     forecaster_start_states(tmp_path, embedded_dataset, [name], [psi[0] + 1.0], est, progress=False,
                             echo=lambda m: None)
     assert len(calls) == 2
+
+
+def test_warm_start_from_a_forecaster_copies_policy_value_and_filter(embedded_dataset, tmp_path, one_thread):
+    """A forecasting run warm-started from another forecaster (other ψ, e.g. a retrained encoder) starts with its
+    weights and z-filter exactly, and fresh optimisers and log."""
+    src = _trainer(embedded_dataset, tmp_path / "src", iterations=1)
+    src.train()
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=str(tmp_path / "src"), seed=9)
+    assert tr.iteration == 0 and tr.warm_started_from.endswith("checkpoint") and not tr.log_rows
+    for a, b in ((src.policy, tr.policy), (src.value, tr.value)):
+        for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(x, y), k
+    np.testing.assert_array_equal(tr.norm.mean, src.norm.mean)
+    np.testing.assert_array_equal(tr.norm.var, src.norm.var)
+    assert tr.norm.count == src.norm.count
+    assert all(not st for st in tr.opt_pi.state.values())
+    other = _cfg(embedded_dataset, tmp_path / "other", init_from=str(tmp_path / "src"))
+    other = dataclasses.replace(other, net=dataclasses.replace(other.net, state_hidden=64))
+    with pytest.raises(InputError, match="network config"):
+        ForecastTrainer(other, psi=_psi(embedded_dataset, other.takes), progress=False)

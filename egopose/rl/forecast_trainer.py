@@ -14,7 +14,9 @@ run killed at any point resumes to the weights of an uninterrupted one.
 
 Warm start (``init_from``, a tracking run or model folder): the tracker's MLP becomes the policy's T network and
 its z-filter's state half our z-filter (:func:`~egopose.rl.forecast_nets.warm_start_from_tracker`); the value
-starts fresh (the tracker's value is of the undecayed tracking reward, with the reference as input).
+starts fresh (the tracker's value is of the undecayed tracking reward, with the reference as input). From a
+*forecasting* run or model folder instead, policy, value and z-filter are copied as they are (the optimiser moments,
+RNG states and log start fresh): a forecaster continued on other inputs, e.g. ψ of a retrained flow encoder.
 """
 
 from __future__ import annotations
@@ -154,9 +156,13 @@ class ForecastTrainer:
 
     # ---- warm start, checkpoints ------------------------------------------------------------------------
     def warm_start(self, source: str | Path) -> None:
-        """T ← the tracker's MLP, our z-filter ← its state half (count capped so it keeps adapting)."""
+        """T ← the tracker's MLP, our z-filter ← its state half (count capped so it keeps adapting); or, from a
+        forecasting policy, everything but the optimisers (:meth:`_warm_start_from_forecaster`)."""
         ck = checkpoint_dir(source)
-        env = read_config(ck).get("env", {})
+        conf = read_config(ck)
+        if "context_frames" in conf and "state_hidden" in conf.get("net", {}):  # a ForecastTrainConfig
+            return self._warm_start_from_forecaster(ck, conf)
+        env = conf.get("env", {})
         if not (env.get("obs_reference", True) and env.get("residual_action", False)):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: not a tracking policy (needs obs_reference and "
                              "residual_action)")
@@ -174,6 +180,26 @@ class ForecastTrainer:
         with reading(ck / "policy.safetensors", "cannot warm-start"):
             warm_start_from_tracker(self.policy, pol, torch.as_tensor(self.norm.mean), torch.as_tensor(self.norm.std),
                                     torch.as_tensor(nm["mean"]), tstd)
+        self.warm_started_from = str(ck)
+
+    def _warm_start_from_forecaster(self, ck: Path, conf: dict) -> None:
+        """Policy, value and z-filter ← a forecasting checkpoint's, which must have this run's network config."""
+        import json
+
+        if conf["net"] != json.loads(json.dumps(dataclasses.asdict(self.cfg.net))):
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the forecasting policy's network config differs "
+                             "from this run's")
+        pol, val = read_state_dicts(ck)
+        nm = read_normalizer(ck)
+        if nm["mean"].size != self.layout.size:
+            raise InputError(ck / NORMALIZER_FILE, f"cannot warm-start: a z-filter of {nm['mean'].size} inputs, "
+                             f"this humanoid's state has {self.layout.size}")
+        with reading(ck / "policy.safetensors", "cannot warm-start: weights do not fit the forecasting policy"):
+            self.policy.load_state_dict(pol)
+            self.value.load_state_dict(val)
+        self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))
+        self.norm.mean, self.norm.var = nm["mean"].copy(), nm["var"].copy()
+        self.norm.count = float(nm["count"].ravel()[0])
         self.warm_started_from = str(ck)
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
