@@ -166,7 +166,7 @@ def cmd_train_tracker(args) -> None:
     train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
                   joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise,
-                  person_balance=args.balance_people)
+                  person_balance=args.balance_people, velocity_target=args.velocity_target)
 
 
 def cmd_train_regressor(args) -> None:
@@ -184,7 +184,7 @@ def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
-                    pose_half_angle=args.pose_half_angle)
+                    pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -366,6 +366,11 @@ def _mocap_parser(sub) -> None:
 def _add_pose_half_angle(p) -> None:
     p.add_argument("--pose-half-angle", action="store_true",
                    help="Eq. 3 on half the rotation angle (the authors' code; the paper-scale trackers train with it)")
+    p.add_argument("--velocity-target", action="store_true",
+                   help="PD control with a target velocity (not in the paper): tau = kp(a - q) + kd(v* - qdot), v* "
+                        "the next reference frame's hinge velocities (tracking) or F's estimate of them "
+                        "(estimation); the paper's Eq. 1 damps towards rest, so joints trail a moving target by "
+                        "(kd/kp) qdot (docs/sim.md)")
 
 
 def _train_parser(sub) -> None:

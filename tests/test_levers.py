@@ -150,3 +150,37 @@ def test_inference_steps_the_physics_its_policy_trained_in(humanoid):
     plain = EstimationStepper(model)
     plain.start_state(humanoid.model.qpos0.copy(), np.zeros(humanoid.nv))
     assert plain.env.m is model.humanoid.model     # the shipped policy trained with the builder's gains
+
+
+def test_estimation_with_a_velocity_target_policy_adds_fs_velocity_lead(humanoid):
+    """A policy trained with ``velocity_target`` is simulated with it: the PD targets of a step are ẑ_{t+1}'s
+    hinge angles + the action + (kd/kp) · ẑ_{t+1}'s hinge velocities."""
+    import copy
+
+    from egopose.infer.estimate import EstimationModel
+    from egopose.infer.stepper import EstimationStepper
+    from egopose.pipelines import default_model_dir
+    from egopose.sim.features import StateLayout
+    from egopose.sim.env import inference_env_config
+
+    assert inference_env_config(EnvConfig(residual_action=True, velocity_target=True)).velocity_target
+    model = EstimationModel.load(default_model_dir())
+    lay = StateLayout(humanoid.num_hinges)
+    rng = np.random.default_rng(0)
+    z = np.zeros(lay.size)
+    z[lay.root_height], z[lay.root_quat] = 0.9, (1.0, 0.0, 0.0, 0.0)
+    z_next = z.copy()
+    z_next[lay.hinge_pos] = rng.normal(0, 0.1, humanoid.num_hinges)
+    z_next[lay.hinge_vel] = rng.normal(0, 2.0, humanoid.num_hinges)
+    phi = np.zeros(model.policy.obs_dim - 2 * lay.size)
+    sent = {}
+    for on in (False, True):
+        policy = copy.copy(model.policy)
+        policy.env = dataclasses.replace(model.policy.env or EnvConfig(), velocity_target=on)
+        st = EstimationStepper(model, policy=policy)
+        st.start(z, phi)
+        st.env.simulate = lambda targets, wrench=None, on=on: sent.__setitem__(on, targets[0].copy())
+        act = st.advance(z_next, phi)
+        sent[on] = sent[on] - act
+    np.testing.assert_allclose(sent[False], z_next[lay.hinge_pos], atol=1e-12)
+    np.testing.assert_allclose(sent[True], z_next[lay.hinge_pos] + 0.1 * z_next[lay.hinge_vel], atol=1e-12)

@@ -134,6 +134,52 @@ def test_lift_raises_a_sunken_state_out_of_the_floor_only(humanoid, refs):
     assert env.qpos[0, 2] == high[2]
 
 
+def test_velocity_target_is_pd_with_the_references_velocity(humanoid, refs):
+    """With ``velocity_target`` the actuators apply τ = kp(a − q) + kd(q̇* − q̇), q̇* the next reference frame's
+    hinge velocities (clipped to the same limits), through a ctrl offset of (kd/kp)·q̇*."""
+    lay = StateLayout(humanoid.num_hinges)
+    env = ImitationBatch(humanoid, refs, 1, EnvConfig(residual_action=True, velocity_target=True), seed=0)
+    env.reset_env(0, take=0, start=40)
+    a = np.random.default_rng(3).normal(0, 0.05, (1, humanoid.num_hinges))
+    ctrl = env.pd_targets(a)[0]
+    row = env._rows(env.frame() + 1)[0]
+    q_ref, v_ref = env._ref["qpos"][row, 7:], env._ref["state"][row][lay.hinge_vel]
+    np.testing.assert_allclose(env.kd_over_kp, 0.1)  # the builder's kd = 0.1 kp
+    np.testing.assert_allclose(ctrl, q_ref + a[0] + 0.1 * v_ref, atol=1e-12)
+    d = env.data[0]
+    d.ctrl[:] = ctrl
+    mujoco.mj_forward(env.m, d)
+    tau = humanoid.kp * (q_ref + a[0] - d.qpos[7:]) + humanoid.kd * (v_ref - d.qvel[6:])
+    np.testing.assert_allclose(d.actuator_force, np.clip(tau, -humanoid.torque_limit, humanoid.torque_limit),
+                               atol=1e-8)
+    off = ImitationBatch(humanoid, refs, 1, EnvConfig(residual_action=True), seed=0)
+    off.reset_env(0, take=0, start=40)
+    np.testing.assert_allclose(off.pd_targets(a)[0], q_ref + a[0], atol=1e-12)
+    assert not off.velocity_lead(v_ref).any()
+    with pytest.raises(ValueError, match="residual_action"):
+        EnvConfig(velocity_target=True)
+
+
+def test_velocity_target_removes_the_damping_lag(humanoid, refs):
+    """Following a moving reference with zero action, the hinges trail it by about (kd/kp)·q̇ under the paper's PD
+    law; with the target velocity they follow it more closely (the first 8 steps of a walk, before any fall)."""
+    lay = StateLayout(humanoid.num_hinges)
+
+    def error(velocity_target):
+        env = ImitationBatch(humanoid, refs, 1, EnvConfig(residual_action=True, velocity_target=velocity_target),
+                             seed=0)
+        env.reset_env(0, take=0, start=60)
+        errs = []
+        for _ in range(8):
+            env.step(np.zeros((1, humanoid.num_hinges)))
+            row = env._rows(env.frame())[0]
+            errs.append(np.linalg.norm(env.qpos[0, 7:] - env._ref["state"][row][lay.hinge_pos]))
+        return float(np.mean(errs))
+
+    plain, lead = error(False), error(True)
+    assert lead < 0.85 * plain, (plain, lead)
+
+
 def test_fall_terminates(humanoid, refs):
     env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
     env.reset_env(0, take=0, start=10)

@@ -10,7 +10,8 @@ for frame t + 1 known:
    heading. A simulation that blew up (non-finite state) is always reset, from the previous frame's position
    and heading, and counted (its value is NaN and does not enter V̄). The first frame is never checked.
 2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``), PD targets
-   = ẑ_{t+1}'s joint angles + a_t, 15 physics substeps: the humanoid is at frame t + 1.
+   = ẑ_{t+1}'s joint angles + a_t (+ the velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
+   ``velocity_target``), 15 physics substeps: the humanoid is at frame t + 1.
 
 The observation is z_t ⊕ ẑ_{t+1} ⊕ φ_{t+1} (the estimation env's guide layout, :mod:`egopose.rl.estimation`).
 """
@@ -124,7 +125,9 @@ class EstimationStepper:
             act = np.zeros((1, self.h.num_hinges))
         else:
             act = self.action_scale * self.policy.act(self.observation(z_next, phi_next))
-        self.env.simulate(np.asarray(z_next, float)[self.layout.hinge_pos][None] + act)
+        z_next = np.asarray(z_next, float)
+        base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(z_next[self.layout.hinge_vel])
+        self.env.simulate(base[None] + act)
         self.frame += 1
         return act[0]
 

@@ -102,10 +102,11 @@ def _trained(rows: list[dict], where: str, echo: Echo) -> None:
 def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun = PPORun(), progress: bool = True,
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
-                  init_noise: float = 0.0, person_balance: float = 0.0, echo: Echo = print) -> list[dict]:
+                  init_noise: float = 0.0, person_balance: float = 0.0, velocity_target: bool = False,
+                  echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
-    ``joint_ranges``, ``self_collision``, ``init_noise``: see :class:`~egopose.sim.env.EnvConfig`;
+    ``joint_ranges``, ``self_collision``, ``init_noise``, ``velocity_target``: see :class:`~egopose.sim.env.EnvConfig`;
     ``person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`;
     0: ∝ frames)."""
     import dataclasses
@@ -121,7 +122,7 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
     takes = [n for n in single_subject_takes(ds, "train") if ds.entry(n)["subject"] not in set(held_out)]
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
                               residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision,
-                              init_noise=init_noise)
+                              init_noise=init_noise, velocity_target=velocity_target)
     weights = None
     if person_balance > 0:
         from egopose.data.protocols import person_balance_weights
@@ -233,9 +234,9 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
 
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
-                    echo: Echo = print) -> list[dict]:
+                    velocity_target: bool = False, echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
-    :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``: see
+    :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
     :class:`~egopose.sim.env.EnvConfig`."""
     import dataclasses
 
@@ -250,7 +251,7 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"),
                          env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate,
-                                                 pose_half_angle=pose_half_angle),
+                                                 pose_half_angle=pose_half_angle, velocity_target=velocity_target),
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
     run.set_threads()
     rows = Trainer(cfg, progress=progress).train()

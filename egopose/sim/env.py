@@ -107,6 +107,7 @@ class EnvConfig:
     residual_force: float = 0.0           # RFC (not in the paper): root wrench per unit action, × body weight; 0 = off
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
     min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
+    velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -123,7 +124,8 @@ class EnvConfig:
         for name in ("init_from_guide", "init_from_start"):
             if getattr(self, name) > 1:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)!r}")
-        for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision"):
+        for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision",
+                     "velocity_target"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.gains not in ("builder", "authors"):
@@ -132,6 +134,9 @@ class EnvConfig:
             raise ValueError(f"joint_ranges must be one of {', '.join(JOINT_RANGES)}, not {self.joint_ranges!r}")
         if not isinstance(self.weights, R.RewardWeights):
             raise ValueError(f"weights must be RewardWeights, got {type(self.weights).__name__}")
+        if self.velocity_target and not self.residual_action:
+            raise ValueError("velocity_target needs residual_action (the target velocity is the reference's or "
+                             "the guide's, the pose the action is added to)")
 
     @classmethod
     def from_dict(cls, d: dict) -> "EnvConfig":
@@ -157,10 +162,12 @@ class EnvConfig:
 def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     """The env inference steps in (estimation, streaming, forecasting): the physics a policy was trained with
     (substeps, fall margin, PD gains, joint ranges, self-collision; ``None``: the defaults), one endless
-    episode, no reference in the observation."""
+    episode, no reference in the observation; the trained residual and velocity-target settings (inference
+    computes its PD targets itself and adds :meth:`ImitationBatch.velocity_lead`)."""
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
-                     gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision)
+                     gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
+                     residual_action=t.residual_action, velocity_target=t.velocity_target)
 
 
 @dataclass
@@ -227,6 +234,8 @@ class ImitationBatch:
         self.layout = StateLayout(humanoid.num_hinges)
         self.data = [mujoco.MjData(self.m) for _ in range(num_envs)]
         self.dt = self.m.opt.timestep * cfg.substeps
+        # kd / kp per actuator (= per hinge, in order): the position offset that adds kd·q̇* to the PD torque
+        self.kd_over_kp = -self.m.actuator_biasprm[:, 2] / self.m.actuator_gainprm[:, 0]
         self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = take_probabilities(lengths, take_weights)
@@ -245,8 +254,13 @@ class ImitationBatch:
                 raise ValueError("init_from_guide > 0 needs a state estimate in every guide (Guide.state); "
                                  "some have none (a guides file from before egopose stored them: "
                                  "run 'egopose train regressor' again)")
+            if cfg.velocity_target and any(g.state is None for g in guides):
+                raise ValueError("velocity_target needs a state estimate in every guide (Guide.state: its hinge "
+                                 "velocities are the target velocity); some have none")
             self._guide_obs = np.concatenate([g.obs for g in guides]).astype(float)
             self._guide_base = np.concatenate([g.base for g in guides]).astype(float)
+            if cfg.velocity_target:
+                self._guide_vel = np.concatenate([g.state[:, self.layout.hinge_vel] for g in guides]).astype(float)
         self.start_states = start_states
         self._start_frames: list[np.ndarray] = []
         if cfg.init_from_start > 0 and start_states is None:
@@ -411,11 +425,26 @@ class ImitationBatch:
         return self.xpos[:, self.kc.head_id, 2] < self._head_z_min[self.take] - self.cfg.fall_margin
 
     # ---- stepping -----------------------------------------------------------------------------------
+    def velocity_lead(self, target_velocity: np.ndarray) -> np.ndarray:
+        """The ctrl offset that turns MuJoCo's position actuator, τ = kp(ctrl − q) − kd q̇, into PD control with a
+        target velocity, τ = kp(a − q) + kd(q̇* − q̇): ctrl = a + (kd/kp)·q̇* (exact, the same torque limits;
+        zero unless ``cfg.velocity_target``). Without a target velocity the damping pulls every moving joint
+        towards rest, so the joint trails a moving target by about (kd/kp)·q̇ (0.1 s × q̇ here). Shapes:
+        (..., H) -> (..., H)"""
+        v = np.asarray(target_velocity, dtype=float)
+        return self.kd_over_kp * v if self.cfg.velocity_target else np.zeros_like(v)
+
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
+        """PD targets (N, H): the action, or (``residual_action``) the next reference frame's pose — the guide's
+        estimate when there are guides — plus the action, plus :meth:`velocity_lead` of that frame's hinge
+        velocities."""
         if not self.cfg.residual_action:
             return actions
         rows = self._rows(self.frame() + 1)
         base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
+        if self.cfg.velocity_target:
+            vel = self._ref["state"][rows][:, self.layout.hinge_vel] if self.guides is None else self._guide_vel[rows]
+            base = base + self.velocity_lead(vel)
         return base + actions
 
     def simulate(self, targets: np.ndarray, wrench: np.ndarray | None = None) -> None:

@@ -136,6 +136,12 @@ class OnnxPolicy:
         """S: the size of the observation the policy reads."""
         return self.inner.obs_dim
 
+    @property
+    def env(self):
+        """The :class:`~egopose.sim.env.EnvConfig` the policy was trained in (gains, ranges, velocity target):
+        inference simulates in the same physics."""
+        return self.inner.env
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The policy's mean action. obs (N, S) -> (N, A) float64"""
         return self._act.run(None, {"obs": np.asarray(obs, np.float32)})[0].astype(np.float64)
