@@ -7,7 +7,8 @@ Held-out takes: every take of each DATASET:SUBJECT pair (mirrored takes left out
 frames spread over each take and run up to 200 steps or a fall; the policy acts deterministically (its
 mean). The no-learning controller sets the PD targets to the next reference pose (the tracking policy's
 zero action). Every episode starts in the reference state (a run's training ``init_noise`` is not used).
-``--joint-ranges`` and ``--self-collision`` set those env options for every controller (default:
+``--lead L ...`` adds the no-learning controller with L × the reference's hinge velocities on its targets (L = 0.1:
+PD with the target velocity). ``--joint-ranges`` and ``--self-collision`` set those env options for every controller (default:
 each run's own, the paper's for the no-learning controller), e.g. to score a policy trained without them in a
 model with them. Prints and writes a markdown table; with one run, also its training curves (PNG).
 """
@@ -34,6 +35,9 @@ def main() -> None:
     ap.add_argument("--joint-ranges", choices=("none", "data"), help="hinge ranges (default: as each run trained)")
     ap.add_argument("--self-collision", action=argparse.BooleanOptionalAction,
                     help="bodies collide with each other (default: as each run trained)")
+    ap.add_argument("--lead", nargs="*", type=float, default=[], metavar="L",
+                    help="also score the no-learning controller with PD targets = next reference pose + L x its hinge "
+                         "velocities (L = kd/kp = 0.1 is PD with the target velocity, --velocity-target)")
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.checkpoint import load_policy
@@ -57,8 +61,15 @@ def main() -> None:
         each = [(who, evaluate(h, rs, policy_fn, cfg, args.episodes_per_take)) for who, rs in people]
         return combine_results([r for _, r in each]), each
 
+    from egopose.sim.features import StateLayout
+
     rows = [("no learning (PD targets = next reference pose)",
              score(lambda o: np.zeros((len(o), h.num_hinges)), env(TRACKING_ENV)))]
+    lay = StateLayout(h.num_hinges)
+    ref_vel = slice(lay.size + lay.hinge_vel.start, lay.size + lay.hinge_vel.stop)  # the reference half of obs
+    for lead in args.lead:
+        rows.append((f"no learning, + {lead:g} s x reference hinge velocity",
+                     score(lambda o, lead=lead: lead * o[:, ref_vel], env(TRACKING_ENV))))
     for run in map(Path, args.run):
         tracker = load_policy(run)  # a training run, or egopose/pretrained/tracker
         state = tracker.state
