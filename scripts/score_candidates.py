@@ -59,6 +59,9 @@ def main() -> None:
     ap.add_argument("--validation", nargs="*", default=[], metavar="DATA:SUBJECT",
                     help="score every take (no mirrors) of these people too, as a 'validation' column")
     ap.add_argument("--frames", type=int, default=None, help="score only each take's first FRAMES")
+    ap.add_argument("--velocity-target", choices=("trained", "on", "off"), default="trained",
+                    help="simulate PD with F's velocity as target velocity (on), without it (off), or as the policy "
+                         "trained (default); on/off for a policy trained the other way is an inference-time test")
     a = ap.parse_args()
     scales = [float(x) for x in a.action_scale.split(",") if x.strip()]
     modes = {f"scale {s:g}": ("value", s) for s in scales}
@@ -69,6 +72,14 @@ def main() -> None:
     for path in a.models:
         t0 = time.perf_counter()
         model = EstimationModel.load(path)
+        if a.velocity_target != "trained":
+            import dataclasses
+
+            from egopose.sim.env import EnvConfig
+
+            env = model.policy.env or EnvConfig()
+            model.policy.env = dataclasses.replace(env, residual_action=True,
+                                                   velocity_target=a.velocity_target == "on")
         ds = Dataset(a.data or model.meta["dataset"])
         tables = {p: run_protocol(model, ds, p, methods=tuple(modes), frames=a.frames, modes=modes)[0]
                   for p in a.protocol}
