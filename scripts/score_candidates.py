@@ -31,7 +31,7 @@ def _cell(r: dict) -> str:
 def validation_takes(dataset, subject: str) -> list[str]:
     """Every original take (mirrors left out) of ``subject`` in ``dataset``, train and test parts."""
     names = [n for n in dataset.take_names
-             if dataset.entry(n)["subject"] == subject and not n.endswith("_mirror")]
+             if dataset.entry(n)["subject"] == subject and "mirror_of" not in dataset.entry(n)]
     if not names:
         raise SystemExit(f"{dataset.path}: no take of subject {subject!r}")
     return names
