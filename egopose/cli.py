@@ -201,7 +201,7 @@ def cmd_train_forecast_baseline(args) -> None:
     from egopose.pipelines import train_forecast_baseline
 
     train_forecast_baseline(args.out, args.method, args.data, args.held_out, args.minutes, args.seed,
-                            args.estimator, progress=args.progress)
+                            args.estimator, args.encoder, progress=args.progress)
 
 
 def cmd_estimate(args) -> None:
@@ -475,7 +475,8 @@ def _train_parser(sub) -> None:
     p.add_argument("--init-from", metavar="DIR", help="warm start the correction network from a tracking policy "
                    "(e.g. checkpoints/tracker-paper-scale/paper), or policy, value and z-filter from a forecasting "
                    "model (e.g. egopose/pretrained/forecaster: continue it on another encoder's psi)")
-    p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi (default: the shipped estimator's)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi, copied into OUT/encoder (default: the "
+                   "shipped forecaster's, egopose/pretrained/forecast_encoder)")
     p.add_argument("--iterations", type=int, default=1000)
     p.add_argument("--steps", type=int, default=4096, help="samples per iteration (default 4096; paper: 50k)")
     p.add_argument("--envs", type=int, default=16, help="environments stepped together (default 16)")
@@ -499,15 +500,17 @@ def _train_parser(sub) -> None:
                       "frames of pose out. ERD: encoder MLP, LSTM, decoder MLP, teacher-forced with noisy inputs; "
                       "acLSTM: 2-layer LSTM, auto-conditioned (5 ground-truth / 5 own inputs). The free-running "
                       "validation loss on the last 15 % of the long training takes picks the checkpoint. Writes "
-                      "OUT/baseline.json and OUT/baseline.safetensors.")
+                      "OUT/baseline.json, OUT/baseline.safetensors and OUT/encoder (the psi encoder, copied).")
     p.add_argument("--method", required=True, choices=["erd", "aclstm"])
     p.add_argument("--out", required=True, metavar="DIR", help="model folder to write")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject never trained on (default: the estimation model's)")
     p.add_argument("--minutes", type=_number(positive=True), default=6.0, help="wall-time budget of the training steps (default 6, on one core; estimating the start states takes 2-3 min more)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--estimator", metavar="DIR", help="estimation model whose flow encoder gives psi "
+    p.add_argument("--estimator", metavar="DIR", help="estimation model of the training windows' start states "
                    "(default: the shipped egopose/pretrained/estimator)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi, copied into OUT/encoder (default: "
+                   "--estimator's)")
     p.set_defaults(func=cmd_train_forecast_baseline)
 
 

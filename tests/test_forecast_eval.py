@@ -112,6 +112,47 @@ def test_the_truth_scores_zero_and_holding_still_scores_by_hand(setup):
     assert table["falls"]["stayed up"] == 0.0 and np.isnan(table["kin"]["stayed up"])
 
 
+def test_each_forecaster_reads_the_psi_of_its_own_encoder(setup, monkeypatch):
+    """ψ per encoder: a forecaster that carries its own encoder gets that encoder's ψ as context; one without gets
+    the estimator's; one that recorded other weights than the estimator's and carries none is refused."""
+    import egopose.models.estimator
+    from egopose.errors import InputError
+
+    ds, gt, est = setup
+    T = len(gt)
+
+    class Enc:
+        def __init__(self, sha):
+            self.weights_sha256 = sha
+
+    est.encoder = Enc("e" * 64)
+    calls = []
+
+    def take_psi(d, fam, take, enc):
+        calls.append(enc.weights_sha256)
+        return np.full((T, 128), float(ord(enc.weights_sha256[0])), np.float32) + np.arange(T, dtype=np.float32)[:, None]
+
+    monkeypatch.setattr(egopose.models.estimator, "take_psi", take_psi)
+
+    class Seeing(Hold):
+        def __init__(self, name, encoder=None, sha=None):
+            super().__init__(name)
+            self.encoder, self.encoder_sha256, self.seen = encoder, sha, []
+
+        def forecast(self, inp):
+            self.seen.append(inp.psi_context.copy())
+            return super().forecast(inp)
+
+    own, plain = Seeing("own", Enc("f" * 64)), Seeing("plain", sha="e" * 64)
+    F.evaluate_take([own, plain], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
+    assert sorted(calls) == ["e" * 64, "f" * 64]  # each encoder's ψ once per take
+    for s, a, b in zip(F.window_starts(T), own.seen, plain.seen):
+        np.testing.assert_array_equal(a[:, 0], ord("f") + np.arange(s - 30, s))
+        np.testing.assert_array_equal(b[:, 0], ord("e") + np.arange(s - 30, s))
+    with pytest.raises(InputError, match="encoder ffffffffffff.*eeeeeeeeeeee"):
+        F.evaluate_take([Seeing("stale", sha="f" * 64)], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
+
+
 def test_a_wrong_forecast_shape_is_refused(setup):
     ds, gt, est = setup
 

@@ -77,6 +77,35 @@ def test_policy_forecaster_answers_stream_requests_and_checks_the_encoder(embedd
     assert pf.forecast(req).shape == (9, t.qpos.shape[1])
     with pytest.raises(ValueError, match="psi_context"):
         pf.forecast(ForecastRequest(5, t.qpos[5], t.qvel[5], np.zeros(115), np.zeros(128), horizon=9))
+    assert pf.encoder.weights_sha256 == pf.forecaster.meta["encoder_sha256"]  # its own, from its folder
     Model.encoder.weights_sha256 = "0" * 64
-    with pytest.raises(InputError, match="encoder"):
-        PolicyForecaster(Model())
+    assert PolicyForecaster(Model()).encoder.weights_sha256 == pf.encoder.weights_sha256  # not the estimator's
+
+
+def test_a_forecaster_that_does_not_hold_its_encoder_must_match_the_estimators(tmp_path):
+    """A model folder whose recorded encoder cannot be found falls back on the estimator's ψ only when the
+    recorded weights are the estimator's; otherwise one clear error; an encoder found with other weights too."""
+    import json
+    import shutil
+
+    from egopose.features.cnn import load_encoder
+    from egopose.pretrained import pretrained_dir
+    from egopose.stream.forecast import PolicyForecaster
+
+    d = tmp_path / "fc"
+    shutil.copytree(pretrained_dir("forecaster"), d)
+    meta = json.loads((d / "model.json").read_text())
+    sha = meta["encoder_sha256"]
+    (d / "model.json").write_text(json.dumps({**meta, "encoder": "nowhere"}))
+
+    class Model:
+        encoder = load_encoder(pretrained_dir("forecast_encoder"))
+
+    assert PolicyForecaster(Model(), d).encoder is Model.encoder  # the same weights: the estimator's ψ
+    Model.encoder = type("E", (), {"weights_sha256": "0" * 64})()
+    with pytest.raises(InputError, match=f"encoder {sha[:12]}.*000000000000"):
+        PolicyForecaster(Model(), d)
+    (d / "model.json").write_text(json.dumps({**meta, "encoder": str(pretrained_dir("forecast_encoder")),
+                                              "encoder_sha256": "1" * 64}))
+    with pytest.raises(InputError, match="model.json.*encoder 111111111111"):
+        PolicyForecaster(Model(), d)

@@ -110,6 +110,50 @@ def test_frames_in_give_the_offline_flow_and_psi(model, frames, psi):
     assert se.times.seconds["flow"] > 0 and se.times.seconds["cnn"] > 0
 
 
+def test_a_forecaster_with_its_own_encoder_gets_that_encoders_psi_from_the_same_flow(model, frames, psi):
+    """Forecasting models carry their own ψ encoder: when it is not the estimator's, the stream runs a second CNN
+    on each frame's flow, and the forecast requests' context is that ψ (the estimate still reads its own)."""
+    import copy
+
+    import torch
+
+    from egopose.features.cache import frames_psi
+    from egopose.stream.estimator import StreamEstimator, TorchCNN
+
+    other = copy.deepcopy(model.encoder)
+    with torch.no_grad():
+        for w in other.encoder.parameters():
+            w.mul_(1.5)
+    other.weights_sha256 = "f" * 64
+
+    class Recording(SlowForecaster):
+        encoder = other
+
+        def forecast(self, req):
+            self.calls.append((req.frame, req.psi_context.copy()))
+            return np.tile(req.qpos, (req.horizon, 1))
+
+    fc = Recording(0.0)
+    se = StreamEstimator(model, lookahead=0, forecaster=fc, forecast_every=3, horizon=4,
+                         cnn=TorchCNN(model.encoder.encoder))
+    assert se.forecast_cnn is not None
+    seen = []
+    se.context.push = lambda p, push=se.context.push: (seen.append(np.array(p)), push(p))[1]
+    for f in frames:
+        se.push(f)
+        time.sleep(0.002)
+    se.finish()
+    se.forecasts(wait=True)
+    want = frames_psi(frames, [other])[0]
+    assert np.abs(want - psi).max() > 1e-2  # the two encoders' ψ differ
+    np.testing.assert_allclose(np.array(seen), psi, atol=1e-4)  # the estimate's context: the estimator's ψ
+    assert fc.calls
+    for k, ctx in fc.calls:
+        np.testing.assert_allclose(ctx, want[max(0, k - 29):k + 1], atol=1e-4)
+    with pytest.raises(ValueError, match="psi_forecast"):
+        StreamEstimator(model, lookahead=0, forecaster=fc).push_psi(psi[0])
+
+
 class SlowForecaster:
     name = "slow"
 

@@ -2,7 +2,8 @@
 
 Protocol (paper Sec. 5, "we test every 1s window to forecast poses in the next 3s"): in each test take of
 T frames, windows start at s = 30, 60, … with s + 90 ≤ T. A forecaster gets ψ of the 30 past frames
-s − 30 … s − 1 and the start state at frame s − 1, and forecasts frames s … s + 89.
+s − 30 … s − 1 (from its own flow encoder, :func:`egopose.infer.forecasters.psi_encoder`) and the start state
+at frame s − 1, and forecasts frames s … s + 89.
 
 * start state ``estimate`` (default, the paper's test-time protocol: "provided by ego-pose estimation on
   V_{−f:0}"): the shipped estimator run on the 30 context frames alone (F's BiLSTM over them, the policy
@@ -97,20 +98,30 @@ def evaluate_take(forecasters: Sequence, dataset, take: str, family: str, est_mo
     ``NAME@s``, ``frames``: the horizon; ``metrics[label]`` as :func:`score_window` plus ``stayed up``;
     ``per_joint``: mean |angle error| over the first 1 s; ``qpos`` with ``keep_qpos``, plus ``"start"``)."""
     from egopose.errors import InputError
-    from egopose.infer.forecasters import estimate_past
+    from egopose.infer.forecasters import estimate_past, psi_encoder
     from egopose.models.estimator import take_psi
 
     if cfg.start not in STARTS:
         raise ValueError(f"start must be one of {', '.join(STARTS)}, not {cfg.start!r}")
     t = dataset.take(take)
     take_dir = dataset.video_dir(family, take)
-    psi = take_psi(dataset, family, take, est_model.encoder)
     gt, gt_vel = t.qpos, t.qvel
-    if len(psi) != len(gt):
-        raise InputError(take_dir, f"{len(psi)} frames of ψ for {len(gt)} frames of motion")
-    bad = np.flatnonzero(~np.isfinite(psi).all(1))
-    if len(bad):
-        raise InputError(take_dir, "the features ψ of this frame are not finite", frame=int(bad[0]))
+    by_weights: dict = {}
+
+    def psi_of(encoder) -> np.ndarray:  # ψ of this take per encoder (the estimator's and each forecaster's)
+        key = getattr(encoder, "weights_sha256", None)
+        if key not in by_weights:
+            p = take_psi(dataset, family, take, encoder)
+            if len(p) != len(gt):
+                raise InputError(take_dir, f"{len(p)} frames of ψ for {len(gt)} frames of motion")
+            bad = np.flatnonzero(~np.isfinite(p).all(1))
+            if len(bad):
+                raise InputError(take_dir, "the features ψ of this frame are not finite", frame=int(bad[0]))
+            by_weights[key] = p
+        return by_weights[key]
+
+    psi = psi_of(est_model.encoder)  # the start state's estimate reads the estimator's ψ
+    f_psi = [psi_of(psi_encoder(f, est_model)) for f in forecasters]
     T = min(len(gt), cfg.frames) if cfg.frames else len(gt)
     kp_all = read_npy(take_dir / "keypoints.npy") if (take_dir / "keypoints.npy").exists() else None
     results = []
@@ -124,8 +135,8 @@ def evaluate_take(forecasters: Sequence, dataset, take: str, family: str, est_mo
         g = gt[s:s + cfg.horizon]
         kp_gt = kp_all[s:s + SHORT] if kp_all is not None else None
         res = TakeResult(f"{take}@{s}", cfg.horizon, {})
-        for f in forecasters:
-            out = f.forecast(ForecastInput(ctx.copy(), q0.copy(), v0.copy(), cfg.horizon))
+        for f, fp in zip(forecasters, f_psi):
+            out = f.forecast(ForecastInput(fp[s - cfg.context:s].copy(), q0.copy(), v0.copy(), cfg.horizon))
             q = np.asarray(out.qpos, float)
             if q.shape != g.shape or not np.isfinite(q).all():
                 raise ValueError(f"forecaster {f.name!r} returned {q.shape} poses (finite: {np.isfinite(q).all()}) "

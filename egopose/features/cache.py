@@ -57,6 +57,19 @@ def encode(encoder: torch.nn.Module, flow: np.ndarray, batch_size: int = 64) -> 
     return np.concatenate(out).astype(np.float32)
 
 
+def frames_psi(frames: np.ndarray, encoders, path=None, progress: bool = False) -> list[np.ndarray]:
+    """ψ of egocentric frames (T, H, W, 3) uint8 with each of ``encoders`` (:class:`TrainedEncoder`), the optical
+    flow computed once per distinct flow config. -> [(T, feature_dim) float32 per encoder]"""
+    flows: dict[str, np.ndarray] = {}
+    out = []
+    for enc in encoders:
+        key = json.dumps(enc.flow.to_dict(), sort_keys=True)
+        if key not in flows:
+            flows[key] = compute_flow(np.asarray(frames), enc.flow, path=path, progress=progress)
+        out.append(encode(enc.encoder, flows[key]))
+    return out
+
+
 def _as_encoder(encoder: str | Path | TrainedEncoder) -> TrainedEncoder:
     return encoder if isinstance(encoder, TrainedEncoder) else load_encoder(encoder)
 

@@ -359,3 +359,30 @@ def load_encoder(directory: str | Path) -> TrainedEncoder:
                               {k[5:]: v for k, v in tensors.items() if k.startswith("head.")}, weights, cfg_path)
     enc.eval()
     return TrainedEncoder(enc, head, flow, train, t_mean, t_std, meta.get("history", []), meta["weights_sha256"])
+
+
+#: the folder, inside a model folder, that holds the flow encoder its ψ came from
+MODEL_ENCODER_SUBDIR = "encoder"
+
+
+def recorded_encoder(folder: str | Path, recorded: str | None, sha256: str | None,
+                     record_file: str | Path | None = None) -> TrainedEncoder | None:
+    """The flow encoder a model folder says its ψ came from, or ``None`` when it names none that can be found.
+
+    Looked up in order: ``folder/encoder/``; ``recorded`` (a path; relative to ``folder`` first, then as given).
+    ``sha256``: the weights' sha256 the model recorded; an encoder found with other weights is an
+    :class:`InputError` naming ``record_file`` (a model must never run on another encoder's ψ). ``None`` tells
+    the caller to fall back on the estimation model's encoder, which it then checks against ``sha256``."""
+    folder = Path(folder)
+    candidates = [folder / MODEL_ENCODER_SUBDIR]
+    if recorded:
+        p = Path(recorded)
+        candidates += [folder / p, p] if not p.is_absolute() else [p]
+    found = next((c for c in candidates if (c / WEIGHTS_FILE).is_file() and (c / CONFIG_FILE).is_file()), None)
+    if found is None:
+        return None
+    enc = load_encoder(found)
+    if sha256 and enc.weights_sha256 != sha256:
+        raise InputError(record_file or folder, f"the model was trained on ψ of encoder {sha256[:12]}, the encoder "
+                         f"in {found} is {enc.weights_sha256[:12]}")
+    return enc

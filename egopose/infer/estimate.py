@@ -65,12 +65,11 @@ class EstimationModel:
 
     def psi(self, frames: np.ndarray, path=None, progress: bool = False) -> np.ndarray:
         """ψ (T, 128) of egocentric frames (T, H, W, 3) uint8 (T ≥ 2); ``progress``: a bar over the flow."""
-        from egopose.features.cache import encode
-        from egopose.features.flow import check_frames, compute_flow
+        from egopose.features.cache import frames_psi
+        from egopose.features.flow import check_frames
 
         check_frames(frames, path)
-        flow = compute_flow(np.asarray(frames), self.encoder.flow, path=path, progress=progress)
-        return encode(self.encoder.encoder, flow)
+        return frames_psi(frames, [self.encoder], path, progress)[0]
 
 
 @dataclass

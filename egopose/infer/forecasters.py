@@ -30,7 +30,14 @@ class BaselinePoseForecaster:
     kinematic = True  # no physics: it cannot fall
 
     def __init__(self, model):
+        from egopose.features.cnn import recorded_encoder
+        from egopose.models.forecast_baselines import CONFIG_FILE
+
         self.model, self.name = model, model.name
+        self.encoder_sha256 = model.meta.get("encoder_sha256")
+        self.encoder = (None if model.path is None else
+                        recorded_encoder(model.path, model.meta.get("encoder"), self.encoder_sha256,
+                                         Path(model.path) / CONFIG_FILE))
 
     def forecast(self, inp: ForecastInput) -> ForecastOutput:
         """(horizon, nq) poses; ``fell_at`` ``None`` (no physics)."""
@@ -43,6 +50,7 @@ class HoldStartPose:
 
     name = "hold"
     kinematic = True
+    encoder = encoder_sha256 = None  # reads no ψ
 
     def forecast(self, inp: ForecastInput) -> ForecastOutput:
         """(horizon, nq): qpos0 repeated."""
@@ -101,6 +109,23 @@ def available_methods() -> list[str]:
                 continue
         out.append(m)
     return out
+
+
+def psi_encoder(forecaster, est_model):
+    """The flow encoder whose ψ ``forecaster`` reads: its own (``forecaster.encoder``, from its model folder), or,
+    for a forecaster that names none that can be found (``hold``; models trained before forecasters carried
+    their encoder), the estimation model's — after checking it against the weights' sha256 the forecaster
+    recorded (:class:`InputError` when they differ: a forecaster must not read another encoder's ψ)."""
+    own = getattr(forecaster, "encoder", None)
+    if own is not None:
+        return own
+    want = getattr(forecaster, "encoder_sha256", None)
+    have = getattr(est_model.encoder, "weights_sha256", None)
+    if want and have and want != have:
+        where = getattr(getattr(forecaster, "model", None), "path", None) or getattr(forecaster, "path", None)
+        raise InputError(where, f"the {forecaster.name} forecaster was trained on ψ of encoder {want[:12]}, which "
+                         f"its folder does not hold; the estimation model's encoder is {have[:12]}")
+    return est_model.encoder
 
 
 def finite_difference_qvel(model, qpos_prev: np.ndarray, qpos: np.ndarray, fps: float = 30.0) -> np.ndarray:

@@ -444,9 +444,18 @@ def train_baseline(seqs: Sequence[Sequence_], cfg: BaselineTrainConfig, fps: flo
 
 
 # ---- the model folder --------------------------------------------------------------------------------------
-def save_baseline(directory: str | Path, tb: TrainedBaseline, extra: dict | None = None) -> Path:
-    """``DIR/baseline.safetensors`` and ``DIR/baseline.json``, written together (the folder atomically)."""
+def save_baseline(directory: str | Path, tb: TrainedBaseline, extra: dict | None = None,
+                  encoder_dir: str | Path | None = None) -> Path:
+    """``DIR/baseline.safetensors`` and ``DIR/baseline.json`` (and, with ``encoder_dir``, a copy of the flow
+    encoder whose ψ it trained on in ``DIR/encoder/``), written together (the folder atomically)."""
+    import shutil
+
+    from egopose.features.cnn import MODEL_ENCODER_SUBDIR, read_encoder_meta
+
     f = tb.forecaster
+    if encoder_dir is not None:
+        extra = {**(extra or {}), "encoder": MODEL_ENCODER_SUBDIR,
+                 "encoder_sha256": read_encoder_meta(encoder_dir)["weights_sha256"]}
     tensors = {f"net.{k}": v.detach().contiguous() for k, v in f.net.state_dict().items()}
     for name in SCALERS:
         tensors[f"{name}_mean"] = torch.as_tensor(f.scalers[name].mean, dtype=torch.float64)
@@ -456,6 +465,8 @@ def save_baseline(directory: str | Path, tb: TrainedBaseline, extra: dict | None
         write_json(Path(tmp) / CONFIG_FILE, {"format": FORMAT, "fps": f.fps, "model": dataclasses.asdict(f.net.cfg),
                                              "train": dataclasses.asdict(tb.train), "data": tb.data,
                                              "history": tb.history, **(extra or {})})
+        if encoder_dir is not None:
+            shutil.copytree(encoder_dir, Path(tmp) / MODEL_ENCODER_SUBDIR)
     return Path(directory)
 
 

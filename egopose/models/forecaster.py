@@ -3,6 +3,8 @@
 Layout (``MODEL/``)::
 
     model.json    dataset, held-out subject, training takes, the ψ encoder (path and weights sha256), f, horizon
+    encoder/      the flow encoder whose ψ it reads (or the folder ``model.json``'s ``encoder`` names, relative to
+                  this one: the shipped models share ``egopose/pretrained/forecast_encoder/``)
     policy/       the recurrent PPO run (``policy/checkpoint/`` while training; an exported model may hold the
                   checkpoint files directly): π(a | ν, φ), V, z-filter, config, log
 
@@ -68,6 +70,12 @@ class ControlForecaster:
     path: Path
     meta: dict
     name: str = "ours"
+    encoder: object = None  # the TrainedEncoder of its ψ, from the model folder (None: the estimator's, checked)
+
+    @property
+    def encoder_sha256(self) -> str | None:
+        """The sha256 of the ψ encoder's weights it trained on (``model.json``), if recorded."""
+        return self.meta.get("encoder_sha256")
 
     def __post_init__(self):
         from egopose.humanoid.model import Humanoid
@@ -133,5 +141,9 @@ def load_forecaster(folder: str | Path) -> ControlForecaster:
     with reading(ck / POLICY_FILE, "weights do not fit the forecasting policy of its config"):
         policy.load_state_dict(pol_sd)
     policy.eval()
+    from egopose.features.cnn import recorded_encoder
+
+    encoder = (recorded_encoder(folder, meta.get("encoder"), meta.get("encoder_sha256"), folder / MODEL_FILE)
+               if meta else None)
     return ControlForecaster(policy, np.asarray(norm["mean"], float), std_from_var(np.asarray(norm["var"], float)),
-                             5.0, cfg.env, ck, meta)
+                             5.0, cfg.env, ck, meta, encoder=encoder)

@@ -50,10 +50,11 @@ def start_states(est_model, psi, qpos, fps: float, context: int, horizon: int, s
 
 def train_forecast_baseline(out: str | Path, method: str, data: str | Path | None = None,
                             held_out: str | None = None, minutes: float = 6.0, seed: int = 0,
-                            estimator: str | Path | None = None, progress: bool = True, echo: Echo = print,
-                            note: Echo = stderr):
+                            estimator: str | Path | None = None, encoder: str | Path | None = None,
+                            progress: bool = True, echo: Echo = print, note: Echo = stderr):
     """``egopose train forecast-baseline``: ERD or acLSTM on the cross-subject training takes (every subject but
-    ``held_out``: their first 80 %, lab video, ψ from the estimation model's encoder); writes ``out/``."""
+    ``held_out``: their first 80 %, lab video, ψ from ``encoder``, default the estimation model's; the start
+    states of the estimator on its own ψ); writes ``out/`` with a copy of the encoder in ``out/encoder``."""
     import torch
 
     from egopose.data.protocols import held_out_subject, training_takes
@@ -68,7 +69,10 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
         raise InputError(None, f"--minutes must be positive, got {minutes}")
     out = check_output_path(out, "dir", "--out")
     est_dir = Path(estimator) if estimator else default_model_dir()
-    enc = est_dir / "encoder"
+    enc = Path(encoder) if encoder else est_dir / "encoder"
+    from egopose.features.cnn import read_encoder_meta
+
+    read_encoder_meta(enc)  # a missing or damaged encoder stops here
     ds = open_dataset(data, progress=progress)
     meta = read_model_meta(est_dir)
     held = held_out_subject(ds, held_out or meta.get("held_out_subject"))
@@ -78,13 +82,17 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     cfg = BaselineTrainConfig(method=method, minutes=minutes, seed=seed)
     seqs = []
     est_model = EstimationModel.load(est_dir)
+    same = est_model.encoder.weights_sha256 == read_encoder_meta(enc)["weights_sha256"]
+    est_psi = psi if same else _training_psi(ds, takes, est_dir / "encoder", progress, note)
     t_est = time.time()
     for n in takes:
         t = ds.take(n)
         p = psi[n]
-        if len(p) != len(t.qpos):
-            raise InputError(ds.video_dir("lab", n), f"{len(p)} frames of ψ for {len(t.qpos)} frames of motion")
-        sq, sv = start_states(est_model, p, t.qpos, ds.fps, cfg.context, cfg.horizon, START_STRIDE, progress, n)
+        for q in (p, est_psi[n]):
+            if len(q) != len(t.qpos):
+                raise InputError(ds.video_dir("lab", n), f"{len(q)} frames of ψ for {len(t.qpos)} frames of motion")
+        sq, sv = start_states(est_model, est_psi[n], t.qpos, ds.fps, cfg.context, cfg.horizon, START_STRIDE,
+                              progress, n)
         seqs.append(Sequence_(n, p, t.qpos, t.qvel, sq, sv))
     note(f"estimated the start states of every {START_STRIDE}rd window in {time.time() - t_est:.0f} s")
     t0 = time.time()
@@ -94,9 +102,9 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
 
     tb = train_baseline(seqs, cfg, ds.fps, callback=report)
     command = "egopose " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "egopose train forecast-baseline"
-    save_baseline(out, tb, {"dataset": str(ds.path), "held_out_subject": held, "encoder": str(enc),
-                            "training_takes": list(takes), "command": command,
-                            "train_minutes": round((time.time() - t0) / 60.0, 2)})
+    save_baseline(out, tb, {"dataset": str(ds.path), "held_out_subject": held, "encoder_source": str(enc),
+                            "estimator": str(est_dir), "training_takes": list(takes), "command": command,
+                            "train_minutes": round((time.time() - t0) / 60.0, 2)}, encoder_dir=enc)
     best = tb.history[-1] if tb.history and "best_val" in tb.history[-1] else {}
     echo(f"wrote {out} ({method}, {tb.data['train_windows']} training windows, best validation loss "
          f"{best.get('best_val', float('nan')):.3f} at step {best.get('best_step', '-')}, "
@@ -243,16 +251,22 @@ def forecast_video(video: str | Path, at: float, out: str | Path, bvh: str | Pat
         gt = ds.take(truth).qpos
         if len(gt) < a:
             raise InputError(ds.path, f"take {truth} has {len(gt)} frames, fewer than the {a} before --at")
-    psi = m.psi(frames[:a], src, progress)
-    bad = np.flatnonzero(~np.isfinite(psi).all(1))
-    if len(bad):
-        raise InputError(src, "the features of this frame are not finite (a broken frame?)", frame=int(bad[0]))
+    from egopose.features.cache import frames_psi
+    from egopose.features.flow import check_frames
+    from egopose.infer.forecasters import psi_encoder
+
+    check_frames(frames[:a], src)
+    psi, f_psi = frames_psi(frames[:a], [m.encoder, psi_encoder(forecaster, m)], src, progress)  # flow once
+    for p in (psi, f_psi):
+        bad = np.flatnonzero(~np.isfinite(p).all(1))
+        if len(bad):
+            raise InputError(src, "the features of this frame are not finite (a broken frame?)", frame=int(bad[0]))
     start_xy = gt[0, :2] if gt is not None else (0.0, 0.0)
     from egopose.geometry import heading_angle
 
     start_heading = float(heading_angle(gt[0, 3:7])) if gt is not None else 0.0
     est, q0, v0 = estimate_past(m, psi, start_xy, start_heading)
-    res = forecaster.forecast(ForecastInput(psi[a - CONTEXT_FRAMES:a], q0, v0, HORIZON_FRAMES))
+    res = forecaster.forecast(ForecastInput(f_psi[a - CONTEXT_FRAMES:a], q0, v0, HORIZON_FRAMES))
     fq = np.asarray(res.qpos, float)
     if fq.shape != (HORIZON_FRAMES, m.humanoid.nq) or not np.isfinite(fq).all():
         raise InputError(getattr(getattr(forecaster, "model", None), "path", None),
@@ -288,7 +302,7 @@ def demo_forecast(out: Path, m, ds, es, frames: int | None = None, progress: boo
 
     from egopose.eval.forecasting import ForecastEvalConfig, combine, evaluate_take, forecast_markdown, write_forecast_tables
     from egopose.infer.forecast import CONTEXT_FRAMES, HORIZON_FRAMES, ForecastInput
-    from egopose.infer.forecasters import LABELS, available_methods, estimate_past
+    from egopose.infer.forecasters import LABELS, available_methods, estimate_past, psi_encoder
     from egopose.geometry import heading_angle
 
     methods = available_methods()
@@ -323,7 +337,8 @@ def demo_forecast(out: Path, m, ds, es, frames: int | None = None, progress: boo
     a = s - CONTEXT_FRAMES
     est, q0, v0 = estimate_past(m, psi[a:s], gt[a, :2], float(heading_angle(gt[a, 3:7])), ds.fps)
     f = forecasters[0]  # ours, else ERD (hold comes last)
-    res = f.forecast(ForecastInput(psi[a:s], q0, v0, HORIZON_FRAMES))
+    f_psi = take_psi(ds, es.family, take, psi_encoder(f, m))
+    res = f.forecast(ForecastInput(f_psi[a:s], q0, v0, HORIZON_FRAMES))
     from egopose.features.flow import load_frames
 
     ego = np.asarray(load_frames(ds.video_dir(es.family, take))[a:s])

@@ -30,7 +30,7 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     from egopose.errors import InputError
     from egopose.infer.estimate import EstimationModel
     from egopose.io import check_output_path
-    from egopose.stream.estimator import StreamEstimator, backends
+    from egopose.stream.estimator import StreamEstimator, backends, forecaster_cnn
     from egopose.stream.forecast import make_forecaster
     from egopose.stream.output import JsonLines, save_stream
     from egopose.stream.sources import LiveFeed, open_source
@@ -50,15 +50,17 @@ def stream_video(source: str | Path | None = None, out: str | Path | None = None
     try:
         m = EstimationModel.load(model or default_model_dir())
         cnn, policy = backends(m, backend)
-        fc = None
+        fc, fcnn = None, None
         if forecaster != "none" and forecast_worker == "process":
             from egopose.stream.worker import ProcessForecastWorker
 
+            if forecaster == "policy":  # the child runs it; the parent computes the ψ its context reads
+                fcnn = forecaster_cnn(make_forecaster(forecaster, m), m)
             worker = ProcessForecastWorker(m.path, forecaster)
         elif forecaster != "none":
             fc = make_forecaster(forecaster, m)
         se = StreamEstimator(m, lookahead, failsafe, kappa, fc, forecast_every, horizon, cnn=cnn, policy=policy,
-                             worker=worker)
+                             worker=worker, forecast_cnn=fcnn)
         worker = se.worker
         if view and viewer is None:
             from egopose.viz.viewer import Viewer

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from egopose.errors import InputError
-from egopose.io import check_output_path
+from egopose.io import atomic_dir, check_output_path
 from egopose.pipelines.common import Echo, open_dataset
 
 
@@ -328,14 +328,16 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                      init_from: str | Path | None = None, encoder: str | Path | None = None,
                      run: ForecastRun = ForecastRun(), progress: bool = True, echo: Echo = print) -> list[dict]:
     """``egopose train forecaster``: the forecasting policy (paper Sec. 3.2) with recurrent PPO on the cross-subject
-    training takes (every subject's first 80 % but ``held_out``'s), ψ from their lab video with ``encoder`` (default:
-    the shipped estimator's), optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate``
-    = P, that share of the episodes starts in the estimator's state after the context (``run.estimator``, default
+    training takes (every subject's first 80 % but ``held_out``'s), ψ from their lab video with ``encoder``
+    (default: the shipped forecasters' ``egopose/pretrained/forecast_encoder``; copied into ``out/encoder``),
+    optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate`` = P, that share of the episodes starts in the estimator's state after the context (``run.estimator``, default
     the shipped one; :func:`forecaster_start_states`) instead of the ground truth. Writes ``out/model.json`` and
     ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
     import dataclasses
+    import shutil
 
     from egopose.data.protocols import held_out_subject, training_takes
+    from egopose.features.cnn import MODEL_ENCODER_SUBDIR, read_encoder_meta
     from egopose.features.flow import file_sha256
     from egopose.models.forecaster import MODEL_FILE, POLICY_SUBDIR, read_model_meta, write_model_meta
     from egopose.pretrained import pretrained_dir
@@ -346,11 +348,11 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     ds = open_dataset(data, progress=progress)
     s0 = held_out_subject(ds, held_out)
     takes = training_takes(ds, s0)
-    enc = Path(encoder) if encoder is not None else pretrained_dir("estimator") / "encoder"
-    if not (enc / "encoder.safetensors").exists():
-        raise InputError(enc / "encoder.safetensors", "missing: not a flow encoder folder")
+    enc = Path(encoder) if encoder is not None else pretrained_dir("forecast_encoder")
+    read_encoder_meta(enc)  # a missing or damaged encoder stops here
     meta = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
-            "encoder": str(enc), "encoder_sha256": file_sha256(enc / "encoder.safetensors"),
+            "encoder": MODEL_ENCODER_SUBDIR, "encoder_source": str(enc),
+            "encoder_sha256": file_sha256(enc / "encoder.safetensors"),
             "context_frames": CONTEXT, "horizon": HORIZON,
             "init_from": None if init_from is None else str(init_from)}
     if not 0.0 <= run.start_from_estimate <= 1.0:
@@ -378,8 +380,17 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               init_from=None if init_from is None else str(init_from),
                               env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate))
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
-    starts = None if est_dir is None else forecaster_start_states(model, ds, takes, psi, est_dir, progress, echo)
+    starts = None
+    if est_dir is not None:  # the estimator's start states come from its own ψ
+        same = read_encoder_meta(est_dir / "encoder")["weights_sha256"] == meta["encoder_sha256"]
+        est_psi = psi if same else load_training_psi(ds, list(takes), est_dir / "encoder")
+        starts = forecaster_start_states(model, ds, takes, est_psi, est_dir, progress, echo)
     trainer = ForecastTrainer(cfg, psi=psi, progress=progress, start_states=starts)
+    if not (model / MODEL_ENCODER_SUBDIR / "encoder.safetensors").exists():  # the model carries its ψ encoder
+        model.mkdir(parents=True, exist_ok=True)
+        with atomic_dir(model / MODEL_ENCODER_SUBDIR) as tmp:
+            for f in ("encoder.safetensors", "encoder.json"):
+                shutil.copy2(enc / f, Path(tmp) / f)
     write_model_meta(model, meta)
     rows = trainer.train()
     _trained(rows, f"{model}/model.json, {model}/policy/checkpoint and {model}/policy/train_log.csv", echo)

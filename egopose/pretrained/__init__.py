@@ -6,6 +6,8 @@
 * ``forecaster/`` the forecasting model: model.json and the recurrent forecasting policy (model folder layout of
   :mod:`egopose.models.forecaster`)
 * ``forecast_baselines/{erd,aclstm}/``  the kinematic forecasting baselines (:mod:`egopose.models.forecast_baselines`)
+* ``forecast_encoder/``  the flow encoder whose ψ the three shipped forecasting models read (their ``model.json``
+  / ``baseline.json`` name it by a relative path and its weights' sha256; the estimator has its own encoder)
 
 Each folder has a README.md with the command that trained it. Find them with :func:`pretrained_dir`,
 never through paths relative to a checkout.
@@ -16,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator", "forecaster", "forecast_baselines")
+NAMES = ("tracker", "estimator", "forecaster", "forecast_baselines", "forecast_encoder")
 
 
 def pretrained_dir(name: str) -> Path:

@@ -86,14 +86,18 @@ class StreamEstimator:
     ``horizon`` frames on a worker thread (``None``: no forecasts); :meth:`forecasts` collects them. ``cnn``:
     the ψ backend (default :class:`TorchCNN`; :class:`~egopose.stream.onnx.OnnxCNN` is the alternative);
     ``policy``: the policy's implementation (default the model's NumPy one; :func:`backends` picks both).
-    ``worker``: a ready forecast worker instead (e.g. :class:`~egopose.stream.worker.ProcessForecastWorker`)."""
+    ``worker``: a ready forecast worker instead (e.g. :class:`~egopose.stream.worker.ProcessForecastWorker`).
+    ``forecast_cnn``: the ψ backend of the forecaster's context when it reads another encoder's ψ than the
+    estimator (default: :func:`forecaster_cnn` of ``forecaster``; give it with ``worker``)."""
 
     def __init__(self, model, lookahead: int = 10, mode: str = "value", kappa: float = 0.6, forecaster=None,
                  forecast_every: int = 9, horizon: int = 90, cnn=None, policy=None, start_xy=(0.0, 0.0),
-                 start_heading: float = 0.0, worker=None):
+                 start_heading: float = 0.0, worker=None, forecast_cnn=None):
         self.model = model
         self.flow = FlowEstimator(model.encoder.flow)
         self.cnn = cnn or TorchCNN(model.encoder.encoder)
+        self.forecast_cnn = (forecast_cnn if forecast_cnn is not None or forecaster is None
+                             else forecaster_cnn(forecaster, model))
         self.context = LookaheadContext(model.regressor, lookahead)
         self.stepper = EstimationStepper(model, mode, kappa, policy=policy)
         self.worker = worker if worker is not None else None if forecaster is None else ForecastWorker(forecaster)
@@ -103,7 +107,7 @@ class StreamEstimator:
         self.actions: list[np.ndarray] = []
         self._arrived: dict[int, float] = {}
         self._last = None   # (k, ẑ_k, φ_k) of the newest context
-        self._psi: deque = deque(maxlen=CONTEXT_FRAMES + lookahead + 2)  # (frame, ψ) of the newest frames
+        self._psi: deque = deque(maxlen=CONTEXT_FRAMES + lookahead + 2)  # (frame, forecasting ψ) of the newest frames
         self._pushed = 0
         self._done = False
 
@@ -118,17 +122,23 @@ class StreamEstimator:
         flow = normalise(self.flow.step(frame), self.flow.cfg)
         t1 = time.perf_counter()
         psi = self.cnn(flow)
+        psi_forecast = None if self.forecast_cnn is None else self.forecast_cnn(flow)
         t2 = time.perf_counter()
         self.times.seconds["flow"] += t1 - tic
         self.times.seconds["cnn"] += t2 - t1
-        return self.push_psi(psi, tic if arrived is None else arrived)
+        return self.push_psi(psi, tic if arrived is None else arrived, psi_forecast)
 
-    def push_psi(self, psi: np.ndarray, arrived: float | None = None) -> list[FrameResult]:
-        """ψ (F,) of the next frame (precomputed) -> the frames whose estimate became ready."""
+    def push_psi(self, psi: np.ndarray, arrived: float | None = None,
+                 psi_forecast: np.ndarray | None = None) -> list[FrameResult]:
+        """ψ (F,) of the next frame (precomputed) -> the frames whose estimate became ready. ``psi_forecast``: the
+        frame's ψ of the forecaster's encoder (needed exactly when the stream has a ``forecast_cnn``)."""
         if self._done:
             raise RuntimeError("the stream has finished")
+        if (psi_forecast is None) != (self.forecast_cnn is None):
+            raise ValueError("psi_forecast is the ψ of the forecaster's own encoder: give it when, and only when, "
+                             "the stream has a forecast_cnn")
         self._arrived[self._pushed] = time.perf_counter() if arrived is None else arrived
-        self._psi.append((self._pushed, np.asarray(psi)))
+        self._psi.append((self._pushed, np.asarray(psi if psi_forecast is None else psi_forecast)))
         self._pushed += 1
         self.times.frames += 1
         t0 = time.perf_counter()
@@ -190,6 +200,21 @@ class StreamEstimator:
     def _result(self, k: int, value: float, reset: bool, z: np.ndarray) -> FrameResult:
         return FrameResult(k, self.stepper.qpos, value, reset, np.asarray(z), self._arrived.pop(k, float("nan")),
                            time.perf_counter())
+
+
+def forecaster_cnn(forecaster, model):
+    """The second ψ backend a stream needs for ``forecaster`` (a PyTorch CNN on the same optical flow), or
+    ``None`` when the forecaster reads no ψ or the estimation model's. A forecaster whose encoder wants another
+    optical flow than the estimator's is an :class:`InputError` (one flow per frame is the stream's budget)."""
+    enc = getattr(forecaster, "encoder", None)
+    if enc is None or enc.weights_sha256 == getattr(model.encoder, "weights_sha256", None):
+        return None
+    if enc.flow != model.encoder.flow:
+        from egopose.errors import InputError
+
+        raise InputError(None, f"the forecaster's encoder {enc.weights_sha256[:12]} reads another optical flow "
+                         f"({enc.flow}) than the estimator's ({model.encoder.flow}); streaming computes one flow")
+    return TorchCNN(enc.encoder)
 
 
 def backends(model, backend: str = "auto") -> tuple[object, object | None]:

@@ -103,23 +103,21 @@ class HoldPose:
 
 class PolicyForecaster:
     """The paper's forecasting policy (:class:`~egopose.models.forecaster.ControlForecaster`) on a stream's
-    requests. ``forecaster_dir``: a forecasting model folder (default: the shipped one). Its ψ must come from the
-    estimation model's encoder (checked by the encoder weights' sha256 both record)."""
+    requests. ``forecaster_dir``: a forecasting model folder (default: the shipped one). ``encoder``: the flow
+    encoder whose ψ its requests must carry (:func:`egopose.infer.forecasters.psi_encoder`: the forecaster's own,
+    or the estimation model's after a weights check); when it is not the estimator's, the stream computes a
+    second ψ per frame from the same optical flow (:func:`egopose.stream.estimator.forecaster_cnn`)."""
 
     name = "policy"
 
     def __init__(self, model, forecaster_dir=None):
-        from egopose.errors import InputError
-        from egopose.models.forecaster import MODEL_FILE, load_forecaster
+        from egopose.infer.forecasters import psi_encoder
+        from egopose.models.forecaster import load_forecaster
         from egopose.pretrained import pretrained_dir
 
         folder = pretrained_dir("forecaster") if forecaster_dir is None else forecaster_dir
         self.forecaster = load_forecaster(folder)
-        want = self.forecaster.meta.get("encoder_sha256")
-        have = getattr(getattr(model, "encoder", None), "weights_sha256", None)
-        if want and have and want != have:
-            raise InputError(f"{folder}/{MODEL_FILE}", f"the forecaster was trained on psi of encoder {want[:12]}, "
-                             f"the estimation model's encoder is {have[:12]}")
+        self.encoder = psi_encoder(self.forecaster, model)
 
     def forecast(self, request: ForecastRequest) -> np.ndarray:
         """(horizon, nq) — the policy's mean action under physics from the request's state."""
