@@ -126,7 +126,7 @@ def _ppo_run(args):
                   minutes=args.minutes, ray_address=args.ray_address, action_std=args.action_std,
                   smooth_temporal=args.smooth_temporal, smooth_spatial=args.smooth_spatial, action_l2=args.action_l2,
                   desired_kl=args.desired_kl, epochs=args.epochs, minibatch=args.minibatch, policy_lr=args.policy_lr,
-                  overlap=args.overlap, torch_threads=args.torch_threads)
+                  overlap=args.overlap, torch_threads=args.torch_threads, keep_normalizer=getattr(args, "keep_normalizer", False))
 
 
 # ---- the commands: each calls one job ---------------------------------------------------------------------
@@ -456,6 +456,9 @@ def _train_parser(sub) -> None:
                       "OUT/policy/checkpoint when it exists.")
     _add_out(p, "estimation model folder (from 'train regressor'); the policy is written into it", deprecated="--model")
     p.add_argument("--init-from", metavar="DIR", help="warm start from a tracking policy (e.g. egopose/pretrained/tracker)")
+    p.add_argument("--keep-normalizer", action="store_true",
+                   help="with --init-from: keep the source's z-filter as it is (its count uncapped, so it barely "
+                        "moves), instead of letting it re-adapt to this task (docs/estimation.md, 'Tenth session')")
     p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")

@@ -33,9 +33,9 @@ def export(src: Path, dst: Path, earlier: list[Path] = ()) -> None:
         (tmp / "policy").mkdir()
         for f in INFERENCE_FILES:
             shutil.copy2(ck / f, tmp / "policy" / f)
-        log = src / "policy" / "train_log.csv"
-        if log.exists():
-            shutil.copy2(log, tmp / "policy" / "train_log.csv")
+        for name in ("train_log.csv", "provenance.json"):  # the log; the record of what the policy saw
+            if (src / "policy" / name).exists():
+                shutil.copy2(src / "policy" / name, tmp / "policy" / name)
         for i, run in enumerate(earlier, 1):
             (tmp / "policy" / "history").mkdir(exist_ok=True)
             shutil.copy2(run / "policy" / "train_log.csv", tmp / "policy" / "history" / f"{i}_{run.name}.csv")

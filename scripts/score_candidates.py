@@ -30,8 +30,7 @@ def _cell(r: dict) -> str:
 
 def validation_takes(dataset, subject: str) -> list[str]:
     """Every original take (mirrors left out) of ``subject`` in ``dataset``, train and test parts."""
-    names = [n for n in dataset.take_names
-             if dataset.entry(n)["subject"] == subject and "mirror_of" not in dataset.entry(n)]
+    names = dataset.originals(subject)
     if not names:
         raise SystemExit(f"{dataset.path}: no take of subject {subject!r}")
     return names

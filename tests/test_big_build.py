@@ -299,7 +299,10 @@ def test_mirror_option_adds_mirrored_takes(mocap_folder, tmp_path, humanoid):
     ds = build_dataset(tmp_path / "m", mocap_files_in(mocap_folder / "a"), roots=[mocap_folder / "a"],
                        stitch_clips=False, cache=None, progress=False, mirror=True)
     orig = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
-    assert len(ds.take_names) == 2 * len(orig)
+    assert len(ds.take_names) == 2 * len(orig) and ds.originals() == orig
+    s0 = ds.entry(orig[0])["subject"]
+    assert ds.originals(s0) == [n for n in orig if ds.entry(n)["subject"] == s0]
+    assert ds.originals(names=[f"{orig[0]}_mirror", orig[-1]]) == [orig[-1]]
     mir = Mirror(humanoid)
     for n in orig:
         m = ds.entry(f"{n}_mirror")

@@ -157,6 +157,12 @@ def test_warm_start_keeps_the_source_policy_output(tmp_path, embedded_dataset):
         np.testing.assert_allclose(dst.value.net(x).numpy(), src.value.net(x[:, :230]).numpy(), atol=1e-6)
     np.testing.assert_allclose(dst.norm.mean[:230], src.norm.mean)
     np.testing.assert_allclose(dst.norm.mean[230:], g.obs[:, -6:].mean(0), rtol=1e-5, atol=1e-6)
+    # the z-filter's count: capped at 2e5 (it re-adapts to the new task), or the source's with keep_normalizer
+    src.norm.count = 5e6
+    src.save()
+    for keep, want in ((False, 2e5), (True, 5e6)):
+        cfg = dataclasses.replace(dst.cfg, out=str(tmp_path / f"keep{keep}"), keep_normalizer=keep)
+        assert Trainer(cfg, progress=False).norm.count == want
 
 
 def test_estimate_bvh_reproduces_body_positions(tmp_path, embedded_dataset, humanoid):

@@ -28,9 +28,10 @@ def test_paper_scale_components_never_saw_the_test_people(embedded_dataset, bvh_
 
 
 def test_the_shipped_estimator_cannot_be_shown_clean(embedded_dataset, bvh_dir):
-    """The shipped estimation model predates the records (and its policy was warm-started from a tracker
-    that trained on subject 16): the check reports every component as unknown, until it is retrained."""
+    """The shipped estimation model's encoder (pretext-trained on the paper-scale build) and F (the embedded
+    training takes) are recorded and clean; its policy continues the wave-1 policy, which predates the records
+    and was warm-started from a tracker that trained on subject 16: the check reports it as unknown."""
     d = pretrained_dir("estimator")
     found = leaks({"encoder": d / "encoder", "regressor": d / "regressor", "policy": d / "policy"},
                   _test_people(embedded_dataset, bvh_dir))
-    assert len(found) == 3 and all("unknown" in f for f in found)
+    assert len(found) == 1 and "policy" in found[0] and "unknown" in found[0]

@@ -69,3 +69,21 @@ def test_saved_run_keeps_the_run_it_was_resumed_from(embedded_dataset, tmp_path)
     found = leaks({"t": tmp_path / "saved"}, people)
     assert len(found) == len(s16) and all("t (tracker/tracker)" in f for f in found)
     assert (tmp_path / "saved" / "checkpoint" / "policy.safetensors").read_bytes() == b"weights"
+
+
+def test_a_component_started_from_an_unknown_one_gets_no_record(embedded_dataset, tmp_path):
+    """``train estimator`` records its policy only when F and the warm start have records; a run's
+    ``checkpoint/`` folder is read through the run's record; an unknown parent removes a stale record."""
+    from egopose.data.provenance import write_provenance_if_known
+
+    ds = embedded_dataset
+    others = [n for n in ds.take_names if ds.entry(n)["subject"] != "16"]
+    write_provenance(tmp_path / "run", "tracker", ds, others[:1])
+    (tmp_path / "run" / "checkpoint").mkdir()
+    write_provenance(tmp_path / "F", "regressor", ds, others[1:2])
+    rec = write_provenance_if_known(tmp_path / "pol", "policy", ds, others[2:3],
+                                    [tmp_path / "F", tmp_path / "run" / "checkpoint"])
+    assert [p["component"] for p in rec["parents"]] == ["regressor", "tracker"]
+    assert read_provenance(tmp_path / "pol")["takes"][0]["take"] == others[2]
+    assert write_provenance_if_known(tmp_path / "pol", "policy", ds, others[2:3], [tmp_path / "nowhere"]) is None
+    assert not (tmp_path / "pol" / "provenance.json").exists()

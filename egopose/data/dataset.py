@@ -114,6 +114,13 @@ class Dataset:
     def subjects(self) -> list[str]:
         return sorted({t["subject"] for t in self.manifest["takes"]}, key=_subject_key)
 
+    def originals(self, subject: str | None = None, names=None) -> list[str]:
+        """The takes (of ``names``, default all; of ``subject`` when given) that are not left/right mirror images
+        of another take (:mod:`egopose.data.mirror` marks those with ``mirror_of``), in manifest order."""
+        keep = None if names is None else set(names)
+        return [t["name"] for t in self.manifest["takes"] if "mirror_of" not in t
+                and (subject is None or t["subject"] == subject) and (keep is None or t["name"] in keep)]
+
     def entry(self, name: str) -> dict:
         for t in self.manifest["takes"]:
             if t["name"] == name:

@@ -99,8 +99,8 @@ def video_pool(dataset, train: Sequence[str], test: Sequence[str] = (), scenes: 
 def shuffled_takes(dataset, part: str, left_out, rng: np.random.Generator) -> list[str]:
     """The original takes (no mirrors) of ``part`` ("train" or "test") whose subject is not in ``left_out``, in
     ``rng``'s permutation: the seeded order F's learning curve and the head-motion oracle draw budgets from."""
-    names = [n for n in dataset.take_names if "mirror_of" not in dataset.entry(n)
-             and dataset.entry(n)["part"] == part and dataset.entry(n)["subject"] not in set(left_out)]
+    names = [n for n in dataset.originals()
+             if dataset.entry(n)["part"] == part and dataset.entry(n)["subject"] not in set(left_out)]
     return [names[i] for i in rng.permutation(len(names))]
 
 

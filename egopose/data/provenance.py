@@ -58,6 +58,25 @@ def write_provenance(folder: str | Path, component: str, dataset, takes: list[st
     return rec
 
 
+def record_folder(path: str | Path) -> Path:
+    """The folder holding the record of the component at ``path``: ``path`` itself, or its parent when ``path`` is
+    a run's ``checkpoint/`` (a warm start names either)."""
+    path = Path(path)
+    return path.parent if not (path / PROVENANCE_FILE).is_file() and (path.parent / PROVENANCE_FILE).is_file() \
+        and path.name == "checkpoint" else path
+
+
+def write_provenance_if_known(folder: str | Path, component: str, dataset, takes: list[str],
+                              parents: list[str | Path] = ()) -> dict | None:
+    """:func:`write_provenance` when every parent has a record; ``None`` (and nothing written, an old record
+    removed) when one has not: a component started from an unknown one stays unknown."""
+    parents = [record_folder(p) for p in parents]
+    if not all((p / PROVENANCE_FILE).is_file() for p in parents):
+        (Path(folder) / PROVENANCE_FILE).unlink(missing_ok=True)
+        return None
+    return write_provenance(folder, component, dataset, takes, parents)
+
+
 def read_provenance(folder: str | Path) -> dict:
     """A component folder's record. Raises InputError when it has none or it is damaged."""
     f = Path(folder) / PROVENANCE_FILE

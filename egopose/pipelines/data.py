@@ -165,8 +165,8 @@ def render_video(dataset: str | Path | None = None, family: str = "both", seed: 
     if ego_only:
         cfg = dataclasses.replace(cfg, side=False, mp4=False)
     if parts:
-        takes = [n for n in (takes or ds.take_names) if ds.entry(n).get("part") in parts
-                 and (mirrored or "mirror_of" not in ds.entry(n))]
+        pool = (takes or ds.take_names) if mirrored else ds.originals(names=takes or ds.take_names)
+        takes = [n for n in pool if ds.entry(n).get("part") in parts]
     families = ["lab", "wild"] if family == "both" else [family]
     t0 = time.time()
     written = []

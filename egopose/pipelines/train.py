@@ -64,6 +64,7 @@ class PPORun:
     policy_lr: float | None = None
     overlap: bool = False
     torch_threads: int | None = None      # the learner process's torch threads (None: torch's default)
+    keep_normalizer: bool = False         # a warm start keeps the source's z-filter (count uncapped)
 
     def set_threads(self) -> None:
         """Apply ``torch_threads`` to this process (a process setting, not part of the run's config)."""
@@ -91,7 +92,7 @@ class PPORun:
         return dict(iterations=self.iterations, steps_per_iter=self.steps, num_workers=self.workers,
                     envs_per_worker=self.envs, seed=self.seed, ppo=ppo,
                     time_limit_s=None if self.minutes is None else 60 * self.minutes, ray_address=self.ray_address,
-                    overlap=self.overlap)
+                    overlap=self.overlap, keep_normalizer=self.keep_normalizer)
 
 
 def _trained(rows: list[dict], where: str, echo: Echo) -> None:
@@ -241,6 +242,7 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     import dataclasses
 
     from egopose.data.dataset import Dataset
+    from egopose.data.provenance import write_provenance_if_known
     from egopose.models.estimator import check_model_dataset, read_model_meta
     from egopose.rl.estimation import ESTIMATION_ENV
     from egopose.rl.trainer import PPOTrainConfig, Trainer
@@ -254,7 +256,11 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
                                                  pose_half_angle=pose_half_angle, velocity_target=velocity_target),
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
     run.set_threads()
-    rows = Trainer(cfg, progress=progress).train()
+    trainer = Trainer(cfg, progress=progress)
+    # what the policy saw, for the leak check: its training takes, F (the guides) and the policy it started from
+    write_provenance_if_known(model / "policy", "policy", Dataset(meta["dataset"]), list(meta["training_takes"]),
+                              [model / "regressor", *([init_from] if init_from is not None else [])])
+    rows = trainer.train()
     _trained(rows, f"{model}/policy/checkpoint and {model}/policy/train_log.csv", echo)
     return rows
 

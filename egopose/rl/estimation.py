@@ -41,7 +41,10 @@ def warm_start(trainer, source: str | Path) -> None:
 
     Weights of the extra inputs start at zero (so the warm-started networks compute exactly what the source
     computed); the z-filter of the extra inputs starts from their statistics in the guide file, and the
-    filter's count is capped so that it keeps adapting to the new task."""
+    filter's count is capped so that it keeps adapting to the new task — unless ``trainer.cfg.keep_normalizer``:
+    then the source's count stays, and the filter, hence what the warm-started policy computes from a raw
+    observation, barely moves (a filter re-adapting under a policy that has not learned the new inputs' scale
+    changes its behaviour without a gradient step: docs/estimation.md, "Tenth session")."""
     ck = checkpoint_dir(source)
     for net, src, what in zip((trainer.policy, trainer.value), read_state_dicts(ck), ("policy", "value")):
         sd = net.state_dict()
@@ -71,5 +74,6 @@ def warm_start(trainer, source: str | Path) -> None:
         k = trainer.norm.mean.size - n0
         trainer.norm.mean[n0:] = obs[:, -k:].mean(0)
         trainer.norm.var[n0:] = np.maximum(obs[:, -k:].var(0), 1e-6)
-    trainer.norm.count = float(min(float(norm["count"].ravel()[0]), 2e5))
+    count = float(norm["count"].ravel()[0])
+    trainer.norm.count = count if getattr(trainer.cfg, "keep_normalizer", False) else float(min(count, 2e5))
     trainer.warm_started_from = str(ck)

@@ -95,8 +95,8 @@ def held_out_references(specs: list[tuple[str, str]], humanoid, mirrored: bool =
         ds = Dataset(folder)
         if subject not in ds.subjects:
             raise KeyError(f"no subject {subject!r} in {folder}; subjects: {', '.join(ds.subjects)}")
-        names = [n for n in ds.take_names if ds.entry(n)["subject"] == subject
-                 and (mirrored or "mirror_of" not in ds.entry(n))]
+        names = ([n for n in ds.take_names if ds.entry(n)["subject"] == subject] if mirrored
+                 else ds.originals(subject))
         if part is not None:
             if part not in ("train", "test"):
                 raise ValueError(f"part must be 'train' or 'test', not {part!r}")

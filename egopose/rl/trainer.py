@@ -68,6 +68,7 @@ class PPOTrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     guides: str | None = None             # per-take video guides (.npz), appended to the observation
     init_from: str | None = None          # warm start: a run or model folder whose obs is a prefix of ours
+    keep_normalizer: bool = False         # the warm start keeps the source's z-filter count (it barely moves)
     overlap: bool = False                 # collect batch k + 1 (parameters of iteration k) during update k
     take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
 
