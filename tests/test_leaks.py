@@ -22,6 +22,11 @@ def _test_people(embedded_dataset, bvh_dir):
 def test_paper_scale_components_never_saw_the_test_people(embedded_dataset, bvh_dir):
     comps = {f"{p.parent.name}/{p.name}": p for p in sorted(CHECKPOINTS.glob("*/*")) if (p / "provenance.json").exists()}
     assert comps, "no saved component with a provenance record under checkpoints/"
+    # estimation model folders: each of their components has its own record (the policy's names F and its tracker)
+    models = [p for p in sorted(CHECKPOINTS.glob("*/*")) if (p / "policy" / "provenance.json").exists()]
+    assert models, "no estimation model folder with a recorded policy under checkpoints/"
+    for m in models:
+        comps |= {f"{m.name}/{c}": m / c for c in ("encoder", "regressor", "policy")}
     people = _test_people(embedded_dataset, bvh_dir)
     assert people[1][1] == {"cmu_131_01.bvh", "cmu_131_02.bvh", "cmu_131_03.bvh"}
     assert leaks(comps, people) == []
