@@ -127,6 +127,26 @@ def test_a_saved_model_loads_and_forecasts_the_same(tiny, humanoid):
         assert np.allclose(np.linalg.norm(a[:, 3:7], axis=1), 1.0)
 
 
+def test_a_baseline_saved_with_its_encoder_reads_that_encoders_psi(tiny, tmp_path):
+    """``save_baseline(encoder_dir=...)`` copies the ψ encoder into the folder and records its weights; the loaded
+    forecaster carries it, so the evaluation gives it that encoder's ψ whatever the estimator's is."""
+    from egopose.infer.forecasters import BaselinePoseForecaster, psi_encoder
+    from egopose.pretrained import pretrained_dir
+
+    tb, _ = tiny["erd"]
+    d = B.save_baseline(tmp_path / "erd", tb, encoder_dir=pretrained_dir("forecast_encoder"))
+    meta = B.load_baseline(d).meta
+    assert meta["encoder"] == "encoder" and (d / "encoder" / "encoder.safetensors").is_file()
+    f = BaselinePoseForecaster(B.load_baseline(d))
+    assert f.encoder.weights_sha256 == meta["encoder_sha256"]
+
+    class Est:
+        class encoder:
+            weights_sha256 = "0" * 64
+
+    assert psi_encoder(f, Est()) is f.encoder
+
+
 def test_training_is_deterministic_for_a_seed(humanoid):
     cfg = B.BaselineTrainConfig(method="aclstm", steps=3, eval_every=3, batch=4)
     net = B.BaselineNetConfig.for_method("aclstm", pose_dim=B.pose_dim(humanoid.num_hinges),
