@@ -17,7 +17,7 @@ src = sys.argv[1]
 shutil.rmtree("/tmp/fkl/run", ignore_errors=True)
 shutil.copytree(src, "/tmp/fkl/run")
 cfg = config_from_json(read_config("/tmp/fkl/run/checkpoint"))
-cfg = dataclasses.replace(cfg, out="/tmp/fkl/run", encoder=str(Path(__file__).resolve().parents[1] / "egopose/pretrained/estimator/encoder"))
+cfg = dataclasses.replace(cfg, out="/tmp/fkl/run", encoder=str(Path(__file__).resolve().parents[1] / "egopose/pretrained/forecast_encoder"))
 tr = ForecastTrainer(cfg, progress=False)
 print("iteration", tr.iteration, "lr", tr.opt_pi.param_groups[0]["lr"])
 batch = tr.collect()
