@@ -243,3 +243,34 @@ def test_non_finite_features_are_one_error_naming_the_take_and_frame(setup, monk
     with pytest.raises(InputError) as e:
         F.evaluate_take([Hold()], ds, "a", "lab", est, F.ForecastEvalConfig(start="truth"))
     assert e.value.frame == 77 and str(ds.video_dir("lab", "a")) in str(e.value)
+
+
+def test_the_start_velocity_is_the_mean_over_the_last_frames(humanoid, monkeypatch):
+    """estimate_past: qpos0 is the estimate's last frame, qvel0 its mean velocity over the last K frames (a hinge
+    moving with constant acceleration: the finite difference over K frames, by hand), K clipped to the frames."""
+    import egopose.infer.estimate
+    from egopose.infer.forecasters import START_VELOCITY_FRAMES, estimate_past
+
+    T = 10
+    q = np.tile(humanoid.model.qpos0, (T, 1))
+    q[:, 7] = 0.01 * np.arange(T) ** 2          # one hinge, accelerating
+    q[:, 0] = 0.1 * np.arange(T) / 30.0          # the root moving at 0.1 m/s along x
+    monkeypatch.setattr(egopose.infer.estimate, "simulate_estimate",
+                        lambda m, z, phi, mode, **k: type("E", (), {"qpos": q[:len(z)]})())
+
+    class Est:
+        class regressor:
+            @staticmethod
+            def predict(psi):
+                return np.zeros((len(psi), 3)), np.zeros((len(psi), 2))
+
+    Est.humanoid = humanoid
+    for k in (1, 3, 20):
+        _, q0, v0 = estimate_past(Est(), np.zeros((T, 4)), velocity_frames=k)
+        kk = min(k, T - 1)
+        np.testing.assert_allclose(q0, q[-1])
+        assert v0[6] == pytest.approx(30.0 * (q[-1, 7] - q[-1 - kk, 7]) / kk)
+        assert v0[0] == pytest.approx(0.1)
+    assert START_VELOCITY_FRAMES == 3
+    with pytest.raises(ValueError, match="velocity_frames"):
+        estimate_past(Est(), np.zeros((T, 4)), velocity_frames=0)

@@ -135,16 +135,27 @@ def finite_difference_qvel(model, qpos_prev: np.ndarray, qpos: np.ndarray, fps: 
     return v
 
 
+#: frames the start velocity is measured over (the estimate's last K frames, 0.1 s). Chosen on people no protocol
+#: scores (the test parts of paper-scale CMU people 2, 9, 12, 13, 14; 20 windows; docs/forecasting.md): the
+#: hinge-velocity RMS error of the estimate's start state is 0.774 rad/s from the last 2 frames (K = 1) and 0.723
+#: over the last 4 (K = 3) with the shipped estimator (the wave-1 estimator: 0.727, 0.692)
+START_VELOCITY_FRAMES = 3
+
+
 def estimate_past(est_model, psi: np.ndarray, start_xy=(0.0, 0.0), start_heading: float = 0.0,
-                  fps: float = 30.0):
+                  fps: float = 30.0, velocity_frames: int = START_VELOCITY_FRAMES):
     """Estimate frames with ψ (f, D) (f ≥ 2) with the estimator (value fail-safe), the humanoid starting at
     ``start_xy``/``start_heading``. Returns (Estimate, qpos0 (nq,), qvel0 (nv,)): the estimate and its last
-    frame's state, the velocity by finite differences of the last two frames."""
+    frame's state, the velocity the mean over its last ``velocity_frames`` frames (fewer when f is shorter), by
+    finite differences of the frames ``velocity_frames`` apart."""
     from egopose.infer.estimate import simulate_estimate
 
     if len(psi) < 2:
         raise ValueError(f"need at least 2 frames to estimate a start state, got {len(psi)}")
+    if velocity_frames < 1:
+        raise ValueError(f"velocity_frames must be at least 1, not {velocity_frames}")
     z_hat, phi = est_model.regressor.predict(np.asarray(psi, np.float32))
     est = simulate_estimate(est_model, z_hat, phi, "value", start_xy=start_xy, start_heading=start_heading)
     q = est.qpos
-    return est, q[-1].copy(), finite_difference_qvel(est_model.humanoid.model, q[-2], q[-1], fps)
+    k = min(int(velocity_frames), len(q) - 1)
+    return est, q[-1].copy(), finite_difference_qvel(est_model.humanoid.model, q[-1 - k], q[-1], fps / k)
