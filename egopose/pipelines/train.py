@@ -300,6 +300,7 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
     from egopose.features.flow import file_sha256
     from egopose.infer.estimate import EstimationModel
+    from egopose.infer.forecasters import START_VELOCITY_FRAMES
     from egopose.io import read_npz, write_npz
     from egopose.pipelines.forecast import START_STRIDE, start_states
     from egopose.rl.forecast_trainer import CONTEXT, HORIZON
@@ -309,7 +310,8 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
     key = np.array([file_sha256(f) for f in sorted((estimator / "policy").glob("*.safetensors"))
                     + sorted((estimator / "regressor").glob("*.safetensors"))] + list(takes)
-                   + [hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest() for p in psi])
+                   + [hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest() for p in psi]
+                   + [f"velocity over {START_VELOCITY_FRAMES} frames"])
     cache = model / START_STATES_FILE
     model.mkdir(parents=True, exist_ok=True)
     if cache.exists():
