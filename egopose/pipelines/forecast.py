@@ -72,7 +72,7 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     enc = Path(encoder) if encoder else est_dir / "encoder"
     from egopose.features.cnn import read_encoder_meta
 
-    read_encoder_meta(enc)  # a missing or damaged encoder stops here
+    enc_sha = read_encoder_meta(enc)["weights_sha256"]  # a missing or damaged encoder stops here
     ds = open_dataset(data, progress=progress)
     meta = read_model_meta(est_dir)
     held = held_out_subject(ds, held_out or meta.get("held_out_subject"))
@@ -82,8 +82,7 @@ def train_forecast_baseline(out: str | Path, method: str, data: str | Path | Non
     cfg = BaselineTrainConfig(method=method, minutes=minutes, seed=seed)
     seqs = []
     est_model = EstimationModel.load(est_dir)
-    same = est_model.encoder.weights_sha256 == read_encoder_meta(enc)["weights_sha256"]
-    est_psi = psi if same else _training_psi(ds, takes, est_dir / "encoder", progress, note)
+    est_psi = psi if est_model.encoder.weights_sha256 == enc_sha else _training_psi(ds, takes, est_dir / "encoder", progress, note)
     t_est = time.time()
     for n in takes:
         t = ds.take(n)

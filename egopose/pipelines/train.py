@@ -338,8 +338,9 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     """``egopose train forecaster``: the forecasting policy (paper Sec. 3.2) with recurrent PPO on the cross-subject
     training takes (every subject's first 80 % but ``held_out``'s), ψ from their lab video with ``encoder``
     (default: the shipped forecasters' ``egopose/pretrained/forecast_encoder``; copied into ``out/encoder``),
-    optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate`` = P, that share of the episodes starts in the estimator's state after the context (``run.estimator``, default
-    the shipped one; :func:`forecaster_start_states`) instead of the ground truth. Writes ``out/model.json`` and
+    optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate`` = P, that share of the
+    episodes starts in the estimator's state after the context (``run.estimator``, default the shipped one, on its
+    own ψ; :func:`forecaster_start_states`) instead of the ground truth. Writes ``out/model.json`` and
     ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
     import dataclasses
     import shutil
