@@ -114,7 +114,7 @@ def main() -> None:
     tests = [(Dataset(d), s) for d, s in (x.rsplit(":", 1) for x in args.test_people)]
     held = {s for _, s in tests}  # by subject id in every dataset: the embedded 16 is the BVH 16 too
     left_out = held | set(args.val_subjects) | set(args.exclude_subjects)
-    originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
+    originals = ds.originals()
     train = prefix_within(ds, shuffled_takes(ds, "train", left_out, np.random.default_rng(args.seed)),
                           int(args.minutes * 60 * ds.fps))
     val = [n for n in originals if ds.entry(n)["subject"] in set(args.val_subjects)]
@@ -140,8 +140,7 @@ def main() -> None:
     t0 = time.time()
     tr = [seq(ds, n) for n in train]
     va = [seq(ds, n) for n in val]
-    test_sets = {f"{d.path.name}:{s}": [seq(d, n) for n in d.take_names if d.entry(n)["subject"] == s
-                                        and "mirror_of" not in d.entry(n)] for d, s in tests}
+    test_sets = {f"{d.path.name}:{s}": [seq(d, n) for n in d.originals(s)] for d, s in tests}
     t_feat = time.time() - t0
     X, Z = np.concatenate([x for x, _ in tr]), np.concatenate([z for _, z in tr])
     xm, xs = X.mean(0), X.std(0) + 1e-6

@@ -60,8 +60,7 @@ def main() -> None:
     for spec in args.test_people:
         folder, subject = spec.rsplit(":", 1)
         other = Dataset(folder)
-        a = np.concatenate([other.take(n).qpos[:, 7:] for n in other.take_names
-                            if other.entry(n)["subject"] == subject and "mirror_of" not in other.entry(n)])
+        a = np.concatenate([other.take(n).qpos[:, 7:] for n in other.originals(subject)])
         print(f"{spec}: {len(a)} frames, outside on some limited hinge {100 * outside(a, ranges, free).mean():.3f} %")
     print(f"wrote {out}")
 

@@ -96,7 +96,7 @@ def main() -> None:
     held = {s for _, s in tests}  # by subject id in every dataset: the embedded 16 is the BVH 16 too
     val_subjects = set(args.val_subjects)
     left_out = held | val_subjects | set(args.exclude_subjects)  # nobody here trains F or counts as its training people
-    originals = [n for n in ds.take_names if "mirror_of" not in ds.entry(n)]
+    originals = ds.originals()
     rng = np.random.default_rng(args.seed)
     pool = shuffled_takes(ds, "train", left_out, rng)
     pool = sorted(pool, key=lambda n: ds.entry(n)["subject"] not in args.first_subjects)  # stable: order kept within
@@ -121,8 +121,7 @@ def main() -> None:
         render_dataset(ds.path, "lab", takes=train_sets[max(args.minutes)], config=cfg, workers=args.workers,
                        resume=True, scene=k)
     for d, s in tests:
-        render_dataset(d.path, "lab", takes=[n for n in d.take_names if d.entry(n)["subject"] == s
-                                             and "mirror_of" not in d.entry(n)], config=cfg, resume=True)
+        render_dataset(d.path, "lab", takes=d.originals(s), config=cfg, resume=True)
     t_render = time.time() - t0
     if args.scratch_encoder:
         enc = scratch_encoder(EncoderConfig(width=args.scratch_encoder), seed=args.seed)
@@ -141,8 +140,7 @@ def main() -> None:
     extra = {(n, k): seq(ds, n, k) for n in train_sets[max(args.minutes)] for k in range(1, scenes)}
     test_sets = {"single-subject (training people's test takes)": [cache[n] for n in single]}
     for d, s in tests:
-        test_sets[f"cross-subject {d.path.name}:{s}"] = [seq(d, n) for n in d.take_names if d.entry(n)["subject"] == s
-                                                         and "mirror_of" not in d.entry(n)]
+        test_sets[f"cross-subject {d.path.name}:{s}"] = [seq(d, n) for n in d.originals(s)]
     t_feat = time.time() - t0
 
     rows, lines = {}, []
