@@ -193,7 +193,8 @@ def cmd_train_forecaster(args) -> None:
     run = ForecastRun(iterations=args.iterations, steps=args.steps, envs=args.envs, chunk=args.chunk, seed=args.seed,
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
                       minibatch=args.minibatch, policy_lr=args.policy_lr,
-                      start_from_estimate=args.start_from_estimate, estimator=args.estimator)
+                      start_from_estimate=args.start_from_estimate, estimator=args.estimator,
+                      velocity_target=args.velocity_target)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -493,6 +494,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--estimator", metavar="DIR", help="estimation model of those start states (default: the shipped "
                    "egopose/pretrained/estimator)")
     p.add_argument("--action-std", type=_number(positive=True), metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
+    p.add_argument("--velocity-target", action="store_true",
+                   help="PD towards the forecast's hinge velocities too, tau = kp(a - q) + kd(v* - v) (not in the "
+                   "paper; needed to warm-start from a tracker trained with --velocity-target, e.g. "
+                   "checkpoints/tracker-paper-scale/velocity)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

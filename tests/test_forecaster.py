@@ -261,6 +261,44 @@ def test_warm_start_computes_the_trackers_correction(embedded_dataset, tmp_path,
     assert not torch.equal(fresh.policy.tracker[0].weight, tr.policy.tracker[0].weight)
 
 
+def test_velocity_lead_is_the_velocity_trackers_pd_law(embedded_dataset, tmp_path, one_thread):
+    """Warm-started from a tracker trained with PD towards a target velocity, with Δ = 0 the mean is what that
+    tracker's env commands for the reference z_t: ctrl = q_t + (kd/kp)·q̇_t + tracker([z_t, z_t]); a Δ on the
+    velocity rows moves the mean by (kd/kp)·σ_q̇·Δ_q̇. Without the lead the same tracker is refused."""
+    from egopose.rl.checkpoint import load_policy
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    vt = "checkpoints/tracker-paper-scale/velocity"
+    with pytest.raises(InputError, match="target velocity"):
+        _trainer(embedded_dataset, tmp_path / "nolead", init_from=vt)
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=vt, net=ForecastNetConfig(velocity_lead=True))
+    tracker = load_policy(vt)
+    kd_over_kp = tr.collector.env.kd_over_kp
+    assert np.allclose(tr.policy.lead.numpy(), kd_over_kp) and (kd_over_kp > 0.05).all()
+    S = tr.norm.mean.size
+    m_ref, s_ref = tracker.params.obs_mean[S:], tracker.params.obs_std[S:]
+    z = m_ref + 0.2 * np.minimum(s_ref, tr.norm.std) * np.random.default_rng(1).standard_normal((6, S))
+    x = torch.as_tensor(tr.norm.normalize(z), dtype=torch.float32)
+    raw = torch.as_tensor(tr.policy.raw_inputs(z), dtype=torch.float32)
+    assert raw.shape == (6, 2 * tr.policy.num_hinges)
+    phi = tr.policy.context(torch.zeros(len(z), CONTEXT, 128))
+    with torch.no_grad():
+        mean, _ = tr.policy.step(x, raw, phi, tr.policy.initial_state(len(z)))
+        delta = torch.zeros(len(z), S)
+        delta[:, tr.policy.hinge_vel] = 1.0
+        moved = tr.policy.mean_of_head(x, raw, delta) - tr.policy.mean_of_head(x, raw, torch.zeros(len(z), S))
+    lay = tr.layout
+    want = z[:, lay.hinge_pos] + kd_over_kp * z[:, lay.hinge_vel] + tracker.act(np.concatenate([z, z], axis=1))
+    np.testing.assert_allclose(mean.numpy(), want, atol=2e-4)
+    # the velocity rows act through the lead alone here: T's input changes too, so compare with T's own change
+    with torch.no_grad():
+        xt = torch.cat([x, x + delta], dim=-1)
+        t_moved = tr.policy.tracker(xt) - tr.policy.tracker(torch.cat([x, x], dim=-1))
+    np.testing.assert_allclose((moved - t_moved).numpy(),
+                               np.broadcast_to(kd_over_kp * tr.norm.std[lay.hinge_vel], (6, lay.num_hinges)),
+                               rtol=1e-4, atol=1e-5)
+
+
 def test_warm_start_from_a_non_tracker_is_refused(embedded_dataset, tmp_path, one_thread):
     with pytest.raises(InputError, match="config.json"):
         _trainer(embedded_dataset, tmp_path / "run", init_from="egopose/pretrained/estimator/policy")

@@ -283,6 +283,7 @@ class ForecastRun:
     policy_lr: float | None = None
     start_from_estimate: float = 0.0      # share of episodes that start in the estimator's state (test-time starts)
     estimator: str | None = None          # the estimation model of those starts (default: the shipped one)
+    velocity_target: bool = False         # PD towards the forecast's velocities too (for a velocity-target tracker)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -350,6 +351,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     from egopose.features.flow import file_sha256
     from egopose.models.forecaster import MODEL_FILE, POLICY_SUBDIR, read_model_meta, write_model_meta
     from egopose.pretrained import pretrained_dir
+    from egopose.rl.forecast_nets import ForecastNetConfig
     from egopose.rl.forecast_trainer import (CONTEXT, FORECAST_ENV, FORECAST_PPO, HORIZON, ForecastTrainConfig,
                                              ForecastTrainer, load_training_psi)
 
@@ -387,7 +389,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               num_envs=run.envs, chunk=run.chunk, seed=run.seed, ppo=ppo,
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
                               init_from=None if init_from is None else str(init_from),
-                              env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate))
+                              env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate),
+                              net=ForecastNetConfig(velocity_lead=run.velocity_target))
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
     starts = None
     if est_dir is not None:  # the estimator's start states come from its own ψ

@@ -12,7 +12,11 @@
       μ_t     = q_t + σ_q ⊙ Δ_q  +  T([x_t, x̂_{t+1}])     PD targets: the target's joint angles + the tracker's correction
 
   with x_t the z-filtered z_t, q_t its raw hinge angles, Δ_q / σ_q the hinge rows of Δ / their fixed scale
-  (:attr:`ForecastPolicy.target_scale`), and T a (300, 200) ReLU MLP shaped like the tracker. Δ's last layer
+  (:attr:`ForecastPolicy.target_scale`), and T a (300, 200) ReLU MLP shaped like the tracker. With
+  ``velocity_lead`` (for a tracker trained with PD towards a target velocity, ``EnvConfig.velocity_target``) the mean
+  also carries that law's ctrl offset for the forecast's own hinge velocities,
+  μ_t += L ⊙ (q̇_t + σ_q̇ ⊙ Δ_q̇), L = kd/kp per hinge (:attr:`ForecastPolicy.lead`): the torque of
+  τ = kp(a − q) + kd(q̂̇_{t+1} − q̇) on a plain PD env. Δ's last layer
   starts at zero, so the untrained policy asks the tracker to hold the current state; :func:`warm_start_from_tracker`
   copies the tracker's weights into T, folding the z-filter of its reference half into T's first layer.
 
@@ -25,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -41,6 +46,7 @@ class ForecastNetConfig:
     head_hidden: tuple[int, ...] = (300, 200)     # Δ(ν, φ)
     tracker_hidden: tuple[int, ...] = (300, 200)  # T(x_t, x̂_{t+1}); the tracker's own sizes for a warm start
     value_hidden: tuple[int, ...] = (300, 200)
+    velocity_lead: bool = False         # PD towards the forecast's hinge velocities too (a velocity-target tracker)
 
     def __post_init__(self):
         for name in ("psi_dim", "context_dim", "state_hidden"):
@@ -86,6 +92,16 @@ class ForecastPolicy(nn.Module):
         self.tracker[-1].weight.data.mul_(0.1)   # like GaussianPolicy: start near the zero correction
         self.register_buffer("log_std", torch.full((num_hinges,), math.log(action_std)))
         self.register_buffer("target_scale", torch.ones(num_hinges))  # σ_q: raw radians per z-filtered unit
+        from egopose.sim.features import StateLayout
+
+        layout = StateLayout(num_hinges)
+        if layout.size != state_dim or layout.hinge_pos.start != hinge_start:
+            raise ValueError(f"a state of {state_dim} numbers with hinges from {hinge_start} is not the humanoid's "
+                             f"layout ({layout.size}, {layout.hinge_pos.start})")
+        self.hinge_vel = layout.hinge_vel
+        if cfg.velocity_lead:
+            self.register_buffer("lead", torch.zeros(num_hinges))              # L = kd/kp (s); set by the trainer
+            self.register_buffer("target_vel_scale", torch.ones(num_hinges))   # σ_q̇: rad/s per z-filtered unit
 
     @property
     def hinges(self) -> slice:
@@ -95,6 +111,15 @@ class ForecastPolicy(nn.Module):
         """φ of ψ_{−f:0}. psi (B, f, D) -> (B, C)"""
         return context_vector(self.ctx, psi)
 
+    def raw_inputs(self, z):
+        """What :meth:`step` reads of the raw state besides x: the hinge angles, and with ``velocity_lead`` also
+        the hinge velocities. z (B, S) -> (B, H) or (B, 2H), a NumPy array or tensor as given."""
+        q = z[:, self.hinges]
+        if not self.cfg.velocity_lead:
+            return q
+        v = z[:, self.hinge_vel]
+        return torch.cat([q, v], dim=-1) if isinstance(z, torch.Tensor) else np.concatenate([q, v], axis=1)
+
     def initial_state(self, batch: int) -> Hidden:
         """ν's LSTM state before z_1: zeros. Shapes: (B, 128) twice."""
         z = torch.zeros(batch, self.cfg.state_hidden)
@@ -103,15 +128,20 @@ class ForecastPolicy(nn.Module):
     def step(self, x: torch.Tensor, q: torch.Tensor, phi: torch.Tensor, hc: Hidden) -> tuple[torch.Tensor, Hidden]:
         """One forecast step: ν_t = LSTM(x_t | hc), then the action mean μ_t.
 
-        x (B, S): z-filtered z_t; q (B, H): z_t's raw hinge angles; phi (B, C); hc: the LSTM state after
+        x (B, S): z-filtered z_t; q: :meth:`raw_inputs` of z_t ((B, H) raw hinge angles, or (B, 2H) angles and
+        velocities); phi (B, C); hc: the LSTM state after
         z_{1:t−1}. Returns (μ_t (B, H), the LSTM state after z_t)."""
         h, c = self.cell(x, hc)
         return self.mean_of_head(x, q, self.head(torch.cat([h, phi], dim=-1))), (h, c)
 
     def mean_of_head(self, x: torch.Tensor, q: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-        """μ_t of the head's output Δ (B, S) at x (B, S), q (B, H) -> (B, H)."""
+        """μ_t of the head's output Δ (B, S) at x (B, S), q = :meth:`raw_inputs` (B, H or 2H) -> (B, H)."""
+        H = self.num_hinges
         target = x + delta
-        return q + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
+        mean = q[:, :H] + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
+        if self.cfg.velocity_lead:
+            mean = mean + self.lead * (q[:, H:] + self.target_vel_scale * delta[:, self.hinge_vel])
+        return mean
 
     def head_output_per_raw(self, jac: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         """A Jacobian w.r.t. the head's output (H, S) as one w.r.t. the raw target state ẑ (Δ = (ẑ − z)/s)."""
@@ -159,7 +189,8 @@ def warm_start_from_tracker(policy: ForecastPolicy, tracker: dict[str, torch.Ten
     x_t and x̂_{t+1} through one filter (``mean``, ``std``: (S,)). Since (ẑ − m_ref)/s_ref = x̂ · s/s_ref +
     (m − m_ref)/s_ref, the first layer becomes W' = W · diag(s/s_ref), b' = b + W (m − m_ref)/s_ref (both halves), so
     T computes the tracker's correction for the target ẑ exactly (up to the ±5 clipping). The target's hinge scale
-    σ_q is set to s's hinge rows, so the PD base q_t + σ_q Δ_q is the joint angles of the target ẑ."""
+    σ_q is set to s's hinge rows, so the PD base q_t + σ_q Δ_q is the joint angles of the target ẑ (and σ_q̇ to its
+    hinge-velocity rows with ``velocity_lead``: q̇_t + σ_q̇ Δ_q̇ is the target's hinge velocities)."""
     sd = policy.tracker.state_dict()
     keys = [k for k in tracker if k.startswith("net.") and k.endswith(".weight")]
     if len(keys) != len(sd) // 2:
@@ -178,3 +209,5 @@ def warm_start_from_tracker(policy: ForecastPolicy, tracker: dict[str, torch.Ten
     sd["0.weight"] = (w * scale[None, :]).float()
     policy.tracker.load_state_dict(sd)
     policy.target_scale.copy_(std[policy.hinges].float())
+    if policy.cfg.velocity_lead:
+        policy.target_vel_scale.copy_(std[policy.hinge_vel].float())

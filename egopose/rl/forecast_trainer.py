@@ -16,7 +16,9 @@ Warm start (``init_from``, a tracking run or model folder): the tracker's MLP be
 its z-filter's state half our z-filter (:func:`~egopose.rl.forecast_nets.warm_start_from_tracker`); the value
 starts fresh (the tracker's value is of the undecayed tracking reward, with the reference as input). From a
 *forecasting* run or model folder instead, policy, value and z-filter are copied as they are (the optimiser moments,
-RNG states and log start fresh): a forecaster continued on other inputs, e.g. ψ of a retrained flow encoder.
+RNG states and log start fresh): a forecaster continued on other inputs, e.g. ψ of a retrained flow encoder. A
+tracker trained with PD towards a target velocity (``EnvConfig.velocity_target``) needs ``net.velocity_lead``, which
+gives the policy that law's ctrl offset for the forecast's hinge velocities (kd/kp of the env's actuators).
 """
 
 from __future__ import annotations
@@ -141,6 +143,11 @@ class ForecastTrainer:
         self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
         S, H = self.layout.size, h.num_hinges
         self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)
+        if cfg.net.velocity_lead:
+            if cfg.env.velocity_target or cfg.env.residual_action:
+                raise ValueError("velocity_lead is the policy's own target-velocity law on a plain PD env "
+                                 "(env.velocity_target and env.residual_action off)")
+            self.policy.lead.copy_(torch.as_tensor(env.kd_over_kp, dtype=torch.float32))
         self.value = ForecastValue(S, cfg.net)
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
         self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
@@ -166,6 +173,12 @@ class ForecastTrainer:
         if not (env.get("obs_reference", True) and env.get("residual_action", False)):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: not a tracking policy (needs obs_reference and "
                              "residual_action)")
+        if bool(env.get("velocity_target", False)) != self.cfg.net.velocity_lead:
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker was trained "
+                             + ("with" if env.get("velocity_target", False) else "without")
+                             + " PD towards a target velocity, this forecaster "
+                             + ("has" if self.cfg.net.velocity_lead else "has no")
+                             + " velocity lead (egopose train forecaster --velocity-target)")
         pol, _ = read_state_dicts(ck)
         nm = read_normalizer(ck)
         S = self.layout.size
@@ -184,9 +197,7 @@ class ForecastTrainer:
 
     def _warm_start_from_forecaster(self, ck: Path, conf: dict) -> None:
         """Policy, value and z-filter ← a forecasting checkpoint's, which must have this run's network config."""
-        import json
-
-        if conf["net"] != json.loads(json.dumps(dataclasses.asdict(self.cfg.net))):
+        if ForecastNetConfig.from_dict(conf["net"]) != self.cfg.net:
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: the forecasting policy's network config differs "
                              "from this run's")
         pol, val = read_state_dicts(ck)

@@ -63,7 +63,7 @@ class ForecastCollector:
         ``stayed_up`` (per episode that ended within the iteration), ``samples``."""
         env, n = self.env, self.env.n
         T = -(-num_steps // n)
-        H, hinges = policy.num_hinges, policy.hinges
+        H = policy.num_hinges
         std = policy.log_std.exp()
         obs = env.reset()
         psi_eps = [self.context(i) for i in range(n)]
@@ -80,7 +80,7 @@ class ForecastCollector:
         for t in range(T):
             buf["z"].append(obs.copy())
             x = torch.as_tensor(normalize(obs, obs_mean, obs_std, clip), dtype=_F32)
-            q = torch.as_tensor(obs[:, hinges], dtype=_F32)
+            q = torch.as_tensor(policy.raw_inputs(obs), dtype=_F32)
             tau = torch.as_tensor(k / env.cfg.horizon, dtype=_F32)
             for key, v in (("hp", hp[0]), ("cp", hp[1]), ("hv", hv[0]), ("cv", hv[1])):
                 buf[key].append(v.numpy().copy())
@@ -177,8 +177,8 @@ def segments(arr: dict[str, np.ndarray], chunk: int) -> dict[str, np.ndarray]:
 
 def unroll_policy(policy: ForecastPolicy, x: torch.Tensor, q: torch.Tensor, psi: torch.Tensor, hc: Hidden
                   ) -> torch.Tensor:
-    """Action means of sequences from their stored LSTM states. x (B, L, S), q (B, L, H), psi (B, f, D),
-    hc: (B, 128) twice -> (B, L, H)"""
+    """Action means of sequences from their stored LSTM states. x (B, L, S), q (B, L, H or 2H: the policy's
+    ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, H)"""
     phi = policy.context(psi)
     out = []
     for s in range(x.shape[1]):
