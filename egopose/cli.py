@@ -194,7 +194,7 @@ def cmd_train_forecaster(args) -> None:
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
                       minibatch=args.minibatch, policy_lr=args.policy_lr,
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
-                      velocity_target=args.velocity_target)
+                      velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -498,6 +498,10 @@ def _train_parser(sub) -> None:
                    help="PD towards the forecast's hinge velocities too, tau = kp(a - q) + kd(v* - v) (not in the "
                    "paper; needed to warm-start from a tracker trained with --velocity-target, e.g. "
                    "checkpoints/tracker-paper-scale/velocity)")
+    p.add_argument("--pretrain-steps", type=int, default=0, metavar="N",
+                   help="before PPO, fit the forecast half (the next-target head and its LSTMs) by regression on the "
+                   "training takes for N steps (not in the paper; default 0; a fresh run only; log "
+                   "OUT/policy/pretrain_log.csv)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

@@ -578,3 +578,62 @@ def test_warm_start_from_a_forecaster_copies_policy_value_and_filter(embedded_da
     other = dataclasses.replace(other, net=dataclasses.replace(other.net, state_hidden=64))
     with pytest.raises(InputError, match="network config"):
         ForecastTrainer(other, psi=_psi(embedded_dataset, other.takes), progress=False)
+
+
+def test_pretraining_fits_the_forecast_half_only(embedded_dataset, tmp_path, one_thread):
+    """The supervised fit of Δ(ν, φ) learns the next state better than holding it (on smooth synthetic motion it
+    must: the next state is the current one plus its velocity), leaves T and the buffers as they were, and is
+    deterministic."""
+    from egopose.rl.forecast_nets import ForecastPolicy
+    from egopose.rl.forecast_pretrain import HeadPretrainConfig, pretrain_forecast_head, window_starts
+    from egopose.sim.features import StateLayout
+
+    assert window_starts([10, 5], 2, 4) == [(0, 2), (0, 3), (0, 4), (0, 5)]
+    lay = StateLayout(4)
+    rng = np.random.default_rng(0)
+    t = np.arange(80)[:, None]
+    states = [np.sin(0.1 * t + rng.uniform(0, 6, lay.size)) for _ in range(2)]  # (80, S) smooth
+    psi = [rng.standard_normal((80, 8)).astype(np.float32) for _ in states]
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    cfg = ForecastNetConfig(psi_dim=8, context_dim=16, state_hidden=16, head_hidden=(32,), tracker_hidden=(16,),
+                            value_hidden=(16,))
+
+    def fit(steps):
+        torch.manual_seed(0)
+        pol = ForecastPolicy(lay.size, 4, lay.hinge_pos.start, cfg)
+        before = {k: v.clone() for k, v in pol.state_dict().items()}
+        rows = pretrain_forecast_head(pol, states, psi, np.zeros(lay.size), np.full(lay.size, 0.5), 5.0, 5, 4,
+                                      HeadPretrainConfig(steps=steps, batch=8, length=20, input_noise=0.0))
+        return pol, before, rows
+
+    pol, before, rows = fit(150)
+    assert len(rows) == 150 and rows[0]["loss"] == pytest.approx(rows[0]["hold_loss"])  # Δ starts at 0
+    assert np.mean([r["loss"] for r in rows[-10:]]) < 0.3 * np.mean([r["hold_loss"] for r in rows[-10:]])
+    after = pol.state_dict()
+    for k in before:
+        same = torch.equal(before[k], after[k])
+        assert same == (k.startswith("tracker.") or k in ("log_std", "target_scale")), k
+    again, _, rows2 = fit(150)
+    assert [r["loss"] for r in rows2] == [r["loss"] for r in rows]
+    with pytest.raises(ValueError, match="nothing to pretrain"):
+        pretrain_forecast_head(pol, states, psi, np.zeros(lay.size), np.ones(lay.size), 5.0, 5, 70,
+                               HeadPretrainConfig(steps=1, length=20))
+
+
+def test_a_pretrained_run_checkpoints_before_ppo_and_resumes_without_refitting(embedded_dataset, tmp_path,
+                                                                               one_thread):
+    from egopose.rl.forecast_trainer import PRETRAIN_LOG
+
+    tr = _trainer(embedded_dataset, tmp_path / "run", pretrain_steps=3, iterations=1)
+    log = (tmp_path / "run" / PRETRAIN_LOG).read_text().splitlines()
+    assert log[0] == "step,loss,hold_loss" and len(log) == 4 and tr.iteration == 0
+    w = tr.policy.head[-1].weight.detach().clone()
+    assert w.abs().sum() > 0  # the head's zero start moved
+    resumed = _trainer(embedded_dataset, tmp_path / "run", pretrain_steps=3, iterations=1)
+    assert torch.equal(resumed.policy.head[-1].weight, w)
+    (tmp_path / "run" / PRETRAIN_LOG).unlink()
+    _trainer(embedded_dataset, tmp_path / "run", pretrain_steps=3, iterations=1)
+    assert not (tmp_path / "run" / PRETRAIN_LOG).exists()  # a resume does not fit again
+    resumed.train()
+    assert resumed.iteration == 1

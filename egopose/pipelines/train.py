@@ -284,6 +284,7 @@ class ForecastRun:
     start_from_estimate: float = 0.0      # share of episodes that start in the estimator's state (test-time starts)
     estimator: str | None = None          # the estimation model of those starts (default: the shipped one)
     velocity_target: bool = False         # PD towards the forecast's velocities too (for a velocity-target tracker)
+    pretrain_steps: int = 0               # supervised steps of the forecast half before PPO (a fresh run only)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -390,7 +391,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
                               init_from=None if init_from is None else str(init_from),
                               env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate),
-                              net=ForecastNetConfig(velocity_lead=run.velocity_target))
+                              net=ForecastNetConfig(velocity_lead=run.velocity_target),
+                              pretrain_steps=run.pretrain_steps)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
     starts = None
     if est_dir is not None:  # the estimator's start states come from its own ψ

@@ -19,6 +19,8 @@ starts fresh (the tracker's value is of the undecayed tracking reward, with the 
 RNG states and log start fresh): a forecaster continued on other inputs, e.g. ψ of a retrained flow encoder. A
 tracker trained with PD towards a target velocity (``EnvConfig.velocity_target``) needs ``net.velocity_lead``, which
 gives the policy that law's ctrl offset for the forecast's hinge velocities (kd/kp of the env's actuators).
+``pretrain_steps`` > 0 fits the forecast half by regression on the training takes before the first PPO iteration
+(:mod:`egopose.rl.forecast_pretrain`; log ``OUT/pretrain_log.csv``, then a checkpoint at iteration 0).
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ from egopose.rl.trainlog import parse_log, render_log, run_iterations
 from egopose.sim.env import EnvConfig
 from egopose.sim.rewards import RewardWeights
 
+#: the supervised fit's log in the run folder (``pretrain_steps`` > 0)
+PRETRAIN_LOG = "pretrain_log.csv"
 #: The forecasting protocol's context and horizon (equal to :mod:`egopose.infer.forecast`'s, which sits above rl).
 CONTEXT = 30
 HORIZON = 90
@@ -78,6 +82,7 @@ class ForecastTrainConfig:
     ppo: PPOConfig = FORECAST_PPO
     net: ForecastNetConfig = field(default_factory=ForecastNetConfig)
     init_from: str | None = None           # warm start from a tracking policy (see the module docstring)
+    pretrain_steps: int = 0                # supervised steps of the forecast half before PPO (forecast_pretrain)
 
 
 def config_from_json(d: dict, path: str | Path | None = None) -> ForecastTrainConfig:
@@ -138,8 +143,9 @@ class ForecastTrainer:
             psi = load_training_psi(ds, list(cfg.takes), cfg.encoder)
         h = Humanoid.load()
         self.layout = StateLayout(h.num_hinges)
-        env = ImitationBatch(h, load_references(ds, list(cfg.takes), h), cfg.num_envs, cfg.env, seed=cfg.seed,
-                             start_states=start_states)
+        self.references = load_references(ds, list(cfg.takes), h)
+        self.start_states = start_states
+        env = ImitationBatch(h, self.references, cfg.num_envs, cfg.env, seed=cfg.seed, start_states=start_states)
         self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
         S, H = self.layout.size, h.num_hinges
         self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)
@@ -158,8 +164,37 @@ class ForecastTrainer:
         self.warm_started_from: str | None = None
         if recover_checkpoint(self.out) is not None:
             self.load()
-        elif cfg.init_from is not None:
-            self.warm_start(cfg.init_from)
+        else:
+            if cfg.init_from is not None:
+                self.warm_start(cfg.init_from)
+            if cfg.pretrain_steps > 0:
+                self.pretrain()
+
+    def pretrain(self) -> list[dict]:
+        """The supervised fit of the forecast half (:mod:`egopose.rl.forecast_pretrain`) on the training takes'
+        ground truth and start states, logged to ``OUT/pretrain_log.csv``; then a checkpoint at iteration 0, so a
+        resumed run does not fit again."""
+        from egopose.io import write_text
+        from egopose.rl.forecast_pretrain import HeadPretrainConfig, pretrain_forecast_head
+        from egopose.sim.features import state_vector
+
+        starts = None
+        if self.start_states is not None:
+            starts = []
+            for ss in self.start_states:
+                z, f = np.full((ss.qpos.shape[0], self.layout.size), np.nan), ss.frames()
+                z[f] = state_vector(ss.qpos[f], ss.qvel[f])
+                starts.append(z)
+        pc = HeadPretrainConfig(steps=self.cfg.pretrain_steps, seed=self.cfg.seed,
+                                estimated_start=self.cfg.env.init_from_start if starts is not None else 0.0)
+        rows = pretrain_forecast_head(self.policy, [r.state for r in self.references], self.collector.psi,
+                                      self.norm.mean, self.norm.std, self.norm.clip, self.cfg.context_frames,
+                                      self.cfg.env.min_start, pc, starts)
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_text(self.out / PRETRAIN_LOG, "step,loss,hold_loss\n" + "".join(
+            f"{r['step']},{r['loss']:.6g},{r['hold_loss']:.6g}\n" for r in rows))
+        self.save()
+        return rows
 
     # ---- warm start, checkpoints ------------------------------------------------------------------------
     def warm_start(self, source: str | Path) -> None:
