@@ -194,7 +194,8 @@ def cmd_train_forecaster(args) -> None:
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
                       minibatch=args.minibatch, policy_lr=args.policy_lr,
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
-                      velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps)
+                      velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
+                      pretrain_self_frames=args.pretrain_self_frames)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -502,6 +503,9 @@ def _train_parser(sub) -> None:
                    help="before PPO, fit the forecast half (the next-target head and its LSTMs) by regression on the "
                    "training takes for N steps (not in the paper; default 0; a fresh run only; log "
                    "OUT/policy/pretrain_log.csv)")
+    p.add_argument("--pretrain-self-frames", type=int, default=0, metavar="K",
+                   help="auto-condition that fit as acLSTM: after every 5 ground-truth inputs, K of its own forecasts "
+                   "(default 0: teacher-forced)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

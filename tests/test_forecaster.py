@@ -616,6 +616,23 @@ def test_pretraining_fits_the_forecast_half_only(embedded_dataset, tmp_path, one
         assert same == (k.startswith("tracker.") or k in ("log_std", "target_scale")), k
     again, _, rows2 = fit(150)
     assert [r["loss"] for r in rows2] == [r["loss"] for r in rows]
+    # the fused teacher-forced unroll is the cell step by step: a schedule whose own-input frames never come
+    # (a cycle longer than the window) gives the same fit
+    torch.manual_seed(0)
+    looped = ForecastPolicy(lay.size, 4, lay.hinge_pos.start, cfg)
+    rows3 = pretrain_forecast_head(looped, states, psi, np.zeros(lay.size), np.full(lay.size, 0.5), 5.0, 5, 4,
+                                   HeadPretrainConfig(steps=20, batch=8, length=20, input_noise=0.0, gt_frames=25,
+                                                      self_frames=1))
+    np.testing.assert_allclose([r["loss"] for r in rows3], [r["loss"] for r in rows[:20]], rtol=1e-4)
+    # auto-conditioned: the own-input frames' targets are relative to the forecast
+    torch.manual_seed(0)
+    ac = ForecastPolicy(lay.size, 4, lay.hinge_pos.start, cfg)
+    rows4 = pretrain_forecast_head(ac, states, psi, np.zeros(lay.size), np.full(lay.size, 0.5), 5.0, 5, 4,
+                                   HeadPretrainConfig(steps=60, batch=8, length=20, input_noise=0.0, gt_frames=3,
+                                                      self_frames=3))
+    # with Δ = 0 an own input holds the state, which drifts further from the truth than one ground-truth step
+    assert rows4[0]["hold_loss"] > 2 * rows[0]["hold_loss"]
+    assert np.mean([r["loss"] for r in rows4[-10:]]) < np.mean([r["hold_loss"] for r in rows4[-10:]])
     with pytest.raises(ValueError, match="nothing to pretrain"):
         pretrain_forecast_head(pol, states, psi, np.zeros(lay.size), np.ones(lay.size), 5.0, 5, 70,
                                HeadPretrainConfig(steps=1, length=20))

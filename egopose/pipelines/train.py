@@ -285,6 +285,7 @@ class ForecastRun:
     estimator: str | None = None          # the estimation model of those starts (default: the shipped one)
     velocity_target: bool = False         # PD towards the forecast's velocities too (for a velocity-target tracker)
     pretrain_steps: int = 0               # supervised steps of the forecast half before PPO (a fresh run only)
+    pretrain_self_frames: int = 0         # ... auto-conditioned on its own forecasts after every 5 true frames
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -392,7 +393,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               init_from=None if init_from is None else str(init_from),
                               env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate),
                               net=ForecastNetConfig(velocity_lead=run.velocity_target),
-                              pretrain_steps=run.pretrain_steps)
+                              pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
     starts = None
     if est_dir is not None:  # the estimator's start states come from its own ψ

@@ -13,7 +13,11 @@ over windows of the training takes (the paper's: 30 context frames of ψ for φ,
 (``input_noise``, z-filtered units, as ERD's training noise), and the target is the next ground-truth state
 x*_{t+1} relative to the noisy input (so Δ also learns to pull a drifted state back). With start states (the
 estimator's, as in the forecasting episodes) a share ``estimated_start`` of the windows begins in the estimated
-state instead of the ground truth, as at test time. T, σ and the value are untouched. The z-filter is the run's
+state instead of the ground truth, as at test time. With ``self_frames`` > 0 the inputs are auto-conditioned as
+acLSTM's (Li et al. 2018): each cycle of ``gt_frames`` ground-truth inputs is followed by ``self_frames`` of the
+head's own forecasts x̃_t + Δ_t (not differentiated through), the target still the ground truth's next state
+relative to the input — closed-loop inputs drift from the truth, and the head learns to forecast from there.
+T, σ and the value are untouched. The z-filter is the run's
 (the tracker's state half after a warm start), fixed during the fit.
 
 The fit's log (step, loss, the loss of Δ = 0 on the same batch: holding the state) goes to
@@ -43,12 +47,16 @@ class HeadPretrainConfig:
     lr: float = 1e-3
     input_noise: float = 0.1         # z-filtered units on ν's inputs
     estimated_start: float = 0.5     # share of windows that begin in the given start state, where there is one
+    gt_frames: int = 5               # auto-conditioning (acLSTM's schedule): ground-truth inputs per cycle ...
+    self_frames: int = 0             # ... then this many of the head's own forecasts (0: teacher-forced throughout)
     seed: int = 0
 
     def __post_init__(self):
         for name in ("steps", "batch", "length"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
+        if self.gt_frames < 1 or self.self_frames < 0:
+            raise ValueError(f"gt_frames >= 1 and self_frames >= 0, got {self.gt_frames}, {self.self_frames}")
         if not self.lr > 0 or not self.input_noise >= 0 or not 0 <= self.estimated_start <= 1:
             raise ValueError(f"lr > 0, input_noise >= 0 and estimated_start in [0, 1], got {self.lr}, "
                              f"{self.input_noise}, {self.estimated_start}")
@@ -80,7 +88,12 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
         starts = [None if s is None else normalize(s, mean, std, clip).astype(np.float32) for s in start_states]
     params = list(policy.ctx.parameters()) + list(policy.cell.parameters()) + list(policy.head.parameters())
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    L, rows = cfg.length, []
+    # the ν cell unrolled as one fused LSTM with the cell's own parameters (the same function as step by step)
+    cell = policy.cell
+    seq_lstm = torch.nn.LSTM(cell.input_size, cell.hidden_size, batch_first=True)
+    cell_params = {"weight_ih_l0": cell.weight_ih, "weight_hh_l0": cell.weight_hh, "bias_ih_l0": cell.bias_ih,
+                   "bias_hh_l0": cell.bias_hh}
+    L, rows, cycle = cfg.length, [], cfg.gt_frames + cfg.self_frames
     policy.train()
     for step in range(1, cfg.steps + 1):
         pick = rng.integers(len(wins), size=cfg.batch)
@@ -94,15 +107,23 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
                     x_in[b, 0] = starts[k][s]
         x_t = torch.as_tensor(x_in)
         x_t = x_t + cfg.input_noise * torch.randn(x_t.shape, generator=gen)
-        target = torch.as_tensor(seq[:, 1:]) - x_t
         phi = policy.context(torch.as_tensor(ctx))
-        hc = policy.initial_state(cfg.batch)
-        deltas = []
-        for t in range(L):
-            h, c = policy.cell(x_t[:, t], hc)
-            hc = (h, c)
-            deltas.append(policy.head(torch.cat([h, phi], dim=-1)))
-        delta = torch.stack(deltas, dim=1)
+        if cfg.self_frames == 0:
+            target = torch.as_tensor(seq[:, 1:]) - x_t
+            h = torch.func.functional_call(seq_lstm, cell_params, (x_t,))[0]  # ν_1..ν_L: the cell over the window
+            delta = policy.head(torch.cat([h, phi[:, None].expand(-1, L, -1)], dim=-1))
+        else:  # auto-conditioned: every cycle's last self_frames inputs are the previous forecast x_t + Δ_t
+            hc, inp, deltas, inputs = policy.initial_state(cfg.batch), x_t[:, 0], [], []
+            for t in range(L):
+                if t > 0 and t % cycle >= cfg.gt_frames:
+                    inp = (inp + deltas[-1]).detach().clamp(-clip, clip)
+                else:
+                    inp = x_t[:, t]
+                hc = policy.cell(inp, hc)
+                deltas.append(policy.head(torch.cat([hc[0], phi], dim=-1)))
+                inputs.append(inp)
+            delta = torch.stack(deltas, dim=1)
+            target = torch.as_tensor(seq[:, 1:]) - torch.stack(inputs, dim=1)
         loss = (delta - target).pow(2).mean()
         opt.zero_grad()
         loss.backward()

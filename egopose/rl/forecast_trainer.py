@@ -83,6 +83,7 @@ class ForecastTrainConfig:
     net: ForecastNetConfig = field(default_factory=ForecastNetConfig)
     init_from: str | None = None           # warm start from a tracking policy (see the module docstring)
     pretrain_steps: int = 0                # supervised steps of the forecast half before PPO (forecast_pretrain)
+    pretrain_self_frames: int = 0          # ... auto-conditioned: own forecasts after every 5 ground-truth inputs
 
 
 def config_from_json(d: dict, path: str | Path | None = None) -> ForecastTrainConfig:
@@ -186,6 +187,7 @@ class ForecastTrainer:
                 z[f] = state_vector(ss.qpos[f], ss.qvel[f])
                 starts.append(z)
         pc = HeadPretrainConfig(steps=self.cfg.pretrain_steps, seed=self.cfg.seed,
+                                self_frames=self.cfg.pretrain_self_frames,
                                 estimated_start=self.cfg.env.init_from_start if starts is not None else 0.0)
         rows = pretrain_forecast_head(self.policy, [r.state for r in self.references], self.collector.psi,
                                       self.norm.mean, self.norm.std, self.norm.clip, self.cfg.context_frames,
