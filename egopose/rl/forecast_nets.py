@@ -69,6 +69,17 @@ class ForecastNetConfig:
 Hidden = tuple[torch.Tensor, torch.Tensor]
 
 
+def unroll_cell(cell: nn.LSTMCell, x: torch.Tensor, hc: Hidden | None = None) -> torch.Tensor:
+    """The outputs of an LSTM cell stepped over a sequence, computed as one fused ``nn.LSTM`` that uses the cell's
+    own parameters (the same function, gradients reach the cell). x (B, L, I), hc: (B, Hd) twice or None (zeros)
+    -> (B, L, Hd)"""
+    lstm = nn.LSTM(cell.input_size, cell.hidden_size, batch_first=True)
+    params = {"weight_ih_l0": cell.weight_ih, "weight_hh_l0": cell.weight_hh, "bias_ih_l0": cell.bias_ih,
+              "bias_hh_l0": cell.bias_hh}
+    state = None if hc is None else (hc[0][None].contiguous(), hc[1][None].contiguous())
+    return torch.func.functional_call(lstm, params, (x,) if state is None else (x, state))[0]
+
+
 def context_vector(lstm: nn.LSTM, psi: torch.Tensor) -> torch.Tensor:
     """φ: the last output of a forward LSTM over ψ_{−f:0}. psi (B, f, D) -> (B, C)"""
     out, _ = lstm(psi)

@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from egopose.rl.forecast_nets import ForecastPolicy
+from egopose.rl.forecast_nets import ForecastPolicy, unroll_cell
 from egopose.rl.normalizer import normalize
 from egopose.rl.recurrent import context_window
 
@@ -88,11 +88,6 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
         starts = [None if s is None else normalize(s, mean, std, clip).astype(np.float32) for s in start_states]
     params = list(policy.ctx.parameters()) + list(policy.cell.parameters()) + list(policy.head.parameters())
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    # the ν cell unrolled as one fused LSTM with the cell's own parameters (the same function as step by step)
-    cell = policy.cell
-    seq_lstm = torch.nn.LSTM(cell.input_size, cell.hidden_size, batch_first=True)
-    cell_params = {"weight_ih_l0": cell.weight_ih, "weight_hh_l0": cell.weight_hh, "bias_ih_l0": cell.bias_ih,
-                   "bias_hh_l0": cell.bias_hh}
     L, rows, cycle = cfg.length, [], cfg.gt_frames + cfg.self_frames
     policy.train()
     for step in range(1, cfg.steps + 1):
@@ -110,7 +105,7 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
         phi = policy.context(torch.as_tensor(ctx))
         if cfg.self_frames == 0:
             target = torch.as_tensor(seq[:, 1:]) - x_t
-            h = torch.func.functional_call(seq_lstm, cell_params, (x_t,))[0]  # ν_1..ν_L: the cell over the window
+            h = unroll_cell(policy.cell, x_t)  # ν_1..ν_L: the cell over the window, fused
             delta = policy.head(torch.cat([h, phi[:, None].expand(-1, L, -1)], dim=-1))
         else:  # auto-conditioned: every cycle's last self_frames inputs are the previous forecast x_t + Δ_t
             hc, inp, deltas, inputs = policy.initial_state(cfg.batch), x_t[:, 0], [], []

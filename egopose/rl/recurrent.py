@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from egopose.rl.forecast_nets import ForecastPolicy, ForecastValue, Hidden
+from egopose.rl.forecast_nets import ForecastPolicy, ForecastValue, Hidden, unroll_cell
 from egopose.rl.normalizer import normalize
 from egopose.rl.ppo import PPOConfig, adapt_learning_rate, gae, gaussian_kl
 
@@ -177,25 +177,25 @@ def segments(arr: dict[str, np.ndarray], chunk: int) -> dict[str, np.ndarray]:
 
 def unroll_policy(policy: ForecastPolicy, x: torch.Tensor, q: torch.Tensor, psi: torch.Tensor, hc: Hidden
                   ) -> torch.Tensor:
-    """Action means of sequences from their stored LSTM states. x (B, L, S), q (B, L, H or 2H: the policy's
-    ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, H)"""
+    """Action means of sequences from their stored LSTM states: :meth:`ForecastPolicy.step` at every step, with ν's
+    cell run as one fused LSTM over the sequence (:func:`unroll_cell`) and the rest batched over all steps.
+    x (B, L, S), q (B, L, H or 2H: the policy's ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, H)"""
+    B, L, S = x.shape
     phi = policy.context(psi)
-    out = []
-    for s in range(x.shape[1]):
-        mean, hc = policy.step(x[:, s], q[:, s], phi, hc)
-        out.append(mean)
-    return torch.stack(out, dim=1)
+    h = unroll_cell(policy.cell, x, hc)
+    delta = policy.head(torch.cat([h, phi[:, None].expand(-1, L, -1)], dim=-1))
+    mean = policy.mean_of_head(x.reshape(B * L, S), q.reshape(B * L, -1), delta.reshape(B * L, S))
+    return mean.reshape(B, L, -1)
 
 
 def unroll_value(value: ForecastValue, x: torch.Tensor, tau: torch.Tensor, psi: torch.Tensor, hc: Hidden
                  ) -> torch.Tensor:
-    """Values of sequences from their stored LSTM states. x (B, L, S), tau (B, L) -> (B, L)"""
+    """Values of sequences from their stored LSTM states (:meth:`ForecastValue.step` at every step, fused as
+    :func:`unroll_policy`). x (B, L, S), tau (B, L) -> (B, L)"""
+    L = x.shape[1]
     phi = value.context(psi)
-    out = []
-    for s in range(x.shape[1]):
-        v, hc = value.step(x[:, s], tau[:, s], phi, hc)
-        out.append(v)
-    return torch.stack(out, dim=1)
+    h = unroll_cell(value.cell, x, hc)
+    return value.net(torch.cat([h, phi[:, None].expand(-1, L, -1), x, tau[..., None]], dim=-1)).squeeze(-1)
 
 
 def _tensors(batch: dict) -> dict[str, torch.Tensor]:
