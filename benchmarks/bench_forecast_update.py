@@ -38,21 +38,13 @@ from egopose.rl.forecast_trainer import ForecastTrainConfig, ForecastTrainer  # 
 TRACKER = "checkpoints/tracker-paper-scale/velocity"
 
 
-def loop_unroll_policy(policy, x, q, psi, hc):
-    phi = policy.context(psi)
+def loop_unroll(net, x, per_step, psi, hc):
+    """The pre-fused unroll: ``net.step`` frame by frame (policy: per_step = raw inputs; value: t/T)."""
+    phi = net.context(psi)
     out = []
     for s in range(x.shape[1]):
-        mean, hc = policy.step(x[:, s], q[:, s], phi, hc)
-        out.append(mean)
-    return torch.stack(out, dim=1)
-
-
-def loop_unroll_value(value, x, tau, psi, hc):
-    phi = value.context(psi)
-    out = []
-    for s in range(x.shape[1]):
-        v, hc = value.step(x[:, s], tau[:, s], phi, hc)
-        out.append(v)
+        y, hc = net.step(x[:, s], per_step[:, s], phi, hc)
+        out.append(y)
     return torch.stack(out, dim=1)
 
 
@@ -82,9 +74,9 @@ def main() -> None:
     t = rec._tensors(batch)
     with torch.no_grad():
         psi_t = t["psi"][t["ep"]]
-        m_loop = loop_unroll_policy(tr.policy, t["x"], t["q"], psi_t, (t["hp"], t["cp"]))
+        m_loop = loop_unroll(tr.policy, t["x"], t["q"], psi_t, (t["hp"], t["cp"]))
         m_fused = rec.unroll_policy(tr.policy, t["x"], t["q"], psi_t, (t["hp"], t["cp"]))
-        v_loop = loop_unroll_value(tr.value, t["x"], t["tau"], psi_t, (t["hv"], t["cv"]))
+        v_loop = loop_unroll(tr.value, t["x"], t["tau"], psi_t, (t["hv"], t["cv"]))
         v_fused = rec.unroll_value(tr.value, t["x"], t["tau"], psi_t, (t["hv"], t["cv"]))
     mask = t["mask"].bool()
     d_mean = float((m_loop - m_fused).abs()[mask].max())
@@ -98,7 +90,7 @@ def main() -> None:
         tr.value.load_state_dict(start[1])
         tr.opt_pi.load_state_dict(start[2])
         tr.opt_v.load_state_dict(start[3])
-        rec.unroll_policy, rec.unroll_value = (loop_unroll_policy, loop_unroll_value) if which == "loop" else fused
+        rec.unroll_policy, rec.unroll_value = (loop_unroll, loop_unroll) if which == "loop" else fused
         t0 = time.perf_counter()
         rec.recurrent_ppo_update(tr.policy, tr.value, tr.opt_pi, tr.opt_v, batch, cfg.ppo, np.random.default_rng(0))
         return time.perf_counter() - t0
@@ -110,7 +102,8 @@ def main() -> None:
     rec.unroll_policy, rec.unroll_value = fused
     loop_s, fused_s = statistics.median(times["loop"]), statistics.median(times["fused"])
     n = batch["samples"]
-    print(f"machine: {machine()}; torch {torch.__version__}, {args.torch_threads} thread(s); batch {n} samples, "
+    print(machine())
+    print(f"{args.torch_threads} torch thread(s); batch {n} samples, "
           f"{args.envs} envs; {cfg.ppo.epochs} epochs x minibatch {cfg.ppo.minibatch}, sequences of {cfg.chunk}")
     print(f"largest |difference| loop vs fused on the batch: action mean {d_mean:.2e} rad, value {d_val:.2e}\n")
     print("| unroll of the nu / value LSTM cells | update s (median of %d) | samples/s of the update | vs loop |"
