@@ -26,6 +26,7 @@ too) and reads the forecast step t/T: the decayed reward of Eq. 7 depends on it.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ import torch
 from torch import nn
 
 from egopose.rl.networks import mlp
+from egopose.sim.features import StateLayout
 
 
 @dataclass(frozen=True)
@@ -69,11 +71,17 @@ class ForecastNetConfig:
 Hidden = tuple[torch.Tensor, torch.Tensor]
 
 
+@functools.lru_cache(maxsize=None)
+def _lstm_shell(input_size: int, hidden_size: int) -> nn.LSTM:
+    """A one-layer batch-first LSTM whose own parameters are never used (:func:`unroll_cell` substitutes a cell's)."""
+    return nn.LSTM(input_size, hidden_size, batch_first=True)
+
+
 def unroll_cell(cell: nn.LSTMCell, x: torch.Tensor, hc: Hidden | None = None) -> torch.Tensor:
     """The outputs of an LSTM cell stepped over a sequence, computed as one fused ``nn.LSTM`` that uses the cell's
     own parameters (the same function, gradients reach the cell). x (B, L, I), hc: (B, Hd) twice or None (zeros)
     -> (B, L, Hd)"""
-    lstm = nn.LSTM(cell.input_size, cell.hidden_size, batch_first=True)
+    lstm = _lstm_shell(cell.input_size, cell.hidden_size)
     params = {"weight_ih_l0": cell.weight_ih, "weight_hh_l0": cell.weight_hh, "bias_ih_l0": cell.bias_ih,
               "bias_hh_l0": cell.bias_hh}
     state = None if hc is None else (hc[0][None].contiguous(), hc[1][None].contiguous())
@@ -103,8 +111,6 @@ class ForecastPolicy(nn.Module):
         self.tracker[-1].weight.data.mul_(0.1)   # like GaussianPolicy: start near the zero correction
         self.register_buffer("log_std", torch.full((num_hinges,), math.log(action_std)))
         self.register_buffer("target_scale", torch.ones(num_hinges))  # σ_q: raw radians per z-filtered unit
-        from egopose.sim.features import StateLayout
-
         layout = StateLayout(num_hinges)
         if layout.size != state_dim or layout.hinge_pos.start != hinge_start:
             raise ValueError(f"a state of {state_dim} numbers with hinges from {hinge_start} is not the humanoid's "
