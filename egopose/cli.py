@@ -199,6 +199,12 @@ def cmd_train_forecaster(args) -> None:
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
+def cmd_train_pathpose(args) -> None:
+    from egopose.pipelines import train_pathpose
+
+    train_pathpose(args.out, args.data, args.held_out, args.encoder, args.model, args.seed, progress=args.progress)
+
+
 def cmd_train_forecast_baseline(args) -> None:
     from egopose.pipelines import train_forecast_baseline
 
@@ -229,8 +235,10 @@ def cmd_eval(args) -> None:
         raise InputError(None, "--start is for --task forecast")
     if args.forecaster_model:
         raise InputError(None, "--forecaster-model is for --task forecast")
+    if args.pathpose and args.methods and "PathPose" not in args.methods:
+        raise InputError(None, "--pathpose given but 'PathPose' is not among --methods")
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
-             command=args.command_line, methods=args.methods, progress=args.progress)
+             command=args.command_line, methods=args.methods, progress=args.progress, pathpose=args.pathpose)
 
 
 def cmd_forecast(args) -> None:
@@ -509,6 +517,23 @@ def _train_parser(sub) -> None:
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)
+    p = tr.add_parser("pathpose", help="PathPose estimation baseline: a CRF over retrieved training poses (Table 1)",
+                      description="Build the PathPose bank (docs/estimation.md, 'PathPose'): every frame of the "
+                      "cross-subject training takes (every subject but --held-out: their first 80 %, lab video) with "
+                      "its motion descriptor (psi at t-10, t-5, t, t+5, t+10, PCA to 64) and state; at test time each "
+                      "frame retrieves its K nearest training frames and a chain CRF (unary: descriptor distance; "
+                      "pairwise: distance to where the training motion went next) picks one per frame by Viterbi. K "
+                      "and the pairwise weight are chosen by leave-people-out validation on the training takes. Writes "
+                      "OUT/pathpose.json and OUT/pathpose.npz; seconds on one core.")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to write")
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
+    p.add_argument("--held-out", metavar="SUBJECT", help="subject never used (default: --model's)")
+    p.add_argument("--model", metavar="DIR", help="the estimation model whose encoder's psi the bank reads "
+                   "(default: the shipped egopose/pretrained/estimator)")
+    p.add_argument("--encoder", metavar="DIR", help="flow encoder for psi (default: --model's; it must be the one "
+                   "of the estimation model PathPose is scored beside)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_train_pathpose)
     p = tr.add_parser("forecast-baseline", help="ERD or acLSTM forecasting baseline (paper Table 1, 3)",
                       description="Train a kinematic forecasting baseline (docs/forecasting.md, 'Baselines and "
                       "evaluation') on the cross-subject training takes (every subject but --held-out: their first "
@@ -568,9 +593,12 @@ def _eval_parser(sub) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset, with its video)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", type=int, help="score only the first N frames of each take (quick runs)")
-    p.add_argument("--no-ablation", action="store_true", help="only Ours and PoseReg")
+    p.add_argument("--no-ablation", action="store_true", help="only Ours, PoseReg and PathPose")
+    p.add_argument("--pathpose", metavar="DIR", help="PathPose's bank (egopose train pathpose; default: the shipped "
+                   "egopose/pretrained/pathpose, on the shipped estimator's psi; for another --model its row is left out "
+                   "unless this is given)")
     p.add_argument("--methods", nargs="+", metavar="NAME",
-                   help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'Ours (no fail-safe)', "
+                   help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'PathPose', 'Ours (no fail-safe)', "
                         "'Ours (naive reset)', 'PD on F, no policy', 'Ours, streaming (look-ahead 10)', "
                         "'Ours, streaming (causal, look-ahead 0)'; default: all); with --task forecast: ours, erd, "
                         "aclstm, hold (default: the shipped ones and hold, the zero-velocity reference)")

@@ -23,6 +23,7 @@ command                    job
 ``train regressor``        :func:`train_regressor`
 ``train estimator``        :func:`train_estimator`
 ``train forecaster``       :func:`train_forecaster`
+``train pathpose``         :func:`train_pathpose`
 ``train forecast-baseline`` :func:`train_forecast_baseline`
 ``eval --task forecast``   :func:`evaluate_forecast`
 ``forecast``               :func:`forecast_video`
@@ -36,7 +37,7 @@ from egopose.pipelines.common import default_model_dir, ensure_video, open_datas
 from egopose.pipelines.data import (build_data, build_humanoid, compute_features, data_info, humanoid_info,
                                     import_mocap, import_videos, render_mocap_take, render_video, show_mocap,
                                     show_video)
-from egopose.pipelines.estimate import demo, estimate_video, evaluate
+from egopose.pipelines.estimate import demo, estimate_video, evaluate, train_pathpose
 from egopose.pipelines.forecast import evaluate_forecast, forecast_video, train_forecast_baseline
 from egopose.pipelines.stream import stream_video, view_result
 from egopose.pipelines.train import (ForecastRun, PPORun, RegressorRun, train_encoder, train_estimator, train_forecaster,
@@ -46,5 +47,5 @@ __all__ = ["ForecastRun", "PPORun", "RegressorRun", "build_data", "build_humanoi
            "default_model_dir", "demo", "ensure_video", "estimate_video", "evaluate", "evaluate_forecast",
            "forecast_video", "humanoid_info", "import_mocap", "import_videos", "open_dataset", "read_frames",
            "render_mocap_take", "render_video", "show_mocap", "show_video", "stream_video", "train_encoder",
-           "train_estimator", "train_forecast_baseline", "train_forecaster", "train_regressor", "train_tracker",
+           "train_estimator", "train_forecast_baseline", "train_pathpose", "train_forecaster", "train_regressor", "train_tracker",
            "view_result"]

@@ -27,6 +27,13 @@ def default_model_dir() -> Path:
     return pretrained_dir("estimator")
 
 
+def default_pathpose_dir() -> Path:
+    """The shipped PathPose bank (``egopose/pretrained/pathpose``), on the shipped estimator's ψ."""
+    from egopose.pretrained import pretrained_dir
+
+    return pretrained_dir("pathpose")
+
+
 def open_dataset(path: str | Path | None = None, note: Echo = stderr, progress: bool = True):
     """The dataset at ``path``; with ``None``, the embedded dataset (built first if it is not there yet)."""
     from egopose.data.build import open_dataset as open_or_build

@@ -6,6 +6,8 @@
 * ``forecaster/`` the forecasting model: model.json and the recurrent forecasting policy (model folder layout of
   :mod:`egopose.models.forecaster`)
 * ``forecast_baselines/{erd,aclstm}/``  the kinematic forecasting baselines (:mod:`egopose.models.forecast_baselines`)
+* ``pathpose/``   the PathPose estimation baseline's bank of training frames (:mod:`egopose.models.pathpose`; it
+  reads the estimator's ψ and names that encoder by its weights' sha256)
 * ``forecast_encoder/``  the flow encoder whose ψ the three shipped forecasting models read (their ``model.json``
   / ``baseline.json`` name it by a relative path and its weights' sha256; the estimator has its own encoder)
 
@@ -18,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator", "forecaster", "forecast_baselines", "forecast_encoder")
+NAMES = ("tracker", "estimator", "pathpose", "forecaster", "forecast_baselines", "forecast_encoder")
 
 
 def pretrained_dir(name: str) -> Path:
