@@ -184,7 +184,7 @@ def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
-                    pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target)
+                    pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -237,8 +237,11 @@ def cmd_eval(args) -> None:
         raise InputError(None, "--forecaster-model is for --task forecast")
     if args.pathpose and args.methods and "PathPose" not in args.methods:
         raise InputError(None, "--pathpose given but 'PathPose' is not among --methods")
+    if args.vgail and args.methods and "VGAIL" not in args.methods:
+        raise InputError(None, "--vgail given but 'VGAIL' is not among --methods")
     evaluate(args.out, args.protocol, args.model, args.data, args.frames, ablation=not args.no_ablation,
-             command=args.command_line, methods=args.methods, progress=args.progress, pathpose=args.pathpose)
+             command=args.command_line, methods=args.methods, progress=args.progress, pathpose=args.pathpose,
+             vgail=args.vgail)
 
 
 def cmd_forecast(args) -> None:
@@ -472,6 +475,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--start-from-estimate", type=_number(0.0, 1.0), default=0.0, metavar="P",
                    help="probability that an episode starts in the regressor's estimate instead of the ground "
                    "truth (default 0: the paper's ground-truth starts)")
+    p.add_argument("--vgail", action="store_true",
+                   help="train the VGAIL baseline instead (paper Sec. 4.2; Yuan & Kitani 2018): joint torques as "
+                   "actions (no PD), the reward of a video-conditioned GAIL discriminator instead of Eq. 2 "
+                   "(docs/estimation.md, 'VGAIL'); no --init-from (a PD policy does not carry over)")
     _add_pose_half_angle(p)
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)
@@ -593,12 +600,14 @@ def _eval_parser(sub) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset, with its video)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", type=int, help="score only the first N frames of each take (quick runs)")
-    p.add_argument("--no-ablation", action="store_true", help="only Ours, PoseReg and PathPose")
+    p.add_argument("--no-ablation", action="store_true", help="only Ours, PoseReg, PathPose and VGAIL")
+    p.add_argument("--vgail", metavar="DIR", help="VGAIL's estimation model (egopose train estimator --vgail; default: "
+                   "the shipped egopose/pretrained/vgail)")
     p.add_argument("--pathpose", metavar="DIR", help="PathPose's bank (egopose train pathpose; default: the shipped "
                    "egopose/pretrained/pathpose, on the shipped estimator's psi; for another --model its row is left out "
                    "unless this is given)")
     p.add_argument("--methods", nargs="+", metavar="NAME",
-                   help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'PathPose', 'Ours (no fail-safe)', "
+                   help="only these methods (names as in the tables, quoted: 'Ours', 'PoseReg', 'PathPose', 'VGAIL', 'Ours (no fail-safe)', "
                         "'Ours (naive reset)', 'PD on F, no policy', 'Ours, streaming (look-ahead 10)', "
                         "'Ours, streaming (causal, look-ahead 0)'; default: all); with --task forecast: ours, erd, "
                         "aclstm, hold (default: the shipped ones and hold, the zero-velocity reference)")

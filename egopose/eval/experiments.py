@@ -2,7 +2,9 @@
 
 Methods: ``Ours`` (the policy under physics, value fail-safe), ``PoseReg`` (F's states with the root
 integrated), ``PathPose`` (a chain CRF over retrieved training poses, :mod:`egopose.models.pathpose`; it needs
-a bank built on the estimation model's ψ, passed as ``pathpose``), and the ablations ``Ours (no fail-safe)``, ``Ours (naive reset)`` (reset once fallen) and
+a bank built on the estimation model's ψ, passed as ``pathpose``), ``VGAIL`` (the control baseline: a policy of
+joint torques trained with a video-conditioned GAIL reward, :mod:`egopose.rl.gail`; its own estimation model
+folder, passed as ``vgail``, under the same value fail-safe), and the ablations ``Ours (no fail-safe)``, ``Ours (naive reset)`` (reset once fallen) and
 ``PD on F, no policy`` (PD targets = F's next pose, value fail-safe: what the learned correction adds).
 Metrics per take (:mod:`egopose.eval.metrics`), combined over takes weighted by frames.
 
@@ -29,13 +31,11 @@ from egopose.io import read_npy
 #: method -> (fail-safe mode, scale of the policy's correction[, streaming look-ahead]); PoseReg (None) and
 #: PathPose ("pathpose") have no simulation. The streaming rows run F's BiLSTM as ``egopose stream`` does (:mod:`egopose.stream.context`:
 #: the backward direction over the next L frames only), then the same simulation.
-METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "PathPose": "pathpose", "Ours (no fail-safe)": ("none", 1.0),
+METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "PathPose": "pathpose", "VGAIL": "vgail", "Ours (no fail-safe)": ("none", 1.0),
            "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0),
            "Ours, streaming (look-ahead 10)": ("value", 1.0, 10), "Ours, streaming (causal, look-ahead 0)": ("value", 1.0, 0)}
 #: the offline methods (what ``egopose demo`` scores)
 OFFLINE_METHODS = tuple(k for k, v in METHODS.items() if not isinstance(v, tuple) or len(v) == 2)
-#: the methods that run no simulation (no N_reset)
-KINEMATIC = tuple(k for k, v in METHODS.items() if not isinstance(v, tuple))
 METRICS = ("E_pose", "E_key", "E_vel", "A_accl", "N_reset", "E_pose†", "E_vel†", "A_accl†")
 #: The authors' released evaluation (``metrics.authors_scores``): averaged over takes, not frames.
 TAKE_MEAN = ("E_pose†", "E_vel†", "A_accl†")
@@ -102,9 +102,10 @@ def score(qpos: np.ndarray, qpos_gt: np.ndarray, kp_gt: np.ndarray | None, human
 
 
 def evaluate_take(model, dataset, take: str, family: str, methods=OFFLINE_METHODS, frames: int | None = None,
-                  keep_qpos: bool = False, modes: dict | None = None, pathpose=None) -> TakeResult:
+                  keep_qpos: bool = False, modes: dict | None = None, pathpose=None, vgail=None) -> TakeResult:
     """Score ``methods`` (names in ``modes``, default :data:`METHODS`) on one take (its first ``frames``);
-    ``pathpose``: the :class:`~egopose.models.pathpose.PathPoseBank` PathPose retrieves from (on ``model``'s ψ)."""
+    ``pathpose``: the :class:`~egopose.models.pathpose.PathPoseBank` PathPose retrieves from (on ``model``'s ψ);
+    ``vgail``: VGAIL's :class:`~egopose.infer.estimate.EstimationModel`."""
     from egopose.infer.estimate import simulate_estimate
     from egopose.models.estimator import take_psi
     from egopose.stream.estimator import stream_context
@@ -122,7 +123,16 @@ def evaluate_take(model, dataset, take: str, family: str, methods=OFFLINE_METHOD
     cache = {}
     for name in methods:
         mode = (modes or METHODS)[name]
-        if mode is None or mode == "pathpose":
+        if mode == "vgail":
+            if vgail is None:
+                raise ValueError("VGAIL needs its model (vgail=...)")
+            psi_v = psi if vgail.encoder.weights_sha256 == model.encoder.weights_sha256 else \
+                take_psi(dataset, family, take, vgail.encoder)[:len(gt)]
+            z_v, phi_v = vgail.regressor.predict(psi_v)
+            est = simulate_estimate(vgail, z_v, phi_v, "value", start_xy=start_xy, start_heading=start_heading)
+            q, resets = est.qpos, est.num_resets
+            res.resets[name] = list(est.resets)
+        elif mode is None or mode == "pathpose":
             from egopose.models.regressor import integrate_states
 
             if mode == "pathpose" and pathpose is None:
@@ -165,14 +175,15 @@ def combine(results: list[TakeResult]) -> dict[str, dict[str, float]]:
 
 def run_protocol(model, dataset, protocol: str, methods=OFFLINE_METHODS, frames: int | None = None,
                  takes: list[str] | None = None, progress: bool = False,
-                 modes: dict | None = None, pathpose=None) -> tuple[dict, list[TakeResult]]:
+                 modes: dict | None = None, pathpose=None, vgail=None) -> tuple[dict, list[TakeResult]]:
     es = eval_set(dataset, protocol, model.meta.get("held_out_subject"))
     names = list(takes or es.takes)
     results = []
     from tqdm import tqdm
 
     for n in tqdm(names, desc=protocol, unit="take", disable=not progress):
-        results.append(evaluate_take(model, dataset, n, es.family, methods, frames, modes=modes, pathpose=pathpose))
+        results.append(evaluate_take(model, dataset, n, es.family, methods, frames, modes=modes, pathpose=pathpose,
+                                     vgail=vgail))
     return combine(results), results
 
 

@@ -125,6 +125,10 @@ class EstimationStepper:
             act = np.zeros((1, self.h.num_hinges))
         else:
             act = self.action_scale * self.policy.act(self.observation(z_next, phi_next))
+        if self.env.cfg.actuation == "torque":  # the action is the torques (a control baseline without PD)
+            self.env.simulate(act)
+            self.frame += 1
+            return act[0]
         z_next = np.asarray(z_next, float)
         base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(z_next[self.layout.hinge_vel])
         self.env.simulate(base[None] + act)

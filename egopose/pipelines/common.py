@@ -34,6 +34,13 @@ def default_pathpose_dir() -> Path:
     return pretrained_dir("pathpose")
 
 
+def default_vgail_dir() -> Path:
+    """The shipped VGAIL baseline (``egopose/pretrained/vgail``), an estimation model folder."""
+    from egopose.pretrained import pretrained_dir
+
+    return pretrained_dir("vgail")
+
+
 def open_dataset(path: str | Path | None = None, note: Echo = stderr, progress: bool = True):
     """The dataset at ``path``; with ``None``, the embedded dataset (built first if it is not there yet)."""
     from egopose.data.build import open_dataset as open_or_build

@@ -9,8 +9,8 @@ from typing import Sequence
 
 from egopose.errors import InputError
 from egopose.io import check_output_path
-from egopose.pipelines.common import (Echo, default_model_dir, default_pathpose_dir, ensure_video, open_dataset,
-                                      read_frames, stderr)
+from egopose.pipelines.common import (Echo, default_model_dir, default_pathpose_dir, default_vgail_dir, ensure_video,
+                                      open_dataset, read_frames, stderr)
 from egopose.pipelines.data import render_mocap_take
 
 PROTOCOLS = ("single-subject", "cross-subject", "wild")
@@ -67,6 +67,32 @@ def pathpose_for(model, pathpose: str | Path | None, methods: Sequence[str], exp
     return methods, bank
 
 
+def vgail_for(model, vgail: str | Path | None, methods: Sequence[str], explicit: bool,
+              note: Echo = stderr) -> tuple[tuple[str, ...], object]:
+    """VGAIL's estimation model when ``methods`` name VGAIL: ``vgail`` (default: the shipped one). It must share
+    the estimation model's held-out subject; with the shipped one and another model's held-out subject the row is
+    left out with a note unless VGAIL was asked for (``explicit`` or ``vgail`` given). -> (methods, model or
+    None)"""
+    from egopose.infer.estimate import EstimationModel
+
+    methods = tuple(methods)
+    if "VGAIL" not in methods:
+        return methods, None
+    where = Path(vgail) if vgail else default_vgail_dir()
+    if not vgail and not explicit and not (where / "policy").is_dir():
+        note("egopose: VGAIL left out: no shipped VGAIL model")
+        return tuple(n for n in methods if n != "VGAIL"), None
+    v = EstimationModel.load(where)
+    held, v_held = model.meta.get("held_out_subject"), v.meta.get("held_out_subject")
+    if held != v_held:
+        if explicit or vgail:
+            raise InputError(where / "model.json", f"VGAIL model held out subject {v_held}, the estimation model "
+                             f"{held}: score models of one protocol")
+        note(f"egopose: VGAIL left out: the shipped one held out subject {v_held}, {model.path} holds out {held}")
+        return tuple(n for n in methods if n != "VGAIL"), None
+    return methods, v
+
+
 def train_pathpose(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
                    encoder: str | Path | None = None, model: str | Path | None = None, seed: int = 0,
                    progress: bool = True, echo: Echo = print, note: Echo = stderr):
@@ -121,11 +147,11 @@ def train_pathpose(out: str | Path, data: str | Path | None = None, held_out: st
 def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str | Path | None = None,
              data: str | Path | None = None, frames: int | None = None, ablation: bool = True,
              command: str | None = None, methods: Sequence[str] | None = None, progress: bool = True,
-             echo: Echo = print, pathpose: str | Path | None = None) -> list[Path]:
+             echo: Echo = print, pathpose: str | Path | None = None, vgail: str | Path | None = None) -> list[Path]:
     """``egopose eval``: Table 1 (estimation) on each protocol — ``estimation.md``, ``.csv``, per-take CSV and a
     per-joint plot per protocol in ``out``. ``methods``: names of :data:`~egopose.eval.experiments.METHODS`
     (default: all of them, the streaming rows included; without ``ablation`` only Ours, PoseReg and PathPose).
-    ``pathpose``: PathPose's bank (default: the shipped one). ``command`` is recorded in the tables (default:
+    ``pathpose``: PathPose's bank, ``vgail``: VGAIL's model (default: the shipped ones). ``command`` is recorded in the tables (default:
     this process's)."""
     from egopose.eval.experiments import METHODS, plot_per_joint, run_protocol, table_markdown, write_tables
     from egopose.infer.estimate import EstimationModel
@@ -143,12 +169,14 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
             raise InputError(None, f"unknown method {unknown[0]!r}; choose from: {', '.join(METHODS)}")
         methods = tuple(methods)
     else:
-        methods = tuple(METHODS) if ablation else ("Ours", "PoseReg", "PathPose")
+        methods = tuple(METHODS) if ablation else ("Ours", "PoseReg", "PathPose", "VGAIL")
     methods, bank = pathpose_for(m, pathpose, methods, explicit)
+    methods, vg = vgail_for(m, vgail, methods, explicit)
     out = Path(out)
     tables, per_take = {}, {}
     for proto in protocols:
-        tables[proto], per_take[proto] = run_protocol(m, ds, proto, methods, frames, progress=progress, pathpose=bank)
+        tables[proto], per_take[proto] = run_protocol(m, ds, proto, methods, frames, progress=progress, pathpose=bank,
+                                                      vgail=vg)
         echo(table_markdown(tables[proto], proto))
         plot_per_joint(out / f"per_joint_{proto}.png", per_take[proto], m.humanoid,
                        f"Per-joint error, {proto} protocol")
@@ -158,6 +186,8 @@ def evaluate(out: str | Path, protocols: Sequence[str] = PROTOCOLS, model: str |
             "frames per take": frames or "all", "command": command}
     if bank is not None:
         info["PathPose bank"] = str(Path(pathpose) if pathpose else default_pathpose_dir())
+    if vg is not None:
+        info["VGAIL model"] = str(vg.path)
     paths = write_tables(out, tables, per_take, info)
     echo("wrote " + ", ".join(str(p) for p in paths) + f" and {out}/per_joint_<protocol>.png")
     return paths
@@ -202,8 +232,9 @@ def demo(out: str | Path = "egopose-demo", data: str | Path | None = None, frame
     echo(f"\nestimating the held-out subject {held}'s takes ({', '.join(es.takes)}) from lab video with "
          f"{m.path} ...")
     methods, bank = pathpose_for(m, None, OFFLINE_METHODS, explicit=False)
+    methods, vg = vgail_for(m, None, methods, explicit=False)
     t1 = time.time()
-    results = [evaluate_take(m, ds, n, es.family, methods, frames=frames, keep_qpos=True, pathpose=bank)
+    results = [evaluate_take(m, ds, n, es.family, methods, frames=frames, keep_qpos=True, pathpose=bank, vgail=vg)
                for n in tqdm(es.takes, desc="estimate", unit="take", disable=not progress)]
     n_frames = sum(r.frames for r in results)
     t_est = time.time() - t1

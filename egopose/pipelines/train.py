@@ -235,10 +235,11 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
 
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
-                    velocity_target: bool = False, echo: Echo = print) -> list[dict]:
+                    velocity_target: bool = False, vgail: bool = False, echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
-    :class:`~egopose.sim.env.EnvConfig`."""
+    :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
+    video-conditioned discriminator (:mod:`egopose.rl.gail`)."""
     import dataclasses
 
     from egopose.data.dataset import Dataset
@@ -250,10 +251,17 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     model = check_output_path(out, "dir", "--out")
     meta = read_model_meta(model, required=True)
     check_model_dataset(model, meta, Dataset(meta["dataset"]))
+    env = dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate, pose_half_angle=pose_half_angle,
+                              velocity_target=velocity_target)
+    gail = None
+    if vgail:
+        from egopose.rl.gail import GailConfig
+
+        if init_from is not None or velocity_target:
+            raise InputError(None, "--vgail trains torques from scratch: no --init-from, no --velocity-target")
+        env, gail = dataclasses.replace(env, actuation="torque", residual_action=False), GailConfig()
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
-                         guides=str(model / "guides_train.npz"),
-                         env=dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate,
-                                                 pose_half_angle=pose_half_angle, velocity_target=velocity_target),
+                         guides=str(model / "guides_train.npz"), env=env, gail=gail,
                          **run.trainer_fields(), init_from=None if init_from is None else str(init_from))
     run.set_threads()
     trainer = Trainer(cfg, progress=progress)

@@ -8,6 +8,8 @@
 * ``forecast_baselines/{erd,aclstm}/``  the kinematic forecasting baselines (:mod:`egopose.models.forecast_baselines`)
 * ``pathpose/``   the PathPose estimation baseline's bank of training frames (:mod:`egopose.models.pathpose`; it
   reads the estimator's ψ and names that encoder by its weights' sha256)
+* ``vgail/``      the VGAIL estimation baseline: an estimation model folder whose policy outputs joint torques,
+  trained with a video-conditioned GAIL reward (:mod:`egopose.rl.gail`)
 * ``forecast_encoder/``  the flow encoder whose ψ the three shipped forecasting models read (their ``model.json``
   / ``baseline.json`` name it by a relative path and its weights' sha256; the estimator has its own encoder)
 
@@ -20,7 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 
 #: The shipped models, by name.
-NAMES = ("tracker", "estimator", "pathpose", "forecaster", "forecast_baselines", "forecast_encoder")
+NAMES = ("tracker", "estimator", "pathpose", "vgail", "forecaster", "forecast_baselines", "forecast_encoder")
 
 
 def pretrained_dir(name: str) -> Path:

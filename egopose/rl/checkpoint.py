@@ -263,10 +263,12 @@ def read_pending(folder: str | Path, clip: float = DEFAULT_CLIP) -> Params | Non
 
 def save_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn.Module,
                     optimizers: dict[str, torch.optim.Optimizer], norm: RunningNorm, state: dict,
-                    config: dict, log: str | None = None, pending: Params | None = None) -> Path:
+                    config: dict, log: str | None = None, pending: Params | None = None,
+                    extra: dict[str, torch.nn.Module] | None = None) -> Path:
     """Write ``folder/checkpoint/`` atomically (the whole folder replaced at once). ``optimizers``: prefix
     (``"pi"``, ``"v"``) -> optimiser; ``log``: the run's ``train_log.csv`` up to this iteration; ``pending``: the
-    parameters of a collection in flight (an overlapped run). The safetensors files' sha256 go into
+    parameters of a collection in flight (an overlapped run); ``extra``: file name -> another network of the run
+    (a GAIL discriminator: ``discriminator.safetensors``). The safetensors files' sha256 go into
     ``state.json``, which is written last. Returns the checkpoint folder."""
     from safetensors.numpy import save as np_save
     from safetensors.torch import save
@@ -280,6 +282,8 @@ def save_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn
              NORMALIZER_FILE: np_save({k: np.asarray(v, dtype=np.float64) for k, v in norm.state().items()})}
     if pending is not None:
         files[PENDING_FILE] = np_save(params_tensors(pending))
+    for name, net in (extra or {}).items():
+        files[name] = save({k: v.contiguous() for k, v in net.state_dict().items()})
     state = {**state, "sha256": {name: sha256_hex(data) for name, data in files.items()}}
     ck = Path(folder) / CHECKPOINT_SUBDIR
     with atomic_dir(ck) as tmp:
@@ -293,13 +297,15 @@ def save_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn
 
 
 def load_checkpoint(folder: str | Path, policy: torch.nn.Module, value: torch.nn.Module,
-                    optimizers: dict[str, torch.optim.Optimizer], norm: RunningNorm) -> dict:
-    """Load a run's checkpoint (written by :func:`save_checkpoint`) into the given networks, optimisers and
-    z-filter, in place; returns its ``state.json``. Anything that does not fit is an :class:`InputError`."""
+                    optimizers: dict[str, torch.optim.Optimizer], norm: RunningNorm,
+                    extra: dict[str, torch.nn.Module] | None = None) -> dict:
+    """Load a run's checkpoint (written by :func:`save_checkpoint`) into the given networks (``extra``: file name
+    -> network, as saved), optimisers and z-filter, in place; returns its ``state.json``. Anything that does not
+    fit (a missing extra file among it) is an :class:`InputError`."""
     ck = _require(checkpoint_dir(folder))
     st = read_state(ck, training=True)
     sha = st.get("sha256", {})
-    for net, name in ((policy, POLICY_FILE), (value, VALUE_FILE)):
+    for net, name in ((policy, POLICY_FILE), (value, VALUE_FILE), *((n, k) for k, n in (extra or {}).items())):
         t = _tensors(ck, name, "pt", sha)
         with reading(ck / name, "does not fit this run's network"):
             net.load_state_dict(t)

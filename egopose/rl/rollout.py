@@ -32,6 +32,7 @@ class WorkerSpec:
     humanoid: str | None = None     # MJCF path (default humanoid if None)
     guides: str | None = None       # .npz of per-take video guides (egopose.rl.guides.save_guides)
     take_weights: tuple[float, ...] | None = None   # per-take sampling factors (sim.env.take_probabilities)
+    transitions: bool = False       # also send each step's discriminator input and GAE inputs (GAIL)
 
 
 def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
@@ -83,6 +84,7 @@ class RolloutWorker:
         self.env = ImitationBatch(h, refs, spec.num_envs, spec.env_cfg, seed=seed, guides=guides,
                                   take_weights=None if spec.take_weights is None else np.array(spec.take_weights))
         self.rng = np.random.default_rng(seed + 7919)
+        self.spec = spec
 
     @staticmethod
     def thread_settings() -> dict:
@@ -110,13 +112,18 @@ class RolloutWorker:
         at step t); ``obs_moments``: (mean (S,), var (S,), count) of the raw observations for the z-filter
         (:meth:`~egopose.rl.normalizer.RunningNorm.merge`); ``terms``, ``ep_len``, ``ep_ret``, ``falls``,
         ``samples``. The raw observations and the next observations are not sent (:func:`next_observations`
-        rebuilds the latter): they would triple what a worker pickles to the learner."""
+        rebuilds the latter): they would triple what a worker pickles to the learner. With
+        ``WorkerSpec.transitions`` (GAIL, :mod:`egopose.rl.gail`) also ``gail_x`` (N, S + G) float32, the state after
+        each step ⊕ the guide part of the observation before it, and GAE's inputs ``val``, ``next_val``, ``term``,
+        ``end`` (N,), so that the learner can recompute the advantages with its own reward
+        (:func:`recompute_advantages`)."""
         env = self.env
         n = env.n
         T = -(-num_steps // n)
         obs = env.reset()
         std = np.exp(p.log_std)
-        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val")}
+        buf = {k: [] for k in ("obs_raw", "obs", "act", "logp", "val", "rew", "term", "end", "next_val", "gail_x")}
+        state_dim = env.layout.size
         terms = {}
         ep_len, ep_ret, falls = [], [], 0
         ret_acc = np.zeros(n)
@@ -139,6 +146,9 @@ class RolloutWorker:
             if end.any():
                 final = np.nan_to_num(np.where(end[:, None], info["final_obs"], nobs))
                 next_val = mlp_forward(p.value, p.normalize(final))[:, 0]
+            if self.spec.transitions:  # z_{t+1} (before any reset: the final observation) ⊕ guide_{t+1}
+                after = np.nan_to_num(info["final_obs"][:, :state_dim])
+                buf["gail_x"].append(np.concatenate([after, obs[:, state_dim:]], axis=1).astype(np.float32))
             for k, v in (("obs_raw", obs), ("obs", x), ("act", act), ("logp", logp), ("val", val), ("rew", rew),
                          ("term", term), ("end", end), ("next_val", next_val)):
                 buf[k].append(v)
@@ -154,10 +164,14 @@ class RolloutWorker:
         for t, v in enumerate(buf["next_val"]):
             if v is None:  # no episode ended at step t (< T - 1): s_t+1 is step t + 1's observation
                 buf["next_val"][t] = buf["val"][t + 1]
-        arr = {k: np.stack(v) for k, v in buf.items()}  # (T, n, ...)
+        arr = {k: np.stack(v) for k, v in buf.items() if v}  # (T, n, ...)
         adv, ret = gae(arr["rew"], arr["val"], arr["next_val"], arr["term"], arr["end"], gamma, lam)
         flat = lambda a: a.reshape(T * n, *a.shape[2:])  # noqa: E731
+        extra = {}
+        if self.spec.transitions:
+            extra = {"gail_x": flat(arr["gail_x"]), **{k: flat(arr[k]) for k in ("val", "next_val", "term", "end")}}
         return {
+            **extra,
             "obs": flat(arr["obs"]).astype(np.float32), "act": flat(arr["act"]).astype(np.float32),
             "logp": flat(arr["logp"]), "adv": flat(adv), "ret": flat(ret), "rew": flat(arr["rew"]),
             "has_next": ~flat(arr["end"]), "num_envs": n, "obs_moments": moments(flat(arr["obs_raw"])),
@@ -172,3 +186,13 @@ def next_observations(batch: dict) -> np.ndarray:
     next step in the batch, are zeros (unused: ``has_next`` is false there). Shape: like ``batch["obs"]``"""
     obs, n = batch["obs"], batch["num_envs"]
     return np.concatenate([obs[n:], np.zeros((min(n, len(obs)), *obs.shape[1:]), obs.dtype)])
+
+
+def recompute_advantages(batch: dict, rewards: np.ndarray, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """GAE of a :meth:`RolloutWorker.collect` batch sent with ``transitions``, with other per-step ``rewards``
+    (N,) in place of the env's: the same values, bootstraps and episode ends. -> (adv (N,), ret (N,))"""
+    n = batch["num_envs"]
+    shape = (-1, n)
+    adv, ret = gae(rewards.reshape(shape), batch["val"].reshape(shape), batch["next_val"].reshape(shape),
+                   batch["term"].reshape(shape), batch["end"].reshape(shape), gamma, lam)
+    return adv.reshape(-1), ret.reshape(-1)

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from egopose.io import reading
+from egopose.rl.gail import GailConfig
 from egopose.rl.checkpoint import (CHECKPOINT_SUBDIR, LOG_FILE, STATE_FILE, load_checkpoint, params_from, read_log,
                                    read_pending, recover_checkpoint, save_checkpoint)
 from egopose.rl.trainlog import parse_log, read_log_file, render_log, run_iterations
@@ -46,6 +47,8 @@ from egopose.sim.rewards import TERMS
 
 #: Logged per-step quantities of the env that are not reward terms (logged without the ``r_`` prefix).
 MEASURES = ("force_bw",)
+#: the GAIL discriminator's file in a checkpoint
+DISCRIMINATOR_FILE = "discriminator.safetensors"
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,7 @@ class PPOTrainConfig:
     keep_normalizer: bool = False         # the warm start keeps the source's z-filter count (it barely moves)
     overlap: bool = False                 # collect batch k + 1 (parameters of iteration k) during update k
     take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
+    gail: GailConfig | None = None        # VGAIL: the reward of a discriminator (needs guides), not Eq. 2's
 
 
 def config_to_json(cfg: PPOTrainConfig) -> dict:
@@ -85,8 +89,10 @@ class Trainer:
         self.callback = callback
         torch.manual_seed(cfg.seed)
         torch.use_deterministic_algorithms(True)
+        if cfg.gail is not None and cfg.guides is None:
+            raise ValueError("GAIL conditions its discriminator on the video: it needs guides")
         spec = WorkerSpec(cfg.dataset, tuple(cfg.takes), cfg.env, cfg.envs_per_worker, guides=cfg.guides,
-                          take_weights=cfg.take_weights)
+                          take_weights=cfg.take_weights, transitions=cfg.gail is not None)
         self.pool = make_pool(spec, cfg.num_workers, cfg.seed, cfg.ray_address, cfg.inline)
         try:
             self._setup()
@@ -115,6 +121,9 @@ class Trainer:
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
         self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
         self.norm = RunningNorm(obs_dim)
+        self.disc = None
+        if cfg.gail is not None:
+            self._setup_gail(obs_dim)
         self.rng = np.random.default_rng(cfg.seed)
         self.iteration = 0
         self.samples = 0
@@ -131,9 +140,28 @@ class Trainer:
 
             warm_start(self, cfg.init_from)
 
+    def _setup_gail(self, obs_dim: int) -> None:
+        """The discriminator, its optimiser and the expert inputs: every training take's mocap state of frame
+        t + 1 beside the guide of frame t + 1 (:func:`~egopose.rl.gail.expert_inputs`)."""
+        from egopose.data.dataset import Dataset
+        from egopose.rl.gail import Discriminator, expert_inputs
+        from egopose.rl.guides import load_guides
+        from egopose.sim.features import state_vector
+
+        ds = Dataset(self.cfg.dataset)
+        takes = [ds.take(n) for n in self.cfg.takes]
+        guides = load_guides(self.cfg.guides, list(self.cfg.takes))
+        self.expert_x = expert_inputs([state_vector(t.qpos, t.qvel) for t in takes], [g.obs for g in guides])
+        self.disc = Discriminator(obs_dim, self.cfg.gail.hidden)
+        self.disc.set_statistics(self.expert_x)
+        self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=self.cfg.gail.lr)
+
     # ---- checkpoints ------------------------------------------------------------------------------------
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"pi": self.opt_pi, "v": self.opt_v}
+        return {"pi": self.opt_pi, "v": self.opt_v, **({"d": self.opt_d} if self.disc is not None else {})}
+
+    def _extra(self) -> dict[str, torch.nn.Module]:
+        return {DISCRIMINATOR_FILE: self.disc} if self.disc is not None else {}
 
     def save(self) -> None:
         """The checkpoint of the iterations done; with a collection in flight (overlap), the workers' RNG states
@@ -144,14 +172,15 @@ class Trainer:
                          "learner_rng": self.rng.bit_generator.state, "worker_rng": workers,
                          "torch_rng": torch.get_rng_state().tolist(),
                          "policy_lr": self.opt_pi.param_groups[0]["lr"]},
-                        config_to_json(self.cfg), log=render_log(self.log_rows), pending=self._next)
+                        config_to_json(self.cfg), log=render_log(self.log_rows), pending=self._next,
+                        extra=self._extra())
 
     def load(self) -> None:
         """Resume from ``OUT/checkpoint``: weights, optimisers, z-filter, RNG states and the log up to its
         iteration (a checkpoint of an older version has no log: ``OUT/train_log.csv`` then, repaired and cut
         to the checkpoint's iteration)."""
         ck = self.out / CHECKPOINT_SUBDIR
-        st = load_checkpoint(ck, self.policy, self.value, self._optimizers(), self.norm)
+        st = load_checkpoint(ck, self.policy, self.value, self._optimizers(), self.norm, self._extra())
         self.policy.log_std.fill_(math.log(self.cfg.ppo.action_std))  # the run's config sets σ, also on resume
         self.iteration, self.samples = st["iteration"], st["samples"]
         self.rng.bit_generator.state = st["learner_rng"]
@@ -224,6 +253,7 @@ class Trainer:
         per_worker = -(-cfg.steps_per_iter // cfg.num_workers)
         batches = self._collect(per_worker)
         t1 = time.time()
+        gail_stats = self._gail_rewards(batches) if self.disc is not None else {}
         batch = self.learner_batch(batches)
         stats = ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, cfg.ppo, self.rng)
         t2 = time.time()
@@ -239,8 +269,26 @@ class Trainer:
                   for k in batches[0]["terms"]},
                "episode_len": float(np.mean(ep_len)) if ep_len else float("nan"),
                "falls_per_min": falls / (n / 30.0 / 60.0), "collect_s": t1 - t0, "update_s": t2 - t1,
-               "samples_per_s": n / (t2 - t0), **stats}
+               "samples_per_s": n / (t2 - t0), **stats, **gail_stats}
         return row
+
+    def _gail_rewards(self, batches: list[dict]) -> dict:
+        """VGAIL: update the discriminator on this iteration's transitions, then put its reward in place of the
+        env's in every batch and recompute the advantages (the env's Eq. 2 terms stay in the log)."""
+        from egopose.rl.gail import gail_reward, update_discriminator
+        from egopose.rl.rollout import recompute_advantages
+
+        g = self.cfg.gail
+        stats = update_discriminator(self.disc, self.opt_d, self.expert_x,
+                                     np.concatenate([b["gail_x"] for b in batches]), g, self.rng)
+        rewards = []
+        with torch.no_grad():
+            for b in batches:
+                r = gail_reward(self.disc(torch.as_tensor(b["gail_x"], dtype=torch.float32)), g.reward_clip)
+                b["adv"], b["ret"] = recompute_advantages(b, r, self.cfg.ppo.gamma, self.cfg.ppo.lam)
+                b["env_rew"], b["rew"] = b["rew"], r
+                rewards.append(r)
+        return {**stats, "gail_reward": float(np.concatenate(rewards).mean())}
 
     def train(self) -> list[dict]:
         try:

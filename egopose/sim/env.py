@@ -47,19 +47,26 @@ AUTHORS_TORQUE = {"thigh": 200.0, "shin": 150.0, "foot": 90.0}
 JOINT_RANGES = ("none", "data")
 
 
+#: Values of EnvConfig.actuation: PD control (the paper's) or joint torques (VGAIL's action space).
+ACTUATIONS = ("pd", "torque")
+
+
 def pd_model(h: Humanoid, gains: str = "builder", joint_ranges: str = "none",
-             self_collision: bool = False) -> mujoco.MjModel:
+             self_collision: bool = False, actuation: str = "pd") -> mujoco.MjModel:
     """The MuJoCo model an env steps: the humanoid's own (every option at its default), or a copy with the
     authors' PD gains and torque limits (``gains="authors"``), every unlimited hinge limited to the range of
-    the training mocap's angles (``joint_ranges="data"``, :mod:`egopose.humanoid.ranges`) and body geoms
-    that collide with each other (``self_collision``, :mod:`egopose.sim.variants`)."""
+    the training mocap's angles (``joint_ranges="data"``, :mod:`egopose.humanoid.ranges`), body geoms
+    that collide with each other (``self_collision``, :mod:`egopose.sim.variants`) and torque motors in place of
+    the PD actuators (``actuation="torque"``: ctrl ∈ [−1, 1] × the torque limit)."""
     if gains not in ("builder", "authors"):
         raise ValueError(f"gains must be 'builder' or 'authors', not {gains!r}")
     if joint_ranges not in JOINT_RANGES:
         raise ValueError(f"joint_ranges must be one of {', '.join(JOINT_RANGES)}, not {joint_ranges!r}")
-    if (gains, joint_ranges, bool(self_collision)) == ("builder", "none", False):
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, not {actuation!r}")
+    if (gains, joint_ranges, bool(self_collision), actuation) == ("builder", "none", False, "pd"):
         return h.model
-    from egopose.sim.variants import with_joint_ranges, with_self_collision
+    from egopose.sim.variants import with_joint_ranges, with_self_collision, with_torque_actuators
 
     m = h.model
     if joint_ranges == "data":
@@ -68,6 +75,8 @@ def pd_model(h: Humanoid, gains: str = "builder", joint_ranges: str = "none",
         m = with_self_collision(m)
     if gains == "authors":
         m = _with_authors_gains(m, h)
+    if actuation == "torque":
+        m = with_torque_actuators(m)
     return m
 
 
@@ -108,6 +117,7 @@ class EnvConfig:
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
     min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
     velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
+    actuation: str = "pd"                 # "pd" (the paper) or "torque": the action is each joint's torque / its limit
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -134,6 +144,10 @@ class EnvConfig:
             raise ValueError(f"joint_ranges must be one of {', '.join(JOINT_RANGES)}, not {self.joint_ranges!r}")
         if not isinstance(self.weights, R.RewardWeights):
             raise ValueError(f"weights must be RewardWeights, got {type(self.weights).__name__}")
+        if self.actuation not in ACTUATIONS:
+            raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, not {self.actuation!r}")
+        if self.actuation == "torque" and (self.residual_action or self.velocity_target):
+            raise ValueError("torque actuation takes the torques themselves: no residual_action, no velocity_target")
         if self.velocity_target and not self.residual_action:
             raise ValueError("velocity_target needs residual_action (the target velocity is the reference's or "
                              "the guide's, the pose the action is added to)")
@@ -167,7 +181,7 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
-                     residual_action=t.residual_action, velocity_target=t.velocity_target)
+                     residual_action=t.residual_action, velocity_target=t.velocity_target, actuation=t.actuation)
 
 
 @dataclass
@@ -225,7 +239,7 @@ class ImitationBatch:
                  seed: int = 0, guides: list[Guide] | None = None, take_weights: np.ndarray | None = None,
                  start_states: list[StartStates] | None = None):
         self.h = humanoid
-        self.m = pd_model(humanoid, cfg.gains, cfg.joint_ranges, cfg.self_collision)
+        self.m = pd_model(humanoid, cfg.gains, cfg.joint_ranges, cfg.self_collision, cfg.actuation)
         self.cfg = cfg
         self.refs = refs
         self.n = num_envs
@@ -235,7 +249,7 @@ class ImitationBatch:
         self.data = [mujoco.MjData(self.m) for _ in range(num_envs)]
         self.dt = self.m.opt.timestep * cfg.substeps
         # kd / kp per actuator (= per hinge, in order): the position offset that adds kd·q̇* to the PD torque
-        self.kd_over_kp = -self.m.actuator_biasprm[:, 2] / self.m.actuator_gainprm[:, 0]
+        self.kd_over_kp = -self.m.actuator_biasprm[:, 2] / self.m.actuator_gainprm[:, 0]  # 0 for torque motors
         self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = take_probabilities(lengths, take_weights)

@@ -1,5 +1,5 @@
 """Variants of the humanoid's MuJoCo model that an env can step (options, all off by default): joint ranges
-from the mocap and self-collision. Each returns a modified copy; the humanoid's own model is never touched.
+from the mocap, self-collision and torque motors in place of PD. Each returns a modified copy; the humanoid's own model is never touched.
 
 Self-collision: the builder's body geoms have ``contype=1 conaffinity=0`` and the floor ``contype=0
 conaffinity=1``, so a body geom meets the floor and nothing else. With self-collision every pair of body
@@ -120,3 +120,21 @@ def _body_masks(m: mujoco.MjModel) -> None:
         b = m.geom_bodyid[g]
         m.body_contype[b] |= m.geom_contype[g]
         m.body_conaffinity[b] |= m.geom_conaffinity[g]
+
+
+def with_torque_actuators(m: mujoco.MjModel) -> mujoco.MjModel:
+    """Every position actuator turned into a torque motor: ctrl ∈ [−1, 1] times the joint's torque limit (its
+    force range), no PD (no kp, no kv). The action space of control-based baselines without PD (VGAIL)."""
+    m = copy.deepcopy(m)
+    limit = np.maximum(np.abs(m.actuator_forcerange).max(axis=1), 1e-9)
+    m.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
+    m.actuator_biastype[:] = mujoco.mjtBias.mjBIAS_NONE
+    m.actuator_gainprm[:] = 0.0
+    m.actuator_gainprm[:, 0] = 1.0
+    m.actuator_biasprm[:] = 0.0
+    m.actuator_gear[:] = 0.0
+    m.actuator_gear[:, 0] = limit
+    m.actuator_ctrllimited[:] = 1
+    m.actuator_ctrlrange[:] = [-1.0, 1.0]
+    m.actuator_forcerange[:] = np.stack([-limit, limit], axis=1)
+    return m
