@@ -149,3 +149,21 @@ def test_vgail_trains_resumes_exactly_and_estimates_with_torques(tiny_model, tmp
 
     assert main(["train", "estimator", "--out", str(tmp_path / "straight"), "--vgail", "--init-from",
                  str(pretrained_dir("tracker")), "--iterations", "4"]) == 2
+
+
+def test_a_model_folder_can_name_its_encoder_instead_of_carrying_it(tiny_model, tmp_path):
+    from egopose.errors import InputError
+    from egopose.infer.estimate import EstimationModel
+    from egopose.pipelines import default_model_dir
+
+    ref = tmp_path / "ref"
+    shutil.copytree(tiny_model, ref, ignore=shutil.ignore_patterns("encoder", "policy"))
+    full = EstimationModel.load(tiny_model, require_policy=False)
+    meta = json.loads((ref / "model.json").read_text())
+    rel = str(default_model_dir() / "encoder")  # the shipped encoder: the one the tiny model copied
+    (ref / "model.json").write_text(json.dumps({**meta, "encoder": rel, "encoder_sha256": full.encoder.weights_sha256}))
+    m = EstimationModel.load(ref, require_policy=False)
+    assert m.encoder.weights_sha256 == full.encoder.weights_sha256
+    (ref / "model.json").write_text(json.dumps({**meta, "encoder": rel, "encoder_sha256": "0" * 64}))
+    with pytest.raises(InputError, match="model.json"):
+        EstimationModel.load(ref, require_policy=False)

@@ -53,11 +53,18 @@ class EstimationModel:
             policy = load_policy(d / "policy")
         elif require_policy:
             raise InputError(d / "policy", "missing: train it with 'egopose train estimator --out DIR'")
-        encoder, regressor = load_encoder(d / "encoder"), load_regressor(d / "regressor")
+        meta = read_model_meta(d)
+        encoder = None
+        if not (d / "encoder").is_dir() and meta.get("encoder"):  # named by a path and its sha256 (a shipped
+            from egopose.features.cnn import recorded_encoder  # baseline reads the shipped estimator's encoder)
+
+            encoder = recorded_encoder(d, meta["encoder"], meta.get("encoder_sha256"), d / "model.json")
+        encoder = encoder or load_encoder(d / "encoder")
+        regressor = load_regressor(d / "regressor")
         if regressor.net.cfg.feature_dim != encoder.config.feature_dim:
             raise InputError(d / "regressor", f"reads {regressor.net.cfg.feature_dim} features, the model's encoder "
                              f"gives {encoder.config.feature_dim}")
-        return cls(d, encoder, regressor, policy, Humanoid.load(), read_model_meta(d))
+        return cls(d, encoder, regressor, policy, Humanoid.load(), meta)
 
     @property
     def layout(self) -> StateLayout:

@@ -31,8 +31,8 @@ from egopose.rl.networks import mlp
 @dataclass(frozen=True)
 class GailConfig:
     hidden: tuple[int, ...] = (256, 256)
-    lr: float = 1e-4
-    epochs: int = 2               # passes over the iteration's policy inputs per update
+    lr: float = 1e-5              # slow on purpose: with 1e-4 and 2 passes D told the falling humanoid from the
+    epochs: int = 1               # mocap perfectly after one iteration and the reward vanished (mean 1.5e-5)
     minibatch: int = 1024         # policy inputs per step (with as many expert inputs)
     reward_clip: float = 10.0     # r ≤ this
 

@@ -124,8 +124,14 @@ def _body_masks(m: mujoco.MjModel) -> None:
 
 def with_torque_actuators(m: mujoco.MjModel) -> mujoco.MjModel:
     """Every position actuator turned into a torque motor: ctrl ∈ [−1, 1] times the joint's torque limit (its
-    force range), no PD (no kp, no kv). The action space of control-based baselines without PD (VGAIL)."""
+    force range), no PD stiffness. The action space of control-based baselines without PD (VGAIL).
+
+    The PD's damping kd stays as passive joint damping (``dof_damping``): without it a policy's exploration
+    noise (σ = 0.1 of the limit) drives the light distal bodies unstable within 0.1 s (measured: NaN
+    accelerations in every env by the third policy step); MuJoCo integrates joint damping implicitly."""
     m = copy.deepcopy(m)
+    dof = m.jnt_dofadr[m.actuator_trnid[:, 0]]
+    m.dof_damping[dof] += -m.actuator_biasprm[:, 2]  # kv of each position actuator (biasprm = [0, −kp, −kv])
     limit = np.maximum(np.abs(m.actuator_forcerange).max(axis=1), 1e-9)
     m.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
     m.actuator_biastype[:] = mujoco.mjtBias.mjBIAS_NONE
