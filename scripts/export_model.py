@@ -17,6 +17,7 @@ sha256, which must be SRC's encoder's (a baseline that reads the shipped estimat
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 from pathlib import Path
 
@@ -39,7 +40,7 @@ def export(src: Path, dst: Path, earlier: list[Path] = (), encoder_ref: str | No
         shutil.copy2(src / "model.json", tmp / "model.json")
         if encoder_ref:
             sha = load_encoder(src / "encoder").weights_sha256
-            if load_encoder(dst / encoder_ref).weights_sha256 != sha:
+            if load_encoder(Path(os.path.normpath(dst / encoder_ref))).weights_sha256 != sha:  # dst may not exist yet
                 raise SystemExit(f"{encoder_ref} is not the encoder of {src}")
             meta = json.loads((src / "model.json").read_text())
             write_json(tmp / "model.json", {**meta, "encoder": encoder_ref, "encoder_sha256": sha})
