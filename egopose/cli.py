@@ -531,7 +531,7 @@ def _train_parser(sub) -> None:
                       "frame retrieves its K nearest training frames and a chain CRF (unary: descriptor distance; "
                       "pairwise: distance to where the training motion went next) picks one per frame by Viterbi. K "
                       "and the pairwise weight are chosen by leave-people-out validation on the training takes. Writes "
-                      "OUT/pathpose.json and OUT/pathpose.npz; seconds on one core.")
+                      "OUT/pathpose.json and OUT/pathpose.safetensors; 2-4 min on one core, almost all of it the validation.")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write")
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the embedded dataset)")
     p.add_argument("--held-out", metavar="SUBJECT", help="subject never used (default: --model's)")

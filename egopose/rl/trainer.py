@@ -286,7 +286,7 @@ class Trainer:
             for b in batches:
                 r = gail_reward(self.disc(torch.as_tensor(b["gail_x"], dtype=torch.float32)), g.reward_clip)
                 b["adv"], b["ret"] = recompute_advantages(b, r, self.cfg.ppo.gamma, self.cfg.ppo.lam)
-                b["env_rew"], b["rew"] = b["rew"], r
+                b["rew"] = r
                 rewards.append(r)
         return {**stats, "gail_reward": float(np.concatenate(rewards).mean())}
 
