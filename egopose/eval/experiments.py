@@ -4,8 +4,9 @@ Methods: ``Ours`` (the policy under physics, value fail-safe), ``PoseReg`` (F's 
 integrated), ``PathPose`` (a chain CRF over retrieved training poses, :mod:`egopose.models.pathpose`; it needs
 a bank built on the estimation model's ψ, passed as ``pathpose``), ``VGAIL`` (the control baseline: a policy of
 joint torques trained with a video-conditioned GAIL reward, :mod:`egopose.rl.gail`; its own estimation model
-folder, passed as ``vgail``, under the same value fail-safe), and the ablations ``Ours (no fail-safe)``, ``Ours (naive reset)`` (reset once fallen) and
-``PD on F, no policy`` (PD targets = F's next pose, value fail-safe: what the learned correction adds).
+folder, passed as ``vgail``, under the same value fail-safe), and the ablations ``Ours (no fail-safe)``,
+``Ours (naive reset)`` (reset once fallen) and ``PD on F, no policy`` (PD targets = F's next pose, value
+fail-safe: what the learned correction adds).
 Metrics per take (:mod:`egopose.eval.metrics`), combined over takes weighted by frames.
 
 E_key compares side-view keypoints: the estimate's keypoints are projected through the take's side
@@ -29,10 +30,12 @@ from egopose.geometry import heading_angle, quat_from_axis_angle, quat_mul
 from egopose.io import read_npy
 
 #: method -> (fail-safe mode, scale of the policy's correction[, streaming look-ahead]); PoseReg (None) and
-#: PathPose ("pathpose") have no simulation. The streaming rows run F's BiLSTM as ``egopose stream`` does (:mod:`egopose.stream.context`:
-#: the backward direction over the next L frames only), then the same simulation.
-METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "PathPose": "pathpose", "VGAIL": "vgail", "Ours (no fail-safe)": ("none", 1.0),
-           "Ours (naive reset)": ("fallen", 1.0), "PD on F, no policy": ("value", 0.0),
+#: PathPose ("pathpose") have no simulation; VGAIL ("vgail") simulates its own model. The streaming rows run F's
+#: BiLSTM as ``egopose stream`` does (:mod:`egopose.stream.context`: the backward direction over the next L frames
+#: only), then the same simulation.
+METHODS = {"Ours": ("value", 1.0), "PoseReg": None, "PathPose": "pathpose", "VGAIL": "vgail",
+           "Ours (no fail-safe)": ("none", 1.0), "Ours (naive reset)": ("fallen", 1.0),
+           "PD on F, no policy": ("value", 0.0),
            "Ours, streaming (look-ahead 10)": ("value", 1.0, 10), "Ours, streaming (causal, look-ahead 0)": ("value", 1.0, 0)}
 #: the offline methods (what ``egopose demo`` scores)
 OFFLINE_METHODS = tuple(k for k, v in METHODS.items() if not isinstance(v, tuple) or len(v) == 2)
