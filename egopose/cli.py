@@ -195,7 +195,7 @@ def cmd_train_forecaster(args) -> None:
                       minibatch=args.minibatch, policy_lr=args.policy_lr,
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
                       velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
-                      pretrain_self_frames=args.pretrain_self_frames)
+                      pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -376,9 +376,12 @@ def _mocap_parser(sub) -> None:
     p.set_defaults(func=cmd_mocap_show)
 
 
-def _add_pose_half_angle(p) -> None:
+def _add_pose_half_angle(p, velocity_target: bool = True) -> None:
+    """--pose-half-angle, and (unless the sub-command defines its own) --velocity-target."""
     p.add_argument("--pose-half-angle", action="store_true",
                    help="Eq. 3 on half the rotation angle (the authors' code; the paper-scale trackers train with it)")
+    if not velocity_target:
+        return
     p.add_argument("--velocity-target", action="store_true",
                    help="PD control with a target velocity (not in the paper): tau = kp(a - q) + kd(v* - qdot), v* "
                         "the next reference frame's hinge velocities (tracking) or F's estimate of them "
@@ -521,6 +524,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--pretrain-self-frames", type=int, default=0, metavar="K",
                    help="auto-condition that fit as acLSTM: after every 5 ground-truth inputs, K of its own forecasts "
                    "(default 0: teacher-forced)")
+    _add_pose_half_angle(p, velocity_target=False)
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

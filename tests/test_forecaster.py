@@ -354,6 +354,26 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
     assert not out.exists()  # nothing written
 
 
+def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
+    """``train forecaster --pose-half-angle`` sets Eq. 3's half-angle variant in the env it trains on, and only that;
+    without the flag the env is the paper's full angle."""
+    import egopose.pipelines as P
+    from egopose.cli import main
+    from egopose.pipelines.train import ForecastRun, forecast_env
+    from egopose.rl.forecast_trainer import FORECAST_ENV
+
+    seen = []
+    monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
+    assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5"]) in (0, None)
+    assert main(["train", "forecaster", "--out", "x"]) in (0, None)
+    assert [r.pose_half_angle for r in seen] == [True, False]
+    half, full = forecast_env(seen[0]), forecast_env(seen[1])
+    assert half.pose_half_angle and not full.pose_half_angle and not FORECAST_ENV.pose_half_angle
+    assert half.init_from_start == 0.5 and full.init_from_start == 0.0
+    assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0) == full == FORECAST_ENV
+    assert forecast_env(ForecastRun()) == FORECAST_ENV
+
+
 def test_a_resume_with_other_data_is_refused(embedded_dataset, tmp_path, capsys):
     from egopose.cli import main
     from egopose.models.forecaster import write_model_meta

@@ -294,6 +294,7 @@ class ForecastRun:
     velocity_target: bool = False         # PD towards the forecast's velocities too (for a velocity-target tracker)
     pretrain_steps: int = 0               # supervised steps of the forecast half before PPO (a fresh run only)
     pretrain_self_frames: int = 0         # ... auto-conditioned on its own forecasts after every 5 true frames
+    pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -343,6 +344,17 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
     return out
 
 
+def forecast_env(run: ForecastRun):
+    """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
+    share of estimated starts and its Eq. 3 variant."""
+    import dataclasses
+
+    from egopose.rl.forecast_trainer import FORECAST_ENV
+
+    return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
+                               pose_half_angle=run.pose_half_angle)
+
+
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
                      init_from: str | Path | None = None, encoder: str | Path | None = None,
                      run: ForecastRun = ForecastRun(), progress: bool = True, echo: Echo = print) -> list[dict]:
@@ -362,7 +374,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     from egopose.models.forecaster import MODEL_FILE, POLICY_SUBDIR, read_model_meta, write_model_meta
     from egopose.pretrained import pretrained_dir
     from egopose.rl.forecast_nets import ForecastNetConfig
-    from egopose.rl.forecast_trainer import (CONTEXT, FORECAST_ENV, FORECAST_PPO, HORIZON, ForecastTrainConfig,
+    from egopose.rl.forecast_trainer import (CONTEXT, FORECAST_PPO, HORIZON, ForecastTrainConfig,
                                              ForecastTrainer, load_training_psi)
 
     model = check_output_path(out, "dir", "--out")
@@ -399,7 +411,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               num_envs=run.envs, chunk=run.chunk, seed=run.seed, ppo=ppo,
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
                               init_from=None if init_from is None else str(init_from),
-                              env=dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate),
+                              env=forecast_env(run),
                               net=ForecastNetConfig(velocity_lead=run.velocity_target),
                               pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
