@@ -1,0 +1,86 @@
+#!/usr/bin/env python
+"""Where a forecast's pose error goes: E_pose per forecast frame, and its square split by body part.
+
+Runs the forecasting protocol of ``egopose eval --task forecast`` (every 1 s window of a protocol's test takes, the
+estimator's start states; :func:`egopose.eval.forecasting.evaluate_take`) and prints, per method,
+
+* the mean over windows of ‖p_t − p̂_t‖ at forecast frames 1, 2, 3, 5, 10, 20, 30, 60 and 90 (frame 1 is the first
+  forecast frame; the metrics' E_pose at a horizon is the mean of these up to it), and
+* the mean over windows of Σ (p_t − p̂_t)² over the angles of each body part — root tilt (roll, pitch), legs (thigh,
+  shin, foot), trunk and head (spine, neck, head), arms (clavicle, upper arm, forearm, hand) — at frames 1, 10, 30
+  and 90. The parts add up to the square of the per-frame error's mean only approximately (a mean of squares).
+
+    .venv/bin/python scripts/forecast_error_groups.py [--protocol cross-subject] [--forecaster-model DIR ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+FRAMES = (1, 2, 3, 5, 10, 20, 30, 60, 90)
+PART_FRAMES = (1, 10, 30, 90)
+PARTS = {"root tilt": ("root",), "legs": ("thigh", "shin", "foot"), "trunk+head": ("spine", "neck", "head"),
+         "arms": ("clavicle", "upperarm", "forearm", "hand")}
+
+
+def part_of_angles(humanoid) -> list[str]:
+    """The body part of each column of :func:`egopose.eval.metrics.pose_angles` (root roll, pitch, then hinges)."""
+    def part(role: str) -> str:
+        group = role.split("_")[0].split(":")[0]
+        for name, groups in PARTS.items():
+            if group in groups:
+                return name
+        raise ValueError(f"no body part for the role {role!r}")
+
+    return ["root tilt", "root tilt"] + [part(humanoid.role(h.body)) for h in humanoid.hinges]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--protocol", default="cross-subject")
+    ap.add_argument("--methods", nargs="+", help="ours erd aclstm hold (default: the shipped ones)")
+    ap.add_argument("--forecaster-model", nargs="+", default=[], metavar="DIR",
+                    help="trained model folders instead of the shipped ones of their method")
+    args = ap.parse_args()
+
+    from egopose.data.protocols import eval_set
+    from egopose.eval import metrics as M
+    from egopose.eval.forecasting import ForecastEvalConfig, evaluate_take
+    from egopose.infer.estimate import EstimationModel
+    from egopose.pipelines.common import default_model_dir, open_dataset
+    from egopose.pipelines.forecast import forecaster_dirs, load_forecasters
+
+    forecasters = load_forecasters(args.methods, forecaster_dirs(args.forecaster_model))
+    est = EstimationModel.load(default_model_dir())
+    ds = open_dataset(None, progress=False)
+    es = eval_set(ds, args.protocol, est.meta.get("held_out_subject"))
+    parts = np.array(part_of_angles(est.humanoid))
+    err, sq, n = {}, {}, 0
+    for take in es.takes:
+        gt = ds.take(take).qpos
+        for r in evaluate_take(forecasters, ds, take, es.family, est, ForecastEvalConfig(), keep_qpos=True):
+            s = int(r.take.rsplit("@", 1)[1])
+            g = gt[s:s + r.frames]
+            n += 1
+            for name, q in r.qpos.items():
+                if name == "start":
+                    continue
+                d = M.pose_angles(q) - M.pose_angles(g)
+                err[name] = err.get(name, 0) + np.linalg.norm(d, axis=1)
+                sq[name] = sq.get(name, 0) + d ** 2
+    print(f"{args.protocol}: {n} windows; E_pose at forecast frame " + ", ".join(map(str, FRAMES)))
+    for name, e in err.items():
+        print(f"| {name} | " + " | ".join(f"{e[f - 1] / n:.3f}" for f in FRAMES) + " |")
+    print("\nsquared error by body part (rad², summed over the part's angles), at frames " + ", ".join(map(str, PART_FRAMES)))
+    for name, s2 in sq.items():
+        cells = []
+        for f in PART_FRAMES:
+            cells.append(" / ".join(f"{s2[f - 1, parts == p].sum() / n:.3f}" for p in PARTS))
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("(each cell: " + " / ".join(PARTS) + ")")
+
+
+if __name__ == "__main__":
+    main()
