@@ -184,7 +184,8 @@ def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
-                    pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail)
+                    pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail,
+                    reward=args.reward)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -482,6 +483,11 @@ def _train_parser(sub) -> None:
                    help="train the VGAIL baseline instead (paper Sec. 4.2; Yuan & Kitani 2018): joint torques as "
                    "actions (no PD), the reward of a video-conditioned GAIL discriminator instead of Eq. 2 "
                    "(docs/estimation.md, 'VGAIL'); no --init-from (a PD policy does not carry over)")
+    p.add_argument("--reward", choices=("paper", "pose+ee", "pose", "deepmimic"), default="paper",
+                   help="the reward (paper Table 2's ablation rows): Eq. 2 (default), its pose and end-effector "
+                   "terms only, its pose term only (the kept weights renormalised to sum 1, as the authors' code "
+                   "divides by the weights' sum), or DeepMimic's (Peng et al. 2018: 0.65 pose incl. the root, 0.1 "
+                   "joint velocity, 0.15 world end effectors, 0.1 world centre of mass)")
     _add_pose_half_angle(p)
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)

@@ -19,7 +19,7 @@ import numpy as np
 from egopose.humanoid.model import Humanoid
 from egopose.sim import rewards as R
 from egopose.geometry import heading_angle
-from egopose.sim.features import (StateLayout, de_heading, end_effector_vectors, local_body_quats,
+from egopose.sim.features import (StateLayout, center_of_mass, de_heading, end_effector_vectors, local_body_quats,
                                   pose_from_state, state_vector)
 from egopose.sim.reference import KinematicsCache, ReferenceFeatures, backward_root_velocities
 
@@ -118,6 +118,7 @@ class EnvConfig:
     min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
     velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
     actuation: str = "pd"                 # "pd" (the paper) or "torque": the action is each joint's torque / its limit
+    reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -138,6 +139,8 @@ class EnvConfig:
                      "velocity_target"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.reward not in R.REWARDS:
+            raise ValueError(f"reward must be one of {', '.join(R.REWARDS)}, not {self.reward!r}")
         if self.gains not in ("builder", "authors"):
             raise ValueError(f"gains must be 'builder' or 'authors', not {self.gains!r}")
         if self.joint_ranges not in JOINT_RANGES:
@@ -256,7 +259,8 @@ class ImitationBatch:
         # every take's reference tables end to end, so a batch looks its frames up with one index
         self._offset = np.concatenate([[0], np.cumsum(lengths[:-1])]).astype(int)
         self._ref = {a: np.concatenate([getattr(r, a) for r in refs]) for a in
-                     ("qpos", "state", "local_quats", "ee", "root_height", "root_quat", "root_lin", "root_ang")}
+                     ("qpos", "state", "local_quats", "ee", "root_height", "root_quat", "root_lin", "root_ang",
+                      "ee_world", "com")}
         self.guides = guides
         if cfg.init_from_guide > 0 and guides is None:
             raise ValueError("init_from_guide > 0 needs guides (their state estimates are the starts)")
@@ -300,6 +304,8 @@ class ImitationBatch:
         self.prev_qpos = np.zeros_like(self.qpos)
         self.xpos = np.zeros((num_envs, self.m.nbody, 3))
         self.xquat = np.zeros((num_envs, self.m.nbody, 4))
+        self.xipos = np.zeros((num_envs, self.m.nbody, 3))  # bodies' centres of mass: read for DeepMimic's reward
+        self._read_com = cfg.reward == "deepmimic"
 
     # ---- sizes --------------------------------------------------------------------------------------
     @property
@@ -368,6 +374,8 @@ class ImitationBatch:
         self.qvel[i] = d.qvel
         self.xpos[i] = d.xpos
         self.xquat[i] = d.xquat
+        if self._read_com:
+            self.xipos[i] = d.xipos
 
     def reset_env(self, i: int, take: int | None = None, start: int | None = None) -> None:
         self._sample_start(i)
@@ -421,10 +429,23 @@ class ImitationBatch:
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
 
     def reward_terms(self) -> dict[str, np.ndarray]:
-        """Every term of Eq. 2 for each env at its current frame. Each: (N,)"""
+        """Every term of the config's reward for each env at its current frame: Eq. 2's four (also for its
+        partial variants, whose weights drop terms), or DeepMimic's four (:data:`~egopose.sim.rewards.
+        DEEPMIMIC_TERMS`). Each: (N,)"""
         rows = self._rows(self.frame())
         g = lambda attr: self._ref[attr][rows]  # noqa: E731
         lq = local_body_quats(self.xquat, self.kc.parent)
+        if self.cfg.reward == "deepmimic":
+            ref_q = g("qpos")
+            quats = np.concatenate([self.qpos[:, None, 3:7], lq], axis=1)
+            ref_quats = np.concatenate([ref_q[:, None, 3:7], g("local_quats")], axis=1)
+            hv = self.layout.hinge_vel
+            return {
+                "dm_pose": R.deepmimic_pose_reward(quats, ref_quats),
+                "dm_velocity": R.deepmimic_velocity_reward(self.qvel[:, 6:], g("state")[:, hv]),
+                "dm_end_effector": R.deepmimic_end_effector_reward(self.xpos[:, self.kc.ee_ids], g("ee_world")),
+                "dm_com": R.deepmimic_com_reward(center_of_mass(self.xipos, self.m.body_mass), g("com")),
+            }
         ee = end_effector_vectors(self.xpos, self.kc.root_id, self.kc.ee_ids, self.qpos[:, 3:7])
         lin, ang = backward_root_velocities(self.qpos, self.prev_qpos, self.dt)
         return {
@@ -434,6 +455,14 @@ class ImitationBatch:
                                             g("root_quat")),
             "root_velocity": R.root_velocity_reward(lin, g("root_lin"), ang, g("root_ang")),
         }
+
+    def total_reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
+        """The config's reward from :meth:`reward_terms`: Eq. 2 with ``cfg.weights`` ("paper"), Eq. 2 with only
+        the kept terms, their weights renormalised (Table 2's partial rewards), or DeepMimic's. (N,)"""
+        if self.cfg.reward == "deepmimic":
+            return R.deepmimic_total_reward(terms)
+        w = self.cfg.weights if self.cfg.reward == "paper" else R.partial_weights(self.cfg.weights, self.cfg.reward)
+        return R.total_reward(terms, w)
 
     def fallen(self) -> np.ndarray:
         return self.xpos[:, self.kc.head_id, 2] < self._head_z_min[self.take] - self.cfg.fall_margin
@@ -483,7 +512,7 @@ class ImitationBatch:
         rfc = self.cfg.residual_force > 0
         self.simulate(self.pd_targets(actions[:, :H]), self.residual_wrench(actions) if rfc else None)
         terms = self.reward_terms()
-        reward = R.total_reward(terms, self.cfg.weights)
+        reward = self.total_reward(terms)
         if rfc:
             terms["residual_force"] = R.residual_force_reward(actions[:, H:])
             terms["force_bw"] = self.cfg.residual_force * np.linalg.norm(actions[:, H:H + 3], axis=1)  # × body weight

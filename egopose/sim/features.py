@@ -102,6 +102,13 @@ def end_effector_vectors(xpos: np.ndarray, root_id: int, ee_ids: list[int], q_ro
     return to_heading_frame(q_root, v)
 
 
+def center_of_mass(xipos: np.ndarray, body_mass: np.ndarray) -> np.ndarray:
+    """Whole-body centre of mass in the world frame: Σ_b m_b x_b / Σ_b m_b over the bodies' centres of mass
+    (MuJoCo's ``xipos``; the world body has no mass). xipos (..., nbody, 3), body_mass (nbody,) -> (..., 3)"""
+    m = np.asarray(body_mass, dtype=float)
+    return np.einsum("...bi,b->...i", xipos, m) / m.sum()
+
+
 def pose_from_state(z: np.ndarray, layout: StateLayout, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`state_vector` given what z leaves out: the root's horizontal position ``xy``
     (..., 2) and heading (...,) in radians. z (..., S) -> qpos (..., 7 + H), qvel (..., 6 + H)."""

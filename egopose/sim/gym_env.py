@@ -60,7 +60,7 @@ class _HumanoidEnv(gym.Env):
         b = self.batch
         b.simulate(b.pd_targets(np.asarray(action, dtype=float)[None]))
         terms = b.reward_terms()
-        reward = R.total_reward(terms, self.cfg.weights)
+        reward = b.total_reward(terms)
         if self.cfg.decay:
             reward = reward * R.decay_factor(b.t - 1, self.cfg.horizon)
         terminated = bool(b.fallen()[0] or not np.isfinite(b.qpos).all())

@@ -9,8 +9,8 @@ import numpy as np
 
 from egopose.geometry import quat_conj, quat_mul
 from egopose.humanoid.model import Humanoid
-from egopose.sim.features import (de_heading, end_effector_vectors, local_body_quats, state_vector,
-                                  to_heading_frame)
+from egopose.sim.features import (center_of_mass, de_heading, end_effector_vectors, local_body_quats,
+                                  state_vector, to_heading_frame)
 
 
 def backward_root_velocities(qpos: np.ndarray, prev_qpos: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -33,7 +33,8 @@ class ReferenceFeatures:
 
     Attributes: qpos (T, nq), qvel (T, nv), state (T, S) z_t, local_quats (T, B-1, 4), ee (T, E, 3),
     root_height (T,), root_quat (T, 4) de-headed, root_lin (T, 3), root_ang (T, 3) backward differences,
-    head_z_min: the take's lowest head height (fall threshold).
+    head_z_min: the take's lowest head height (fall threshold); for DeepMimic's reward (Table 2, row d):
+    ee_world (T, E, 3) end-effector positions and com (T, 3) the centre of mass, both in the world frame.
     """
 
     name: str
@@ -47,6 +48,8 @@ class ReferenceFeatures:
     root_lin: np.ndarray
     root_ang: np.ndarray
     head_z_min: float
+    ee_world: np.ndarray
+    com: np.ndarray
 
     @property
     def num_frames(self) -> int:
@@ -72,11 +75,13 @@ def reference_features(h: Humanoid, name: str, qpos: np.ndarray, qvel: np.ndarra
     T = len(qpos)
     xpos = np.empty((T, m.nbody, 3))
     xquat = np.empty((T, m.nbody, 4))
+    xipos = np.empty((T, m.nbody, 3))
     for t in range(T):
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
         xpos[t] = d.xpos
         xquat[t] = d.xquat
+        xipos[t] = d.xipos
     prev = np.concatenate([qpos[:1], qpos[:-1]])
     lin, ang = backward_root_velocities(qpos, prev, 1.0 / fps)
     if T > 1:  # frame 0 has no predecessor: use the forward difference
@@ -86,7 +91,8 @@ def reference_features(h: Humanoid, name: str, qpos: np.ndarray, qvel: np.ndarra
         local_quats=local_body_quats(xquat, kc.parent),
         ee=end_effector_vectors(xpos, kc.root_id, kc.ee_ids, qpos[:, 3:7]),
         root_height=qpos[:, 2].copy(), root_quat=de_heading(qpos[:, 3:7]), root_lin=lin, root_ang=ang,
-        head_z_min=float(xpos[:, kc.head_id, 2].min()))
+        head_z_min=float(xpos[:, kc.head_id, 2].min()),
+        ee_world=xpos[:, kc.ee_ids].copy(), com=center_of_mass(xipos, m.body_mass))
 
 
 def load_references(dataset, names: list[str], h: Humanoid) -> list[ReferenceFeatures]:
