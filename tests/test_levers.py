@@ -21,6 +21,10 @@ def test_half_angle_pose_reward_by_hand():
     ref = np.stack([np.array([1.0, 0, 0, 0])] * 2)
     assert R.pose_reward(q, ref) == pytest.approx(np.exp(-2 * 0.36))
     assert R.pose_reward(q, ref, half_angle=True) == pytest.approx(np.exp(-2 * 0.09))
+    assert R.pose_reward(q, ref, sharpness=0.5) == pytest.approx(np.exp(-0.5 * 0.36))
+    assert R.pose_reward(q, ref, half_angle=True, sharpness=0.5) == pytest.approx(np.exp(-0.5 * 0.09))
+    with pytest.raises(ValueError, match="pose_sharpness"):
+        EnvConfig(pose_sharpness=-1.0)
 
 
 def test_residual_force_reward_by_hand():

@@ -139,3 +139,17 @@ def test_train_estimator_passes_the_reward(monkeypatch, tmp_path):
     assert main(["train", "estimator", "--out", str(tmp_path), "--reward", "deepmimic"]) in (0, None)
     assert main(["train", "estimator", "--out", str(tmp_path)]) in (0, None)
     assert seen == ["deepmimic", "paper"]
+
+
+def test_the_pose_sharpness_reaches_the_env_reward(humanoid, refs):
+    """Eq. 3 with k = 0.5 is Eq. 3 with k = 2 to the power 1/4, on the same (perturbed) state."""
+    out = []
+    for k in (2.0, 0.5):
+        env = ImitationBatch(humanoid, refs, 1, EnvConfig(obs_reference=False, residual_action=True,
+                                                           pose_sharpness=k), seed=0)
+        env.reset_env(0, take=0, start=40)
+        q = env.qpos[0].copy()
+        q[7:] += 0.1
+        env._set_state(0, q, env.qvel[0].copy())
+        out.append(float(env.reward_terms()["pose"][0]))
+    assert 0 < out[0] < 0.9 and out[1] == pytest.approx(out[0] ** 0.25)

@@ -14,15 +14,17 @@ def quat_diff_angle(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     return quat_angle(quat_mul(q, quat_conj(q_ref)))
 
 
-def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray, half_angle: bool = False) -> np.ndarray:
-    """Eq. 3: r_q = exp(-2 Σ_j ‖q_j ⊖ q̂_j‖²) over non-root joints. quats (..., J, 4) -> (...)
+def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray, half_angle: bool = False,
+                sharpness: float = 2.0) -> np.ndarray:
+    """Eq. 3: r_q = exp(-k Σ_j ‖q_j ⊖ q̂_j‖²) over non-root joints, k = ``sharpness`` (the paper: 2).
+    quats (..., J, 4) -> (...)
 
     ``half_angle``: ‖q ⊖ q̂‖ is half the rotation angle (the norm of the relative quaternion's vector
     part's angle, as the authors' released code computes it), a 4× gentler exponent than the full angle."""
     ang = quat_diff_angle(local_quats, ref_local_quats)
     if half_angle:
         ang = 0.5 * ang
-    return np.exp(-2.0 * np.sum(ang ** 2, axis=-1))
+    return np.exp(-sharpness * np.sum(ang ** 2, axis=-1))
 
 
 def end_effector_reward(ee: np.ndarray, ref_ee: np.ndarray) -> np.ndarray:
