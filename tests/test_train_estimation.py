@@ -43,6 +43,14 @@ def test_train_regressor_then_estimator_then_estimate(embedded_dataset, tmp_path
     assert main(["train", "estimator", "--out", str(half), "--init-from", str(pretrained_dir("tracker")),
                  "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2", "--pose-half-angle"]) == 0
     assert json.loads((half / "policy" / "checkpoint" / "config.json").read_text())["env"]["pose_half_angle"] is True
+    dm = tmp_path / "deepmimic"  # Table 2's row (d): DeepMimic's reward, its four terms in the log
+    shutil.copytree(model, dm, ignore=shutil.ignore_patterns("policy"))
+    assert main(["train", "estimator", "--out", str(dm), "--init-from", str(pretrained_dir("tracker")),
+                 "--iterations", "1", "--steps", "64", "--workers", "1", "--envs", "2", "--reward", "deepmimic"]) == 0
+    assert json.loads((dm / "policy" / "checkpoint" / "config.json").read_text())["env"]["reward"] == "deepmimic"
+    header = (dm / "policy" / "train_log.csv").read_text().splitlines()[0].split(",")
+    assert {"r_dm_pose", "r_dm_velocity", "r_dm_end_effector", "r_dm_com"} <= set(header)
+    assert "r_pose" not in header
     out = tmp_path / "r.npz"
     assert main(["estimate", str(ds.video_dir("lab", takes[0])), "--model", str(model), "--out", str(out)]) == 0
     assert np.load(out)["qpos"].shape[0] == ds.entry(takes[0])["num_frames"]
