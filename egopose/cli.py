@@ -484,7 +484,9 @@ def _train_parser(sub) -> None:
                    help="train the VGAIL baseline instead (paper Sec. 4.2; Yuan & Kitani 2018): joint torques as "
                    "actions (no PD), the reward of a video-conditioned GAIL discriminator instead of Eq. 2 "
                    "(docs/estimation.md, 'VGAIL'); no --init-from (a PD policy does not carry over)")
-    p.add_argument("--reward", choices=("paper", "pose+ee", "pose", "deepmimic"), default="paper",
+    from egopose.sim.rewards import REWARDS
+
+    p.add_argument("--reward", choices=REWARDS, default="paper",
                    help="the reward (paper Table 2's ablation rows): Eq. 2 (default), its pose and end-effector "
                    "terms only, its pose term only (the kept weights renormalised to sum 1, as the authors' code "
                    "divides by the weights' sum), or DeepMimic's (Peng et al. 2018: 0.65 pose incl. the root, 0.1 "
