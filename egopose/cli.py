@@ -197,7 +197,7 @@ def cmd_train_forecaster(args) -> None:
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
                       velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
                       pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
-                      pose_sharpness=args.pose_sharpness)
+                      pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -537,6 +537,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--pose-sharpness", type=_number(positive=True), default=2.0, metavar="K",
                    help="k of Eq. 3's pose reward exp(-k sum ||q - q_ref||^2) (default 2, the paper's; smaller is a "
                    "wider kernel, closer to the L2 pose error the evaluation measures; not in the paper)")
+    p.add_argument("--ee-sharpness", type=_number(positive=True), default=20.0, metavar="K",
+                   help="k of Eq. 4's end-effector reward exp(-k sum ||e - e_ref||^2) (default 20, the paper's; "
+                   "smaller is a wider kernel; not in the paper)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

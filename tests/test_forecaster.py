@@ -355,8 +355,9 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
 
 
 def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
-    """``train forecaster --pose-half-angle --pose-sharpness K`` set Eq. 3's half-angle variant and its k in the env
-    it trains on, and only those; without the flags the env is the paper's (full angle, k = 2)."""
+    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K`` set Eq. 3's half-angle variant, its
+    k and Eq. 4's k in the env it trains on, and only those; without the flags the env is the paper's (full angle,
+    k = 2, k_e = 20)."""
     import egopose.pipelines as P
     from egopose.cli import main
     from egopose.pipelines.train import ForecastRun, forecast_env
@@ -365,14 +366,17 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     seen = []
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
     assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5",
-                 "--pose-sharpness", "0.5"]) in (0, None)
+                 "--pose-sharpness", "0.5", "--ee-sharpness", "5"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
-    assert [(r.pose_half_angle, r.pose_sharpness) for r in seen] == [(True, 0.5), (False, 2.0)]
+    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness) for r in seen] == [(True, 0.5, 5.0),
+                                                                                     (False, 2.0, 20.0)]
     half, full = forecast_env(seen[0]), forecast_env(seen[1])
     assert half.pose_half_angle and not full.pose_half_angle and not FORECAST_ENV.pose_half_angle
     assert half.init_from_start == 0.5 and full.init_from_start == 0.0
     assert half.pose_sharpness == 0.5 and full.pose_sharpness == FORECAST_ENV.pose_sharpness == 2.0
-    assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0) == full \
+    assert half.ee_sharpness == 5.0 and full.ee_sharpness == FORECAST_ENV.ee_sharpness == 20.0
+    assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0,
+                               ee_sharpness=20.0) == full \
         == FORECAST_ENV
     assert forecast_env(ForecastRun()) == FORECAST_ENV
 

@@ -27,6 +27,16 @@ def test_half_angle_pose_reward_by_hand():
         EnvConfig(pose_sharpness=-1.0)
 
 
+def test_end_effector_sharpness_by_hand():
+    """Eq. 4 with k = 20 (the paper's default) and k = 5: two end effectors 0.3 m and 0.4 m off, Σ‖e − ê‖² = 0.25."""
+    ee = np.zeros((2, 3))
+    ref = np.array([[0.3, 0, 0], [0, 0, 0.4]])
+    assert R.end_effector_reward(ee, ref) == pytest.approx(np.exp(-20 * 0.25))
+    assert R.end_effector_reward(ee, ref, sharpness=5.0) == pytest.approx(np.exp(-5 * 0.25))
+    with pytest.raises(ValueError, match="ee_sharpness"):
+        EnvConfig(ee_sharpness=float("nan"))
+
+
 def test_residual_force_reward_by_hand():
     u = np.array([[0.0] * 6, [1.0, 0, 0, 0, 0, 2.0]])
     np.testing.assert_allclose(R.residual_force_reward(u), [1.0, np.exp(-5.0)])

@@ -303,6 +303,7 @@ class ForecastRun:
     pretrain_self_frames: int = 0         # ... auto-conditioned on its own forecasts after every 5 true frames
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code)
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ‖q ⊖ q̂‖²) (the paper: 2)
+    ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -354,13 +355,14 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
-    share of estimated starts and its Eq. 3 variant (half angle, sharpness)."""
+    share of estimated starts, its Eq. 3 variant (half angle, sharpness) and Eq. 4's sharpness."""
     import dataclasses
 
     from egopose.rl.forecast_trainer import FORECAST_ENV
 
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
-                               pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness)
+                               pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
+                               ee_sharpness=run.ee_sharpness)
 
 
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,

@@ -111,6 +111,7 @@ class EnvConfig:
     lift_estimate: bool = True            # such a start is raised out of the floor (_set_state's lift)
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code); off: the paper's text
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ_j ‖q_j ⊖ q̂_j‖²) (the paper: 2; not in the paper otherwise)
+    ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ_e ‖e − ê‖²) (the paper: 20; not in the paper otherwise)
     gains: str = "builder"                # PD gains and torque limits: the humanoid's ("builder") or "authors"
     joint_ranges: str = "none"            # hinge ranges: the builder's (knees, elbows) or also the mocap's ("data")
     self_collision: bool = False          # body geoms collide with each other, not only with the floor
@@ -129,7 +130,7 @@ class EnvConfig:
         if not isinstance(self.min_start, int) or isinstance(self.min_start, bool) or self.min_start < 0:
             raise ValueError(f"min_start must be an integer >= 0, got {self.min_start!r}")
         for name in ("fall_margin", "init_noise", "init_from_guide", "init_from_start", "residual_force",
-                     "residual_force_weight", "pose_sharpness"):
+                     "residual_force_weight", "pose_sharpness", "ee_sharpness"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -451,7 +452,7 @@ class ImitationBatch:
         lin, ang = backward_root_velocities(self.qpos, self.prev_qpos, self.dt)
         return {
             "pose": R.pose_reward(lq, g("local_quats"), self.cfg.pose_half_angle, self.cfg.pose_sharpness),
-            "end_effector": R.end_effector_reward(ee, g("ee")),
+            "end_effector": R.end_effector_reward(ee, g("ee"), self.cfg.ee_sharpness),
             "root_pose": R.root_pose_reward(self.qpos[:, 2], g("root_height"), de_heading(self.qpos[:, 3:7]),
                                             g("root_quat")),
             "root_velocity": R.root_velocity_reward(lin, g("root_lin"), ang, g("root_ang")),

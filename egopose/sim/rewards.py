@@ -27,9 +27,10 @@ def pose_reward(local_quats: np.ndarray, ref_local_quats: np.ndarray, half_angle
     return np.exp(-sharpness * np.sum(ang ** 2, axis=-1))
 
 
-def end_effector_reward(ee: np.ndarray, ref_ee: np.ndarray) -> np.ndarray:
-    """Eq. 4: r_e = exp(-20 Σ_e ‖e_t - ê_t‖²), root-to-end-effector vectors in the heading frame. (..., E, 3)"""
-    return np.exp(-20.0 * np.sum((ee - ref_ee) ** 2, axis=(-1, -2)))
+def end_effector_reward(ee: np.ndarray, ref_ee: np.ndarray, sharpness: float = 20.0) -> np.ndarray:
+    """Eq. 4: r_e = exp(-k Σ_e ‖e_t - ê_t‖²), root-to-end-effector vectors in the heading frame, k = ``sharpness``
+    (the paper: 20). (..., E, 3) -> (...)"""
+    return np.exp(-sharpness * np.sum((ee - ref_ee) ** 2, axis=(-1, -2)))
 
 
 def root_pose_reward(height: np.ndarray, ref_height: np.ndarray, root_quat: np.ndarray,
