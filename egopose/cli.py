@@ -185,7 +185,7 @@ def cmd_train_estimator(args) -> None:
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
                     pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail,
-                    reward=args.reward)
+                    reward=args.reward, action_filter=args.action_filter)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -491,6 +491,9 @@ def _train_parser(sub) -> None:
                    "terms only, its pose term only (the kept weights renormalised to sum 1, as the authors' code "
                    "divides by the weights' sum), or DeepMimic's (Peng et al. 2018: 0.65 pose incl. the root, 0.1 "
                    "joint velocity, 0.15 world end effectors, 0.1 world centre of mass)")
+    p.add_argument("--action-filter", type=_number(0.0, 0.99), default=0.0, metavar="ALPHA",
+                   help="low-pass the policy's correction, applied_t = ALPHA applied_(t-1) + (1 - ALPHA) a_t, in "
+                   "training and at inference (not in the paper; default 0 = off; docs/estimation.md)")
     _add_pose_half_angle(p)
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)

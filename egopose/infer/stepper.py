@@ -9,8 +9,8 @@ for frame t + 1 known:
    on a reset the humanoid takes F's estimate ẑ_t of this frame, keeping its horizontal position and
    heading. A simulation that blew up (non-finite state) is always reset, from the previous frame's position
    and heading, and counted (its value is NaN and does not enter V̄). The first frame is never checked.
-2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``), PD targets
-   = ẑ_{t+1}'s joint angles + a_t (+ the velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
+2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``; through
+   the env's action filter for a policy trained with one), PD targets = ẑ_{t+1}'s joint angles + a_t (+ the velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
    ``velocity_target``), 15 physics substeps: the humanoid is at frame t + 1.
 
 The observation is z_t ⊕ ẑ_{t+1} ⊕ φ_{t+1} (the estimation env's guide layout, :mod:`egopose.rl.estimation`).
@@ -129,6 +129,7 @@ class EstimationStepper:
             self.env.simulate(act)
             self.frame += 1
             return act[0]
+        act = self.env.filter_action(act)  # the trained action filter, if any (a reset restarts it)
         z_next = np.asarray(z_next, float)
         base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(z_next[self.layout.hinge_vel])
         self.env.simulate(base[None] + act)

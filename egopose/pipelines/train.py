@@ -236,12 +236,13 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
                     velocity_target: bool = False, vgail: bool = False, reward: str = "paper",
-                    echo: Echo = print) -> list[dict]:
+                    action_filter: float = 0.0, echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
     :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
     video-conditioned discriminator (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2
-    (:data:`~egopose.sim.rewards.REWARDS`; ``EnvConfig.reward``)."""
+    (:data:`~egopose.sim.rewards.REWARDS`; ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
+    policy's correction (``EnvConfig.action_filter``; inference applies the same filter)."""
     import dataclasses
 
     from egopose.data.dataset import Dataset
@@ -258,14 +259,14 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     if reward not in REWARDS:
         raise InputError(None, f"--reward must be one of {', '.join(REWARDS)}, not {reward!r}")
     env = dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate, pose_half_angle=pose_half_angle,
-                              velocity_target=velocity_target, reward=reward)
+                              velocity_target=velocity_target, reward=reward, action_filter=action_filter)
     gail = None
     if vgail:
         from egopose.rl.gail import GailConfig
 
-        if init_from is not None or velocity_target or reward != "paper":
+        if init_from is not None or velocity_target or reward != "paper" or action_filter:
             raise InputError(None, "--vgail trains torques from scratch on its discriminator's reward: no --init-from, "
-                             "no --velocity-target, no --reward")
+                             "no --velocity-target, no --reward, no --action-filter")
         env, gail = dataclasses.replace(env, actuation="torque", residual_action=False), GailConfig()
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"), env=env, gail=gail,

@@ -121,6 +121,7 @@ class EnvConfig:
     velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
     actuation: str = "pd"                 # "pd" (the paper) or "torque": the action is each joint's torque / its limit
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
+    action_filter: float = 0.0            # α of a low-pass on the policy's correction (not in the paper; 0 = off)
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -153,6 +154,11 @@ class EnvConfig:
             raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, not {self.actuation!r}")
         if self.actuation == "torque" and (self.residual_action or self.velocity_target):
             raise ValueError("torque actuation takes the torques themselves: no residual_action, no velocity_target")
+        if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
+                or not 0 <= self.action_filter < 1:
+            raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
+        if self.action_filter > 0 and not self.residual_action:
+            raise ValueError("action_filter low-passes a residual policy's correction: it needs residual_action")
         if self.velocity_target and not self.residual_action:
             raise ValueError("velocity_target needs residual_action (the target velocity is the reference's or "
                              "the guide's, the pose the action is added to)")
@@ -181,12 +187,23 @@ class EnvConfig:
 def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     """The env inference steps in (estimation, streaming, forecasting): the physics a policy was trained with
     (substeps, fall margin, PD gains, joint ranges, self-collision; ``None``: the defaults), one endless
-    episode, no reference in the observation; the trained residual and velocity-target settings (inference
-    computes its PD targets itself and adds :meth:`ImitationBatch.velocity_lead`)."""
+    episode, no reference in the observation; the trained residual, velocity-target and action-filter settings
+    (inference computes its PD targets itself, adds :meth:`ImitationBatch.velocity_lead` and passes the policy's
+    correction through :meth:`ImitationBatch.filter_action`)."""
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
-                     residual_action=t.residual_action, velocity_target=t.velocity_target, actuation=t.actuation)
+                     residual_action=t.residual_action, velocity_target=t.velocity_target, actuation=t.actuation,
+                     action_filter=t.action_filter)
+
+
+def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
+    """A first-order low-pass on the policy's correction (not in the paper; action filters of this kind are
+    common in learned legged control): applied_t = α applied_{t−1} + (1 − α) a_t, and applied_t = a_t where
+    ``fresh`` (the env's state was just set: an episode start or a fail-safe reset). Shapes: prev, action (N, H),
+    fresh (N,) -> (N, H)"""
+    out = alpha * np.asarray(prev, float) + (1.0 - alpha) * np.asarray(action, float)
+    return np.where(np.asarray(fresh, bool)[:, None], action, out)
 
 
 @dataclass
@@ -304,6 +321,8 @@ class ImitationBatch:
         self.qpos = np.zeros((num_envs, self.m.nq))
         self.qvel = np.zeros((num_envs, self.m.nv))
         self.prev_qpos = np.zeros_like(self.qpos)
+        self.applied = np.zeros((num_envs, self.h.num_hinges))  # the correction applied last (action_filter's state)
+        self._fresh = np.ones(num_envs, dtype=bool)              # no correction applied since the state was set
         self.xpos = np.zeros((num_envs, self.m.nbody, 3))
         self.xquat = np.zeros((num_envs, self.m.nbody, 4))
         self.xipos = np.zeros((num_envs, self.m.nbody, 3))  # bodies' centres of mass: read for DeepMimic's reward
@@ -353,6 +372,7 @@ class ImitationBatch:
         """Put env i in state (qpos, qvel). ``lift``: raise the root until no geom is inside the floor (for
         estimated states; a pose a few cm inside the floor meets a large contact impulse)."""
         d = self.data[i]
+        self._fresh[i] = True
         mujoco.mj_resetData(self.m, d)
         d.qpos[:] = qpos
         d.qvel[:] = qvel
@@ -479,6 +499,17 @@ class ImitationBatch:
         v = np.asarray(target_velocity, dtype=float)
         return self.kd_over_kp * v if self.cfg.velocity_target else np.zeros_like(v)
 
+    def filter_action(self, actions: np.ndarray) -> np.ndarray:
+        """The correction each env applies (N, H) for the policy's actions (N, H): with ``cfg.action_filter`` = α
+        > 0, :func:`low_pass_action` of the last applied one (an env whose state was just set applies the action
+        itself); otherwise the actions. Updates :attr:`applied`."""
+        a = np.asarray(actions, dtype=float)
+        if self.cfg.action_filter > 0:
+            a = low_pass_action(self.applied, a, self.cfg.action_filter, self._fresh)
+        self.applied[:] = a
+        self._fresh[:] = False
+        return a
+
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         """PD targets (N, H): the action, or (``residual_action``) the next reference frame's pose — the guide's
         estimate when there are guides — plus the action, plus :meth:`velocity_lead` of that frame's hinge
@@ -512,7 +543,7 @@ class ImitationBatch:
         actions = np.asarray(actions, dtype=float)
         H = self.h.num_hinges
         rfc = self.cfg.residual_force > 0
-        self.simulate(self.pd_targets(actions[:, :H]), self.residual_wrench(actions) if rfc else None)
+        self.simulate(self.pd_targets(self.filter_action(actions[:, :H])), self.residual_wrench(actions) if rfc else None)
         terms = self.reward_terms()
         reward = self.total_reward(terms)
         if rfc:
