@@ -141,31 +141,19 @@ def test_train_estimator_passes_the_reward(monkeypatch, tmp_path):
     assert seen == ["deepmimic", "paper"]
 
 
-def test_the_pose_sharpness_reaches_the_env_reward(humanoid, refs):
-    """Eq. 3 with k = 0.5 is Eq. 3 with k = 2 to the power 1/4, on the same (perturbed) state."""
+@pytest.mark.parametrize("term, field, k", [("pose", "pose_sharpness", (2.0, 0.5)),
+                                            ("end_effector", "ee_sharpness", (20.0, 5.0))])
+def test_a_kernel_sharpness_reaches_the_env_reward(humanoid, refs, term, field, k):
+    """Eq. 3 with k = 0.5 is Eq. 3 with k = 2 to the power 1/4, Eq. 4 with k = 5 is Eq. 4 with k = 20 to the power
+    1/4, on the same perturbed state; the other terms are unchanged."""
     out = []
-    for k in (2.0, 0.5):
-        env = ImitationBatch(humanoid, refs, 1, EnvConfig(obs_reference=False, residual_action=True,
-                                                           pose_sharpness=k), seed=0)
-        env.reset_env(0, take=0, start=40)
-        q = env.qpos[0].copy()
-        q[7:] += 0.1
-        env._set_state(0, q, env.qvel[0].copy())
-        out.append(float(env.reward_terms()["pose"][0]))
-    assert 0 < out[0] < 0.9 and out[1] == pytest.approx(out[0] ** 0.25)
-
-
-def test_the_end_effector_sharpness_reaches_the_env_reward(humanoid, refs):
-    """Eq. 4 with k = 5 is Eq. 4 with k = 20 to the power 1/4 on the same perturbed state; the other terms are equal."""
-    out = []
-    for k in (20.0, 5.0):
-        env = ImitationBatch(humanoid, refs, 1, EnvConfig(obs_reference=False, residual_action=True,
-                                                           ee_sharpness=k), seed=0)
+    for kk in k:
+        env = ImitationBatch(humanoid, refs, 1, EnvConfig(obs_reference=False, residual_action=True, **{field: kk}),
+                             seed=0)
         env.reset_env(0, take=0, start=40)
         q = env.qpos[0].copy()
         q[7:] += 0.1
         env._set_state(0, q, env.qvel[0].copy())
         out.append({n: float(v[0]) for n, v in env.reward_terms().items()})
-    assert 0 < out[0]["end_effector"] < 0.95
-    assert out[1]["end_effector"] == pytest.approx(out[0]["end_effector"] ** 0.25)
-    assert all(out[1][n] == out[0][n] for n in ("pose", "root_pose", "root_velocity"))
+    assert 0 < out[0][term] < 0.95 and out[1][term] == pytest.approx(out[0][term] ** 0.25)
+    assert all(out[1][n] == out[0][n] for n in out[0] if n != term)
