@@ -10,7 +10,8 @@ for frame t + 1 known:
    heading. A simulation that blew up (non-finite state) is always reset, from the previous frame's position
    and heading, and counted (its value is NaN and does not enter V̄). The first frame is never checked.
 2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``; through
-   the env's action filter for a policy trained with one), PD targets = ẑ_{t+1}'s joint angles + a_t (+ the velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
+   the env's action filter for a policy trained with one), PD targets = ẑ_{t+1}'s joint angles + a_t (+ the
+   velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
    ``velocity_target``), 15 physics substeps: the humanoid is at frame t + 1.
 
 The observation is z_t ⊕ ẑ_{t+1} ⊕ φ_{t+1} (the estimation env's guide layout, :mod:`egopose.rl.estimation`).

@@ -543,7 +543,8 @@ class ImitationBatch:
         actions = np.asarray(actions, dtype=float)
         H = self.h.num_hinges
         rfc = self.cfg.residual_force > 0
-        self.simulate(self.pd_targets(self.filter_action(actions[:, :H])), self.residual_wrench(actions) if rfc else None)
+        targets = self.pd_targets(self.filter_action(actions[:, :H]))
+        self.simulate(targets, self.residual_wrench(actions) if rfc else None)
         terms = self.reward_terms()
         reward = self.total_reward(terms)
         if rfc:
