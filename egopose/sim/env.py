@@ -502,10 +502,10 @@ class ImitationBatch:
     def filter_action(self, actions: np.ndarray) -> np.ndarray:
         """The correction each env applies (N, H) for the policy's actions (N, H): with ``cfg.action_filter`` = α
         > 0, :func:`low_pass_action` of the last applied one (an env whose state was just set applies the action
-        itself); otherwise the actions. Updates :attr:`applied`."""
-        a = np.asarray(actions, dtype=float)
-        if self.cfg.action_filter > 0:
-            a = low_pass_action(self.applied, a, self.cfg.action_filter, self._fresh)
+        itself), and :attr:`applied` is updated; without a filter, the actions themselves."""
+        if self.cfg.action_filter == 0:
+            return actions
+        a = low_pass_action(self.applied, actions, self.cfg.action_filter, self._fresh)
         self.applied[:] = a
         self._fresh[:] = False
         return a
