@@ -292,7 +292,7 @@ def cmd_features_compute(args) -> None:
     from egopose.pipelines import compute_features
 
     compute_features(args.dataset, args.family, args.encoder, progress=args.progress, scenes=args.scenes,
-                     flow_only=args.flow_only)
+                     flow_only=args.flow_only, workers=args.workers)
 
 
 def cmd_features_train_encoder(args) -> None:
@@ -791,6 +791,8 @@ def _features_parser(sub) -> None:
     p.add_argument("--flow-only", action="store_true",
                    help="only the optical flow (what 'train regressor --finetune-encoder/--scratch-encoder' reads); "
                    "no encoder needed (flow config: --encoder's when given, else the default)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="takes in N processes, one torch thread each (default 1; same files either way)")
     p.set_defaults(func=cmd_features_compute)
     p = fea.add_parser("train-encoder", help="train the flow CNN from scratch on a motion pretext task",
                        description="Train the ResNet-18-style flow encoder to regress the wearer's head and root "

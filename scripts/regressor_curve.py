@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--single-subject-minutes", type=float, default=3.0,
                     help="minutes of the training people's test takes scored as the single-subject set")
     ap.add_argument("--encoder", help="flow encoder folder (default: the shipped estimator's)")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=1, help="processes for rendering and (frozen encoder) ψ")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenes", type=int, default=1, help="lab scenes per training take (default 1)")
     ap.add_argument("--end-to-end", action="store_true", help="train the encoder with F on the cached flow")
@@ -79,7 +79,7 @@ def main() -> None:
     from egopose.eval.regressor import LOWER_BODY, pose_groups, score_regressor, score_table
     from egopose.sim.features import StateLayout
     from egopose.data.dataset import check_scenes
-    from egopose.features.cache import features_for_take
+    from egopose.features.cache import features_for_dirs, features_for_take
     from egopose.features.cnn import EncoderConfig, load_encoder, save_encoder
     from egopose.features.flow import flow_for_take
     from egopose.models.end_to_end import EndToEndConfig, predict, scratch_encoder, train_end_to_end
@@ -136,6 +136,11 @@ def main() -> None:
         return x, state_vector(t.qpos, t.qvel)
 
     t0 = time.time()
+    if args.workers > 1 and not args.end_to_end:  # ψ of every take first, in parallel (cached per take)
+        enc_dir = Path(args.encoder or pretrained_dir("estimator") / "encoder")
+        features_for_dirs([ds.scene_dirs("lab", n, 1)[0] for n in needed]
+                          + [d.scene_dirs("lab", n, 1)[0] for d, s in tests for n in d.originals(s)],
+                          enc_dir, workers=args.workers, progress=True)
     cache = {n: seq(ds, n) for n in needed}
     extra = {(n, k): seq(ds, n, k) for n in train_sets[max(args.minutes)] for k in range(1, scenes)}
     test_sets = {"single-subject (training people's test takes)": [cache[n] for n in single]}

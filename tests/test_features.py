@@ -180,6 +180,28 @@ def test_feature_cache_reused_and_invalidated(tmp_path, monkeypatch):
     assert not list(other.glob("flow_*"))
 
 
+def test_dataset_features_in_two_processes_equal_one(tmp_path):
+    """``features compute --workers 2``: the same flow and ψ files as in one process, and a rerun reuses them."""
+    enc_dir = tmp_path / "enc"
+    save_encoder(enc_dir, _train(0))
+    for root in ("one", "two"):
+        for k in range(3):
+            _write_take(tmp_path / root / "video" / "lab" / f"take{k}", seed=k)
+    one = feature_cache.features_for_dataset(tmp_path / "one", enc_dir, "lab")
+    two = feature_cache.features_for_dataset(tmp_path / "two", enc_dir, "lab", workers=2)
+    assert sorted(one) == sorted(two) == ["lab/take0", "lab/take1", "lab/take2"]
+    for key in one:
+        np.testing.assert_allclose(np.load(two[key]), np.load(one[key]), rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(np.load(flow_path(two[key].parent, FlowConfig())),
+                                      np.load(flow_path(one[key].parent, FlowConfig())))
+    assert not np.allclose(np.load(one["lab/take0"]), np.load(one["lab/take1"]))
+    mtimes = {k: f.stat().st_mtime_ns for k, f in two.items()}
+    feature_cache.features_for_dataset(tmp_path / "two", enc_dir, "lab", workers=2)
+    assert {k: f.stat().st_mtime_ns for k, f in two.items()} == mtimes  # cached: nothing recomputed
+    flows = feature_cache.features_for_dataset(tmp_path / "two", None, "lab", flow_only=True, workers=2)
+    assert all(f == flow_path(two[k].parent, FlowConfig()) for k, f in flows.items())
+
+
 def test_flow_cache_matches_direct_computation_and_is_reused(tmp_path):
     _write_take(tmp_path)
     flow = flow_for_take(tmp_path)

@@ -121,24 +121,77 @@ def take_dirs(dataset: str | Path, family: str | None = None, scenes: int = 1) -
 
 def features_for_dataset(dataset: str | Path, encoder_dir: str | Path | None = None, family: str | None = None,
                          flow_cfg: FlowConfig | None = None, progress: bool = False, scenes: int = 1,
-                         flow_only: bool = False) -> dict[str, Path]:
+                         flow_only: bool = False, workers: int = 1) -> dict[str, Path]:
     """:func:`features_for_take` for every take with video (``scenes``: see :func:`take_dirs`). Returns
     ``family/take`` -> ψ file. ``flow_only``: the flow cache only (what end-to-end training reads), with
     ``flow_cfg``, else the encoder's flow config when ``encoder_dir`` is given, else the default; no encoder
-    needed. Returns ``family/take`` -> flow file then."""
+    needed. Returns ``family/take`` -> flow file then. ``workers`` > 1: takes in that many processes, one
+    torch thread each (the caches are per take and written atomically, so the result is the same file for
+    file, and a killed run resumes from the takes already cached)."""
     dirs = take_dirs(dataset, family, scenes)
     if flow_only:
         cfg = flow_cfg or (load_encoder(encoder_dir).flow if encoder_dir is not None else FlowConfig())
-        for d in tqdm(dirs, desc="flow", unit="take", disable=not progress):
-            flow_for_take(d, cfg, mmap=True)
+        _each_take(_flow_job, [(str(d), cfg) for d in dirs], workers, "flow", progress)
         return {f"{d.parent.name}/{d.name}": flow_path(d, cfg) for d in dirs}
-    enc = load_encoder(default_encoder_dir(dataset) if encoder_dir is None else encoder_dir)
+    files = features_for_dirs(dirs, default_encoder_dir(dataset) if encoder_dir is None else encoder_dir, flow_cfg,
+                              workers=workers, progress=progress)
+    return {f"{d.parent.name}/{d.name}": f for d, f in zip(dirs, files)}
+
+
+def features_for_dirs(dirs: list[Path], encoder_dir: str | Path, flow_cfg: FlowConfig | None = None, *,
+                      workers: int = 1, progress: bool = False) -> list[Path]:
+    """:func:`features_for_take` for each take folder of ``dirs`` with the encoder saved in ``encoder_dir``
+    (``workers`` > 1: in that many processes, one torch thread each). Returns the ψ files, in order."""
+    enc = load_encoder(encoder_dir)
     cfg = enc.flow if flow_cfg is None else flow_cfg
-    out = {}
-    for d in tqdm(dirs, desc="features", unit="take", disable=not progress):
-        features_for_take(d, enc, cfg)
-        out[f"{d.parent.name}/{d.name}"] = d / f"psi_{psi_key(cfg, enc)}.npy"
-    return out
+    if workers > 1:
+        _each_take(_features_job, [(str(d), str(encoder_dir), cfg) for d in dirs], workers, "features", progress)
+    else:
+        for d in tqdm(dirs, desc="features", unit="take", disable=not progress):
+            features_for_take(d, enc, cfg)
+    return [Path(d) / f"psi_{psi_key(cfg, enc)}.npy" for d in dirs]
+
+
+def _one_thread() -> None:  # in a worker process: the pool, not the libraries, spreads the work over the cores
+    import cv2
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+def _flow_job(args) -> None:
+    take_dir, cfg = args
+    flow_for_take(take_dir, cfg, mmap=True)
+
+
+def _features_job(args) -> None:  # the encoder loaded once per worker process
+    take_dir, enc_dir, cfg = args
+    if _WORKER_ENCODER.get(enc_dir) is None:
+        _WORKER_ENCODER.clear()
+        _WORKER_ENCODER[enc_dir] = load_encoder(enc_dir)
+    features_for_take(take_dir, _WORKER_ENCODER[enc_dir], cfg)
+
+
+_WORKER_ENCODER: dict[str, TrainedEncoder] = {}
+
+
+def _each_take(job: Callable, args: list, workers: int, desc: str, progress: bool) -> None:
+    """Run ``job`` on every item of ``args`` in this process (``workers`` <= 1) or in a spawned pool."""
+    bar = tqdm(total=len(args), desc=desc, unit="take", disable=not progress)
+    try:
+        if workers <= 1:
+            for a in args:
+                job(a)
+                bar.update()
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_one_thread) as ex:
+            for _ in ex.map(job, args):
+                bar.update()
+    finally:
+        bar.close()
 
 
 def _split_names(dataset) -> tuple[set[str], set[str]]:

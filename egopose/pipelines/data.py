@@ -229,19 +229,21 @@ def show_video(take: str, out: str | Path, data: str | Path | None = None, frame
 
 
 def compute_features(dataset: str | Path, family: str | None = None, encoder: str | Path | None = None,
-                     progress: bool = True, scenes: int = 1, flow_only: bool = False, echo: Echo = print) -> dict:
+                     progress: bool = True, scenes: int = 1, flow_only: bool = False, echo: Echo = print,
+                     workers: int = 1) -> dict:
     """``egopose features compute``: flow and ψ of every rendered take (``scenes``: and of its extra scenes),
-    cached beside its frames; ``flow_only``: the flow only (no encoder needed)."""
+    cached beside its frames; ``flow_only``: the flow only (no encoder needed); ``workers``: processes."""
     from egopose.data.dataset import video_root
     from egopose.features.cache import default_encoder_dir, features_for_dataset
 
     if flow_only:
-        out = features_for_dataset(dataset, encoder, family, progress=progress, scenes=scenes, flow_only=True)
+        out = features_for_dataset(dataset, encoder, family, progress=progress, scenes=scenes, flow_only=True,
+                                   workers=workers)
         echo(f"wrote optical flow for {len(out)} take videos: "
              f"{video_root(dataset)}/<family>/<take>/{next(iter(out.values())).name}")
         return out
     enc = encoder or default_encoder_dir(dataset)
-    out = features_for_dataset(dataset, enc, family, progress=progress, scenes=scenes)
+    out = features_for_dataset(dataset, enc, family, progress=progress, scenes=scenes, workers=workers)
     echo(f"wrote psi for {len(out)} take videos with encoder {enc}: "
          f"{video_root(dataset)}/<family>/<take>/{next(iter(out.values())).name}")
     return out
