@@ -197,7 +197,8 @@ def cmd_train_forecaster(args) -> None:
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
                       velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
                       pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
-                      pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness)
+                      pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
+                      action_filter=args.action_filter)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -543,6 +544,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--ee-sharpness", type=_number(positive=True), default=20.0, metavar="K",
                    help="k of Eq. 4's end-effector reward exp(-k sum ||e - e_ref||^2) (default 20, the paper's; "
                    "smaller is a wider kernel; not in the paper)")
+    p.add_argument("--action-filter", type=_number(0.0, 0.99), default=0.0, metavar="ALPHA",
+                   help="low-pass the policy's PD targets, applied_t = ALPHA applied_(t-1) + (1 - ALPHA) a_t, in "
+                   "training and in every forecast (not in the paper; default 0 = off; docs/forecasting.md)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

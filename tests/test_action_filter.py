@@ -30,25 +30,28 @@ def test_the_config_is_checked():
     for bad in (1.0, -0.1, float("nan"), True):
         with pytest.raises(ValueError, match="action_filter"):
             EnvConfig(residual_action=True, action_filter=bad)
-    with pytest.raises(ValueError, match="needs residual_action"):
-        EnvConfig(action_filter=0.5)
+    assert EnvConfig(action_filter=0.5).action_filter == 0.5  # an absolute policy: the PD target is low-passed
     assert inference_env_config(EnvConfig(residual_action=True, action_filter=0.5)).action_filter == 0.5
     assert inference_env_config(EnvConfig()).action_filter == 0.0
 
 
-def _pair(humanoid, refs, alpha):
-    cfg = EnvConfig(obs_reference=False, residual_action=True, action_filter=alpha)
+def _pair(humanoid, refs, alpha, residual=True):
+    cfg = EnvConfig(obs_reference=False, residual_action=residual, action_filter=alpha)
     env = ImitationBatch(humanoid, refs, 1, cfg, seed=0)
     env.reset_env(0, take=0, start=40)
     return env
 
 
-def test_the_filtered_env_is_the_plain_env_given_the_filtered_actions(humanoid, refs):
+@pytest.mark.parametrize("residual", [True, False], ids=["correction", "pd-target"])
+def test_the_filtered_env_is_the_plain_env_given_the_filtered_actions(humanoid, refs, residual):
     """Actions a1, a2, a3 through a filter of α = 0.6 reach exactly the state of an unfiltered env given a1,
-    0.6 a1 + 0.4 a2, 0.6 (0.6 a1 + 0.4 a2) + 0.4 a3; after a reset the filter starts again from the action."""
+    0.6 a1 + 0.4 a2, 0.6 (0.6 a1 + 0.4 a2) + 0.4 a3 — a residual policy's corrections or an absolute policy's PD
+    targets alike; after a reset the filter starts again from the action."""
     rng = np.random.default_rng(1)
     acts = rng.normal(0, 0.2, (3, 1, humanoid.num_hinges))
-    f, plain = _pair(humanoid, refs, 0.6), _pair(humanoid, refs, 0.0)
+    if not residual:  # absolute targets: near the reference pose, so the humanoid does something sensible
+        acts = acts + refs[0].qpos[41, 7:]
+    f, plain = _pair(humanoid, refs, 0.6, residual), _pair(humanoid, refs, 0.0, residual)
     applied = [acts[0]]
     for a in acts[1:]:
         applied.append(0.6 * applied[-1] + 0.4 * a)

@@ -326,6 +326,45 @@ def test_model_folder_loads_and_forecasts_deterministically(embedded_dataset, tm
     assert low.fell_at == 0 and low.qpos.shape == (12, t.qpos.shape[1])
 
 
+def test_a_forecaster_with_an_action_filter_rolls_out_the_filtered_targets(embedded_dataset, tmp_path, one_thread):
+    """A forecaster whose env has α = 0.5 simulates, from the same start, exactly what the plain rollout gives when
+    its PD targets are replaced by the low-passed policy means (the first frame's target is the mean itself)."""
+    import torch
+
+    from egopose.infer.forecast import ForecastInput
+    from egopose.models.forecaster import load_forecaster, write_model_meta
+    from egopose.sim.env import low_pass_action
+
+    model = tmp_path / "model"
+    _trainer(embedded_dataset, model / "policy", iterations=1).train()
+    write_model_meta(model, {"dataset": str(embedded_dataset.path), "held_out_subject": "x",
+                             "training_takes": list(_takes(embedded_dataset)), "context_frames": CONTEXT})
+    plain = load_forecaster(model)
+    filt = load_forecaster(model)
+    filt.env = dataclasses.replace(filt.env, action_filter=0.5)
+    t = embedded_dataset.take(_takes(embedded_dataset)[0])
+    inp = ForecastInput(_psi(embedded_dataset, _takes(embedded_dataset))[0][10:40], t.qpos[39], t.qvel[39], horizon=6)
+    means, real = [], plain.policy.step
+
+    def spy(*a):  # the policy's means in the filtered rollout
+        m, hc = real(*a)
+        means.append(m.numpy().astype(np.float64))
+        return m, hc
+
+    filt.policy.step = spy
+    out = filt.forecast(inp)
+    filt.policy.step = real
+    applied = [means[0]]
+    for m in means[1:]:
+        applied.append(low_pass_action(applied[-1], m, 0.5, np.zeros(1, bool)))
+    assert not np.allclose(applied[-1], means[-1])  # the filter changed the targets
+    feed = iter(applied)
+    plain.policy.step = lambda *a: (torch.as_tensor(next(feed)), real(*a)[1])
+    ref = plain.forecast(inp)
+    np.testing.assert_array_equal(out.qpos, ref.qpos)
+    assert not np.allclose(out.qpos, load_forecaster(model).forecast(inp).qpos)  # and the filter mattered
+
+
 def test_damaged_model_files_name_the_file(embedded_dataset, tmp_path, one_thread):
     from egopose.models.forecaster import load_forecaster
 
@@ -355,9 +394,9 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
 
 
 def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
-    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K`` set Eq. 3's half-angle variant, its
-    k and Eq. 4's k in the env it trains on, and only those; without the flags the env is the paper's (full angle,
-    k = 2, k_e = 20)."""
+    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A`` set Eq. 3's
+    half-angle variant, its k, Eq. 4's k and the PD targets' low-pass in the env it trains on, and only those;
+    without the flags the env is the paper's (full angle, k = 2, k_e = 20, no filter)."""
     import egopose.pipelines as P
     from egopose.cli import main
     from egopose.pipelines.train import ForecastRun, forecast_env
@@ -366,17 +405,18 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     seen = []
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
     assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5",
-                 "--pose-sharpness", "0.5", "--ee-sharpness", "5"]) in (0, None)
+                 "--pose-sharpness", "0.5", "--ee-sharpness", "5", "--action-filter", "0.4"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
-    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness) for r in seen] == [(True, 0.5, 5.0),
-                                                                                     (False, 2.0, 20.0)]
+    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter) for r in seen] == [
+        (True, 0.5, 5.0, 0.4), (False, 2.0, 20.0, 0.0)]
     half, full = forecast_env(seen[0]), forecast_env(seen[1])
     assert half.pose_half_angle and not full.pose_half_angle and not FORECAST_ENV.pose_half_angle
     assert half.init_from_start == 0.5 and full.init_from_start == 0.0
     assert half.pose_sharpness == 0.5 and full.pose_sharpness == FORECAST_ENV.pose_sharpness == 2.0
     assert half.ee_sharpness == 5.0 and full.ee_sharpness == FORECAST_ENV.ee_sharpness == 20.0
+    assert half.action_filter == 0.4 and full.action_filter == FORECAST_ENV.action_filter == 0.0
     assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0,
-                               ee_sharpness=20.0) == full \
+                               ee_sharpness=20.0, action_filter=0.0) == full \
         == FORECAST_ENV
     assert forecast_env(ForecastRun()) == FORECAST_ENV
 

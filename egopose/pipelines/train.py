@@ -305,6 +305,7 @@ class ForecastRun:
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code)
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ‖q ⊖ q̂‖²) (the paper: 2)
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
+    action_filter: float = 0.0            # α of a low-pass on the PD targets, also in every forecast (0: off)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -356,14 +357,14 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
-    share of estimated starts, its Eq. 3 variant (half angle, sharpness) and Eq. 4's sharpness."""
+    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness and its action filter."""
     import dataclasses
 
     from egopose.rl.forecast_trainer import FORECAST_ENV
 
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
-                               ee_sharpness=run.ee_sharpness)
+                               ee_sharpness=run.ee_sharpness, action_filter=run.action_filter)
 
 
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,

@@ -121,7 +121,8 @@ class EnvConfig:
     velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
     actuation: str = "pd"                 # "pd" (the paper) or "torque": the action is each joint's torque / its limit
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
-    action_filter: float = 0.0            # α of a low-pass on the policy's correction (not in the paper; 0 = off)
+    action_filter: float = 0.0            # α of a low-pass on the policy's action (not in the paper; 0 = off):
+                                          # a residual policy's correction, else the PD target itself
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -157,8 +158,6 @@ class EnvConfig:
         if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
                 or not 0 <= self.action_filter < 1:
             raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
-        if self.action_filter > 0 and not self.residual_action:
-            raise ValueError("action_filter low-passes a residual policy's correction: it needs residual_action")
         if self.velocity_target and not self.residual_action:
             raise ValueError("velocity_target needs residual_action (the target velocity is the reference's or "
                              "the guide's, the pose the action is added to)")
@@ -198,8 +197,9 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
 
 
 def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
-    """A first-order low-pass on the policy's correction (not in the paper; action filters of this kind are
-    common in learned legged control): applied_t = α applied_{t−1} + (1 − α) a_t, and applied_t = a_t where
+    """A first-order low-pass on the policy's action — a residual policy's correction, or the PD target of an
+    absolute one such as the forecaster (not in the paper; action filters of this kind are common in learned
+    legged control): applied_t = α applied_{t−1} + (1 − α) a_t, and applied_t = a_t where
     ``fresh`` (the env's state was just set: an episode start or a fail-safe reset). Shapes: prev, action (N, H),
     fresh (N,) -> (N, H)"""
     out = alpha * np.asarray(prev, float) + (1.0 - alpha) * np.asarray(action, float)
