@@ -4,6 +4,7 @@ collection, determinism, exact resume, the tracker warm start, the model folder 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -363,6 +364,14 @@ def test_a_forecaster_with_an_action_filter_rolls_out_the_filtered_targets(embed
     ref = plain.forecast(inp)
     np.testing.assert_array_equal(out.qpos, ref.qpos)
     assert not np.allclose(out.qpos, load_forecaster(model).forecast(inp).qpos)  # and the filter mattered
+    # the same filter recorded in model.json (a test-time setting) reaches the env; a bad one names the file
+    meta = json.loads((model / "model.json").read_text())
+    (model / "model.json").write_text(json.dumps({**meta, "action_filter": 0.5}))
+    assert load_forecaster(model).env.action_filter == 0.5
+    np.testing.assert_array_equal(load_forecaster(model).forecast(inp).qpos, out.qpos)
+    (model / "model.json").write_text(json.dumps({**meta, "action_filter": 1.5}))
+    with pytest.raises(InputError, match="model.json"):
+        load_forecaster(model)
 
 
 def test_damaged_model_files_name_the_file(embedded_dataset, tmp_path, one_thread):
