@@ -198,7 +198,7 @@ def cmd_train_forecaster(args) -> None:
                       velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
                       pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
-                      action_filter=args.action_filter)
+                      action_filter=args.action_filter, init_noise=args.init_noise)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -547,6 +547,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--action-filter", type=_number(0.0, 0.99), default=0.0, metavar="ALPHA",
                    help="low-pass the policy's PD targets, applied_t = ALPHA applied_(t-1) + (1 - ALPHA) a_t, in "
                    "training and in every forecast (not in the paper; default 0 = off; docs/forecasting.md)")
+    p.add_argument("--init-noise", type=_number(), default=0.0, metavar="RAD",
+                   help="std of Gaussian noise on every hinge angle of the episodes that start in the ground-truth "
+                   "state (default 0: the paper's start; the estimated starts of --start-from-estimate are used as "
+                   "they are; not in the paper)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

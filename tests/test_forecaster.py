@@ -403,9 +403,10 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
 
 
 def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
-    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A`` set Eq. 3's
-    half-angle variant, its k, Eq. 4's k and the PD targets' low-pass in the env it trains on, and only those;
-    without the flags the env is the paper's (full angle, k = 2, k_e = 20, no filter)."""
+    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A --init-noise S``
+    set Eq. 3's half-angle variant, its k, Eq. 4's k, the PD targets' low-pass and the start noise in the env it
+    trains on, and only those; without the flags the env is the paper's (full angle, k = 2, k_e = 20, no filter,
+    no noise)."""
     import egopose.pipelines as P
     from egopose.cli import main
     from egopose.pipelines.train import ForecastRun, forecast_env
@@ -414,18 +415,20 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     seen = []
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
     assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5",
-                 "--pose-sharpness", "0.5", "--ee-sharpness", "5", "--action-filter", "0.4"]) in (0, None)
+                 "--pose-sharpness", "0.5", "--ee-sharpness", "5", "--action-filter", "0.4",
+                 "--init-noise", "0.05"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
-    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter) for r in seen] == [
-        (True, 0.5, 5.0, 0.4), (False, 2.0, 20.0, 0.0)]
+    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter, r.init_noise) for r in seen] == [
+        (True, 0.5, 5.0, 0.4, 0.05), (False, 2.0, 20.0, 0.0, 0.0)]
     half, full = forecast_env(seen[0]), forecast_env(seen[1])
     assert half.pose_half_angle and not full.pose_half_angle and not FORECAST_ENV.pose_half_angle
     assert half.init_from_start == 0.5 and full.init_from_start == 0.0
     assert half.pose_sharpness == 0.5 and full.pose_sharpness == FORECAST_ENV.pose_sharpness == 2.0
     assert half.ee_sharpness == 5.0 and full.ee_sharpness == FORECAST_ENV.ee_sharpness == 20.0
     assert half.action_filter == 0.4 and full.action_filter == FORECAST_ENV.action_filter == 0.0
+    assert half.init_noise == 0.05 and full.init_noise == FORECAST_ENV.init_noise == 0.0
     assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0,
-                               ee_sharpness=20.0, action_filter=0.0) == full \
+                               ee_sharpness=20.0, action_filter=0.0, init_noise=0.0) == full \
         == FORECAST_ENV
     assert forecast_env(ForecastRun()) == FORECAST_ENV
 
@@ -550,6 +553,32 @@ def test_half_the_episodes_start_in_the_given_states(embedded_dataset, humanoid)
         env.reset()
         given += [abs(env.qpos[i, 0] - refs[env.take[i]].qpos[env.start[i], 0]) > 0.5 for i in range(env.n)]
     assert 0.35 < np.mean(given) < 0.65
+
+
+def test_start_noise_perturbs_only_the_ground_truth_starts(embedded_dataset, humanoid):
+    """``init_noise`` with half the starts estimated: a ground-truth start has the reference's root and its hinge
+    angles plus noise of that std; an estimated start is the given state, hinges untouched."""
+    from egopose.sim.env import ImitationBatch
+    from egopose.sim.reference import load_references
+
+    refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
+    starts = _start_states(refs, humanoid)
+    env = ImitationBatch(humanoid, refs, 8, dataclasses.replace(FORECAST_ENV, init_from_start=0.5, init_noise=0.1),
+                         seed=4, start_states=starts)
+    noise, given = [], 0
+    for _ in range(10):
+        env.reset()
+        for i in range(env.n):
+            ref, s0 = refs[env.take[i]].qpos[env.start[i]], int(env.start[i])
+            if abs(env.qpos[i, 0] - ref[0]) > 0.5:         # an estimated start (its x is shifted by 1 m)
+                given += 1
+                np.testing.assert_allclose(env.qpos[i, 7:], starts[env.take[i]].qpos[s0, 7:], atol=1e-9)
+            else:
+                np.testing.assert_allclose(env.qpos[i, [0, 1]], ref[[0, 1]], atol=1e-9)
+                noise.append(env.qpos[i, 7:] - ref[7:])
+    noise = np.concatenate(noise)
+    assert given > 10 and noise.size > 1000
+    assert abs(noise.mean()) < 0.01 and 0.09 < noise.std() < 0.11
 
 
 def test_start_states_are_checked(embedded_dataset, humanoid):

@@ -306,6 +306,7 @@ class ForecastRun:
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ‖q ⊖ q̂‖²) (the paper: 2)
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
     action_filter: float = 0.0            # α of a low-pass on the PD targets, also in every forecast (0: off)
+    init_noise: float = 0.0               # std (rad) of noise on the hinge angles of the ground-truth starts (0: off)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -357,14 +358,16 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
-    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness and its action filter."""
+    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter and
+    the noise on its ground-truth starts' hinge angles (the estimated starts are used as they are)."""
     import dataclasses
 
     from egopose.rl.forecast_trainer import FORECAST_ENV
 
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
-                               ee_sharpness=run.ee_sharpness, action_filter=run.action_filter)
+                               ee_sharpness=run.ee_sharpness, action_filter=run.action_filter,
+                               init_noise=run.init_noise)
 
 
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
