@@ -322,7 +322,7 @@ class ImitationBatch:
         self.qvel = np.zeros((num_envs, self.m.nv))
         self.prev_qpos = np.zeros_like(self.qpos)
         self.applied = np.zeros((num_envs, self.h.num_hinges))  # the action applied last (action_filter's state)
-        self._fresh = np.ones(num_envs, dtype=bool)              # no correction applied since the state was set
+        self._fresh = np.ones(num_envs, dtype=bool)              # no action applied since the state was set
         self.xpos = np.zeros((num_envs, self.m.nbody, 3))
         self.xquat = np.zeros((num_envs, self.m.nbody, 4))
         self.xipos = np.zeros((num_envs, self.m.nbody, 3))  # bodies' centres of mass: read for DeepMimic's reward
@@ -501,9 +501,9 @@ class ImitationBatch:
 
     def filter_action(self, actions: np.ndarray) -> np.ndarray:
         """The action each env applies (N, H) — a residual policy's correction, else its PD target — for the policy's
-        actions (N, H): with ``cfg.action_filter`` = α
-        > 0, :func:`low_pass_action` of the last applied one (an env whose state was just set applies the action
-        itself), and :attr:`applied` is updated; without a filter, the actions themselves."""
+        actions (N, H): with ``cfg.action_filter`` = α > 0, :func:`low_pass_action` of the last applied one (an env
+        whose state was just set applies the action itself), and :attr:`applied` is updated; without a filter, the
+        actions themselves."""
         if self.cfg.action_filter == 0:
             return actions
         a = low_pass_action(self.applied, actions, self.cfg.action_filter, self._fresh)
