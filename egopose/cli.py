@@ -198,7 +198,9 @@ def cmd_train_forecaster(args) -> None:
                       velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
                       pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
-                      action_filter=args.action_filter, init_noise=args.init_noise)
+                      action_filter=args.action_filter, init_noise=args.init_noise,
+                      estimated_start_subjects=None if args.estimated_start_subjects is None
+                      else tuple(args.estimated_start_subjects), person_balance=args.balance_people)
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -392,6 +394,12 @@ def _add_pose_half_angle(p, velocity_target: bool = True) -> None:
                         "(kd/kp) qdot (docs/sim.md)")
 
 
+def _add_balance_people(p) -> None:
+    p.add_argument("--balance-people", type=_number(0.0, 1.0), default=0.0, metavar="ALPHA",
+                   help="even out the people episodes start with: person p's share ∝ frames_p^(1-ALPHA) (default 0: "
+                   "∝ frames, so a large pool dominates; 1: every person the same share)")
+
+
 def _train_parser(sub) -> None:
     tr = _group(sub, "train", "train policies")
     p = tr.add_parser("tracker", help="PPO tracking policy on reference motion (state + next reference frame)",
@@ -407,9 +415,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--init-noise", type=_number(), default=0.0, metavar="RAD",
                    help="std of Gaussian noise on every hinge angle of an episode's start state (default 0: the "
                    "reference state, the paper's)")
-    p.add_argument("--balance-people", type=_number(0.0, 1.0), default=0.0, metavar="ALPHA",
-                   help="even out the people episodes start with: person p's share ∝ frames_p^(1-ALPHA) (default 0: "
-                   "∝ frames, so a large pool dominates; 1: every person the same share)")
+    _add_balance_people(p)
     p.add_argument("--residual-force", type=_number(), default=0.0, metavar="S",
                    help="residual force control (not in the paper): a root wrench of S body weights per unit action "
                    "(default 0 = off, the paper's mode)")
@@ -525,6 +531,11 @@ def _train_parser(sub) -> None:
                    "window are estimated once and cached in OUT/start_states.npz")
     p.add_argument("--estimator", metavar="DIR", help="estimation model of those start states (default: the shipped "
                    "egopose/pretrained/estimator)")
+    p.add_argument("--estimated-start-subjects", nargs="+", metavar="SUBJECT",
+                   help="only these people's training takes start in the estimator's state (default: every take); "
+                   "the others always start in the ground truth (for a pool of rigs the estimator was not made "
+                   "for; not in the paper)")
+    _add_balance_people(p)
     p.add_argument("--action-std", type=_number(positive=True), metavar="SIGMA", help="σ of the fixed Gaussian, rad (default 0.1)")
     p.add_argument("--velocity-target", action="store_true",
                    help="PD towards the forecast's hinge velocities too, tau = kp(a - q) + kd(v* - v) (not in the "

@@ -759,3 +759,76 @@ def test_a_pretrained_run_checkpoints_before_ppo_and_resumes_without_refitting(e
     assert not (tmp_path / "run" / PRETRAIN_LOG).exists()  # a resume does not fit again
     resumed.train()
     assert resumed.iteration == 1
+
+
+def test_estimated_starts_only_for_the_chosen_takes(embedded_dataset, tmp_path, monkeypatch, one_thread):
+    """``estimate`` leaves the unflagged takes without start states (every row NaN, the estimator not run on them),
+    keeps the flagged take's states those of an unmasked call, and keys the cache by the mask."""
+    import egopose.pipelines.forecast as fc
+    from egopose.pipelines.train import forecaster_start_states
+    from egopose.pretrained import pretrained_dir
+
+    names = _takes(embedded_dataset)
+    psi = _psi(embedded_dataset, names)
+    est = pretrained_dir("estimator")
+    calls = []
+    real = fc.start_states
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(fc, "start_states", counted)
+    quiet = dict(progress=False, echo=lambda m: None)
+    got = forecaster_start_states(tmp_path / "m", embedded_dataset, names, psi, est, estimate=[True, False], **quiet)
+    assert len(calls) == 1
+    T = [embedded_dataset.take(n).num_frames for n in names]
+    assert got[1].qpos.shape == (T[1], 59) and got[1].qvel.shape == (T[1], 58)
+    assert np.isnan(got[1].qpos).all() and np.isnan(got[1].qvel).all() and got[1].frames().size == 0
+    full = forecaster_start_states(tmp_path / "m", embedded_dataset, names, psi, est, **quiet)  # other key: again
+    assert len(calls) == 3
+    np.testing.assert_array_equal(got[0].qpos, full[0].qpos)
+    assert full[1].frames().size > 0
+    with pytest.raises(ValueError, match="one flag per take"):
+        forecaster_start_states(tmp_path / "m", embedded_dataset, names, psi, est, estimate=[True], **quiet)
+
+
+def test_take_weights_reach_the_forecasting_env_and_its_config(embedded_dataset, tmp_path, one_thread):
+    """``take_weights`` scale each take's episode-start probability (∝ frames × weight) and survive the config's
+    JSON round trip (a resume)."""
+    from egopose.rl.forecast_trainer import config_from_json
+    from egopose.sim.env import take_probabilities
+
+    tr = _trainer(embedded_dataset, tmp_path / "run", take_weights=(1.0, 3.0))
+    lengths = np.array([r.num_frames for r in tr.references], dtype=float)
+    np.testing.assert_allclose(tr.collector.env._take_p, take_probabilities(lengths, np.array([1.0, 3.0])))
+    assert tr.collector.env._take_p[1] / tr.collector.env._take_p[0] == pytest.approx(3 * lengths[1] / lengths[0])
+    assert config_from_json(dataclasses.asdict(tr.cfg)) == tr.cfg
+    plain = _trainer(embedded_dataset, tmp_path / "plain")
+    np.testing.assert_allclose(plain.collector.env._take_p, lengths / lengths.sum())
+
+
+def test_pool_options_reach_the_run_and_bad_subjects_are_refused(embedded_dataset, tmp_path, monkeypatch, capsys):
+    """``--estimated-start-subjects`` and ``--balance-people`` reach the run; a subject with no training take, or the
+    option without ``--start-from-estimate``, is one error naming it, exit 2, nothing written."""
+    import egopose.pipelines as P
+    from egopose.cli import main
+
+    seen = []
+    real = P.train_forecaster
+    monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
+    assert main(["train", "forecaster", "--out", "x", "--start-from-estimate", "0.5",
+                 "--estimated-start-subjects", "47", "69", "--balance-people", "0.5"]) in (0, None)
+    assert main(["train", "forecaster", "--out", "x"]) in (0, None)
+    assert (seen[0].estimated_start_subjects, seen[0].person_balance) == (("47", "69"), 0.5)
+    assert (seen[1].estimated_start_subjects, seen[1].person_balance) == (None, 0.0)
+    monkeypatch.setattr(P, "train_forecaster", real)
+    capsys.readouterr()
+    for extra, msg in ((["--start-from-estimate", "0.5", "--estimated-start-subjects", "16"], "'16' has no training"),
+                       (["--estimated-start-subjects", "47"], "needs --start-from-estimate")):
+        out = tmp_path / "model"
+        assert main(["train", "forecaster", "--data", str(embedded_dataset.path), "--out", str(out), "--quiet",
+                     *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], err
+        assert not out.exists()

@@ -307,6 +307,8 @@ class ForecastRun:
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
     action_filter: float = 0.0            # α of a low-pass on the PD targets, also in every forecast (0: off)
     init_noise: float = 0.0               # std (rad) of noise on the hinge angles of the ground-truth starts (0: off)
+    estimated_start_subjects: tuple[str, ...] | None = None  # whose takes get estimated starts (None: every one)
+    person_balance: float = 0.0           # episodes drawn to even out people (0: ∝ frames; person_balance_weights)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -314,10 +316,13 @@ START_STATES_FILE = "start_states.npz"
 
 
 def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, estimator: Path,
-                            progress: bool = True, echo: Echo = print) -> list:
+                            progress: bool = True, echo: Echo = print,
+                            estimate: Sequence[bool] | None = None) -> list:
     """The estimator's state at the end of the context of every START_STRIDE-th training window of each take
     (:func:`egopose.pipelines.forecast.start_states`: the test-time start), cached in ``model/start_states.npz``
-    (reused when it was made by the same estimator for the same takes and ψ). -> [StartStates per take]"""
+    (reused when it was made by the same estimator for the same takes, ψ and ``estimate``). ``estimate`` (one
+    bool per take, default all True): the takes left out get no start state (all rows NaN: their episodes start
+    in the ground truth), and the estimator does not run on them. -> [StartStates per take]"""
     import time
 
     import numpy as np
@@ -336,6 +341,11 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
                     + sorted((estimator / "regressor").glob("*.safetensors"))] + list(takes)
                    + [hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest() for p in psi]
                    + [f"velocity over {START_VELOCITY_FRAMES} frames"])
+    if estimate is not None:
+        if len(estimate) != len(takes):
+            raise ValueError(f"estimate: one flag per take ({len(takes)}), got {len(estimate)}")
+        if not all(estimate):  # the key of an all-True mask is the key without one (old caches stay valid)
+            key = np.append(key, "estimated: " + "".join("1" if e else "0" for e in estimate))
     cache = model / START_STATES_FILE
     model.mkdir(parents=True, exist_ok=True)
     if cache.exists():
@@ -348,7 +358,10 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
     out, arrays = [], {"key": key}
     for k, (n, p) in enumerate(zip(takes, psi)):
         q = ds.take(n).qpos
-        sq, sv = start_states(est, p, q, ds.fps, CONTEXT, HORIZON, START_STRIDE, progress, n)
+        if estimate is not None and not estimate[k]:
+            sq, sv = np.full(q.shape, np.nan), np.full((q.shape[0], est.humanoid.nv), np.nan)
+        else:
+            sq, sv = start_states(est, p, q, ds.fps, CONTEXT, HORIZON, START_STRIDE, progress, n)
         out.append(StartStates(sq, sv))
         arrays[f"qpos{k}"], arrays[f"qvel{k}"] = sq, sv
     write_npz(cache, **arrays)
@@ -378,7 +391,10 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     (default: the shipped forecasters' ``egopose/pretrained/forecast_encoder``; copied into ``out/encoder``),
     optionally warm-started from a tracker (``init_from``). With ``run.start_from_estimate`` = P, that share of the
     episodes starts in the estimator's state after the context (``run.estimator``, default the shipped one, on its
-    own ψ; :func:`forecaster_start_states`) instead of the ground truth. Writes ``out/model.json`` and
+    own ψ; :func:`forecaster_start_states`) instead of the ground truth — of every take, or with
+    ``run.estimated_start_subjects`` of those people's takes only (the others always start in the ground truth).
+    ``run.person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`).
+    Writes ``out/model.json`` and
     ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
     import dataclasses
     import shutil
@@ -411,6 +427,24 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
         if not (est_dir / "policy" / "policy.safetensors").exists():
             raise InputError(est_dir / "policy" / "policy.safetensors", "missing: not an estimation model folder")
         meta.update(start_from_estimate=run.start_from_estimate, start_estimator=str(est_dir))
+    estimate = None
+    if run.estimated_start_subjects is not None:
+        if est_dir is None:
+            raise InputError(None, "--estimated-start-subjects needs --start-from-estimate P > 0")
+        train_subjects = {ds.entry(n)["subject"] for n in takes}
+        bad = [s for s in run.estimated_start_subjects if s not in train_subjects]
+        if bad:
+            raise InputError(ds.path, f"--estimated-start-subjects: {bad[0]!r} has no training take here "
+                             f"(training subjects: {', '.join(sorted(train_subjects))})")
+        chosen = set(run.estimated_start_subjects)
+        estimate = [ds.entry(n)["subject"] in chosen for n in takes]
+        meta.update(estimated_start_subjects=sorted(chosen))
+    weights = None
+    if run.person_balance > 0:
+        from egopose.data.protocols import person_balance_weights
+
+        weights = person_balance_weights(ds, takes, run.person_balance)
+        meta.update(person_balance=run.person_balance)
     if (model / MODEL_FILE).exists():  # a resume must continue the same run
         old = read_model_meta(model)
         for k in ("dataset", "held_out_subject", "training_takes", "encoder_sha256"):
@@ -428,13 +462,14 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               init_from=None if init_from is None else str(init_from),
                               env=forecast_env(run),
                               net=ForecastNetConfig(velocity_lead=run.velocity_target),
-                              pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames)
+                              pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames,
+                              take_weights=weights)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
     starts = None
     if est_dir is not None:  # the estimator's start states come from its own ψ
         same = read_encoder_meta(est_dir / "encoder")["weights_sha256"] == meta["encoder_sha256"]
         est_psi = psi if same else load_training_psi(ds, list(takes), est_dir / "encoder")
-        starts = forecaster_start_states(model, ds, takes, est_psi, est_dir, progress, echo)
+        starts = forecaster_start_states(model, ds, takes, est_psi, est_dir, progress, echo, estimate)
     trainer = ForecastTrainer(cfg, psi=psi, progress=progress, start_states=starts)
     if not (model / MODEL_ENCODER_SUBDIR / "encoder.safetensors").exists():  # the model carries its ψ encoder
         model.mkdir(parents=True, exist_ok=True)

@@ -84,6 +84,7 @@ class ForecastTrainConfig:
     init_from: str | None = None           # warm start from a tracking policy (see the module docstring)
     pretrain_steps: int = 0                # supervised steps of the forecast half before PPO (forecast_pretrain)
     pretrain_self_frames: int = 0          # ... auto-conditioned: own forecasts after every 5 ground-truth inputs
+    take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
 
 
 def config_from_json(d: dict, path: str | Path | None = None) -> ForecastTrainConfig:
@@ -95,6 +96,8 @@ def config_from_json(d: dict, path: str | Path | None = None) -> ForecastTrainCo
             raise ValueError(f"unknown settings: {', '.join(unknown)}")
         d = dict(d)
         d["takes"] = tuple(d["takes"])
+        if d.get("take_weights") is not None:
+            d["take_weights"] = tuple(float(w) for w in d["take_weights"])
         d["env"] = EnvConfig.from_dict(d.get("env", {}))
         ppo = d.get("ppo", {})
         bad = set(ppo) - {f.name for f in dataclasses.fields(PPOConfig)}
@@ -146,7 +149,9 @@ class ForecastTrainer:
         self.layout = StateLayout(h.num_hinges)
         self.references = load_references(ds, list(cfg.takes), h)
         self.start_states = start_states
-        env = ImitationBatch(h, self.references, cfg.num_envs, cfg.env, seed=cfg.seed, start_states=start_states)
+        weights = None if cfg.take_weights is None else np.asarray(cfg.take_weights, dtype=float)
+        env = ImitationBatch(h, self.references, cfg.num_envs, cfg.env, seed=cfg.seed, start_states=start_states,
+                             take_weights=weights)
         self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
         S, H = self.layout.size, h.num_hinges
         self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)
