@@ -200,7 +200,8 @@ def cmd_train_forecaster(args) -> None:
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
                       action_filter=args.action_filter, init_noise=args.init_noise,
                       estimated_start_subjects=None if args.estimated_start_subjects is None
-                      else tuple(args.estimated_start_subjects), person_balance=args.balance_people)
+                      else tuple(args.estimated_start_subjects), person_balance=args.balance_people,
+                      leave_out_takes=tuple(args.leave_out_takes or ()))
     train_forecaster(args.out, args.data, args.held_out, args.init_from, args.encoder, run, progress=args.progress)
 
 
@@ -531,6 +532,9 @@ def _train_parser(sub) -> None:
                    "window are estimated once and cached in OUT/start_states.npz")
     p.add_argument("--estimator", metavar="DIR", help="estimation model of those start states (default: the shipped "
                    "egopose/pretrained/estimator)")
+    p.add_argument("--leave-out-takes", nargs="+", metavar="TAKE",
+                   help="training takes to leave out by name (e.g. a pool's copies of the protocol dataset's test "
+                   "frames; docs/forecasting.md)")
     p.add_argument("--estimated-start-subjects", nargs="+", metavar="SUBJECT",
                    help="only these people's training takes start in the estimator's state (default: every take); "
                    "the others always start in the ground truth (for a pool of rigs the estimator was not made "

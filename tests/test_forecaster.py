@@ -817,18 +817,44 @@ def test_pool_options_reach_the_run_and_bad_subjects_are_refused(embedded_datase
     seen = []
     real = P.train_forecaster
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
-    assert main(["train", "forecaster", "--out", "x", "--start-from-estimate", "0.5",
+    assert main(["train", "forecaster", "--out", "x", "--start-from-estimate", "0.5", "--leave-out-takes", "a", "b",
                  "--estimated-start-subjects", "47", "69", "--balance-people", "0.5"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
-    assert (seen[0].estimated_start_subjects, seen[0].person_balance) == (("47", "69"), 0.5)
-    assert (seen[1].estimated_start_subjects, seen[1].person_balance) == (None, 0.0)
+    assert (seen[0].estimated_start_subjects, seen[0].person_balance, seen[0].leave_out_takes) == (
+        ("47", "69"), 0.5, ("a", "b"))
+    assert (seen[1].estimated_start_subjects, seen[1].person_balance, seen[1].leave_out_takes) == (None, 0.0, ())
     monkeypatch.setattr(P, "train_forecaster", real)
     capsys.readouterr()
     for extra, msg in ((["--start-from-estimate", "0.5", "--estimated-start-subjects", "16"], "'16' has no training"),
-                       (["--estimated-start-subjects", "47"], "needs --start-from-estimate")):
+                       (["--estimated-start-subjects", "47"], "needs --start-from-estimate"),
+                       (["--leave-out-takes", "cmu016_train0"], "'cmu016_train0' is not a training take")):
         out = tmp_path / "model"
         assert main(["train", "forecaster", "--data", str(embedded_dataset.path), "--out", str(out), "--quiet",
                      *extra]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], err
         assert not out.exists()
+
+
+def test_left_out_takes_are_not_trained_on(embedded_dataset, tmp_path, monkeypatch):
+    """``leave_out_takes`` removes those takes from the training takes the run reads (and nothing else)."""
+    import egopose.rl.forecast_trainer as ft
+    from egopose.data.protocols import training_takes
+    from egopose.pipelines.train import ForecastRun, train_forecaster
+
+    read = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_psi(ds, takes, enc, family="lab"):
+        read.append(list(takes))
+        raise Stop
+
+    monkeypatch.setattr(ft, "load_training_psi", fake_psi)
+    all_takes = training_takes(embedded_dataset, "16")
+    for left in ((), (all_takes[1],)):
+        with pytest.raises(Stop):
+            train_forecaster(tmp_path / f"m{len(left)}", embedded_dataset.path, "16",
+                             run=ForecastRun(leave_out_takes=left), progress=False, echo=lambda m: None)
+    assert read == [all_takes, [n for n in all_takes if n != all_takes[1]]]

@@ -309,6 +309,7 @@ class ForecastRun:
     init_noise: float = 0.0               # std (rad) of noise on the hinge angles of the ground-truth starts (0: off)
     estimated_start_subjects: tuple[str, ...] | None = None  # whose takes get estimated starts (None: every one)
     person_balance: float = 0.0           # episodes drawn to even out people (0: ∝ frames; person_balance_weights)
+    leave_out_takes: tuple[str, ...] = ()  # training takes left out by name (e.g. a pool's copies of test frames)
 
 
 #: the cached start states of a forecasting model folder (``start_from_estimate`` > 0)
@@ -394,6 +395,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     own ψ; :func:`forecaster_start_states`) instead of the ground truth — of every take, or with
     ``run.estimated_start_subjects`` of those people's takes only (the others always start in the ground truth).
     ``run.person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`).
+    ``run.leave_out_takes``: training takes dropped by name (a pool's copies of another dataset's test frames).
     Writes ``out/model.json`` and
     ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
     import dataclasses
@@ -412,6 +414,11 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     ds = open_dataset(data, progress=progress)
     s0 = held_out_subject(ds, held_out)
     takes = training_takes(ds, s0)
+    unknown = [n for n in run.leave_out_takes if n not in takes]
+    if unknown:
+        raise InputError(ds.path, f"--leave-out-takes: {unknown[0]!r} is not a training take of this dataset "
+                         f"(held-out subject {s0})")
+    takes = [n for n in takes if n not in set(run.leave_out_takes)]
     enc = Path(encoder) if encoder is not None else pretrained_dir("forecast_encoder")
     read_encoder_meta(enc)  # a missing or damaged encoder stops here
     meta = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
@@ -419,6 +426,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
             "encoder_sha256": file_sha256(enc / "encoder.safetensors"),
             "context_frames": CONTEXT, "horizon": HORIZON,
             "init_from": None if init_from is None else str(init_from)}
+    if run.leave_out_takes:
+        meta.update(left_out_takes=sorted(run.leave_out_takes))
     if not 0.0 <= run.start_from_estimate <= 1.0:
         raise InputError(None, f"--start-from-estimate is a probability, not {run.start_from_estimate}")
     est_dir = None
