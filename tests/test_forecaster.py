@@ -639,23 +639,30 @@ def test_estimated_start_states_are_the_estimators_and_cached(embedded_dataset, 
     assert (tmp_path / START_STATES_FILE).exists()
 
 
-def test_start_state_cache_is_keyed_by_psi(embedded_dataset, tmp_path, monkeypatch, one_thread):
-    """Other ψ for the same takes (another encoder) must not reuse the cached start states."""
+def _count_estimations(monkeypatch) -> list:
+    """Count the calls of the start-state estimation (:func:`egopose.pipelines.forecast.start_states`); the list
+    grows by one per take estimated."""
     import egopose.pipelines.forecast as fc
-    from egopose.pipelines.train import forecaster_start_states
-    from egopose.pretrained import pretrained_dir
 
-    name = min((n for n in embedded_dataset.take_names if embedded_dataset.take(n).num_frames >= CONTEXT + HORIZON + 4),
-               key=lambda n: embedded_dataset.take(n).num_frames)
-    psi = _psi(embedded_dataset, [name])
-    calls = []
-    real = fc.start_states
+    calls, real = [], fc.start_states
 
     def counted(*a, **k):
         calls.append(1)
         return real(*a, **k)
 
     monkeypatch.setattr(fc, "start_states", counted)
+    return calls
+
+
+def test_start_state_cache_is_keyed_by_psi(embedded_dataset, tmp_path, monkeypatch, one_thread):
+    """Other ψ for the same takes (another encoder) must not reuse the cached start states."""
+    from egopose.pipelines.train import forecaster_start_states
+    from egopose.pretrained import pretrained_dir
+
+    name = min((n for n in embedded_dataset.take_names if embedded_dataset.take(n).num_frames >= CONTEXT + HORIZON + 4),
+               key=lambda n: embedded_dataset.take(n).num_frames)
+    psi = _psi(embedded_dataset, [name])
+    calls = _count_estimations(monkeypatch)
     est = pretrained_dir("estimator")
     forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est, progress=False, echo=lambda m: None)
     forecaster_start_states(tmp_path, embedded_dataset, [name], psi, est, progress=False, echo=lambda m: None)
@@ -764,21 +771,13 @@ def test_a_pretrained_run_checkpoints_before_ppo_and_resumes_without_refitting(e
 def test_estimated_starts_only_for_the_chosen_takes(embedded_dataset, tmp_path, monkeypatch, one_thread):
     """``estimate`` leaves the unflagged takes without start states (every row NaN, the estimator not run on them),
     keeps the flagged take's states those of an unmasked call, and keys the cache by the mask."""
-    import egopose.pipelines.forecast as fc
     from egopose.pipelines.train import forecaster_start_states
     from egopose.pretrained import pretrained_dir
 
     names = _takes(embedded_dataset)
     psi = _psi(embedded_dataset, names)
     est = pretrained_dir("estimator")
-    calls = []
-    real = fc.start_states
-
-    def counted(*a, **k):
-        calls.append(1)
-        return real(*a, **k)
-
-    monkeypatch.setattr(fc, "start_states", counted)
+    calls = _count_estimations(monkeypatch)
     quiet = dict(progress=False, echo=lambda m: None)
     got = forecaster_start_states(tmp_path / "m", embedded_dataset, names, psi, est, estimate=[True, False], **quiet)
     assert len(calls) == 1
