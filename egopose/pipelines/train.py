@@ -396,8 +396,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     ``run.estimated_start_subjects`` of those people's takes only (the others always start in the ground truth).
     ``run.person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`).
     ``run.leave_out_takes``: training takes dropped by name (a pool's copies of another dataset's test frames).
-    Writes ``out/model.json`` and
-    ``out/policy/`` (checkpoint, train_log.csv); resumes from ``out/policy/checkpoint``."""
+    Writes ``out/model.json`` and ``out/policy/`` (checkpoint, train_log.csv); resumes from
+    ``out/policy/checkpoint``."""
     import dataclasses
     import shutil
 
@@ -418,7 +418,8 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
     if unknown:
         raise InputError(ds.path, f"--leave-out-takes: {unknown[0]!r} is not a training take of this dataset "
                          f"(held-out subject {s0})")
-    takes = [n for n in takes if n not in set(run.leave_out_takes)]
+    left_out = set(run.leave_out_takes)
+    takes = [n for n in takes if n not in left_out]
     enc = Path(encoder) if encoder is not None else pretrained_dir("forecast_encoder")
     read_encoder_meta(enc)  # a missing or damaged encoder stops here
     meta = {"dataset": str(ds.path), "held_out_subject": s0, "training_takes": takes, "family": "lab",
