@@ -180,6 +180,12 @@ def cmd_train_regressor(args) -> None:
     train_regressor(args.out, args.data, args.held_out, args.encoder, run, progress=args.progress)
 
 
+def cmd_train_guides(args) -> None:
+    from egopose.pipelines import train_guides
+
+    train_guides(args.out, args.by, progress=args.progress)
+
+
 def cmd_train_estimator(args) -> None:
     from egopose.pipelines import train_estimator
 
@@ -474,6 +480,18 @@ def _train_parser(sub) -> None:
                      help="held-out frames encoded per validation, at most (default 4096)")
     e2e.add_argument("--device", default="cpu", metavar="DEV", help="torch device, e.g. cuda (default cpu)")
     p.set_defaults(func=cmd_train_regressor)
+    p = tr.add_parser("guides", help="the estimation policy's training guides as F is on a new person",
+                      description="Rewrite the training guides (OUT/guides_train.npz) of the estimation model OUT: "
+                      "each training take predicted by an F of the model's own recipe (its steps, seed and "
+                      "settings) trained on the other people's takes (--by person) or on every other take "
+                      "(--by take), on the model's encoder. 'train regressor' holds out thirds of every take "
+                      "instead, so its guides come from an F that has seen the person. F, the encoder and the "
+                      "policy are kept; model.json records the scheme and both guides' errors. Copy the folder "
+                      "first to keep the old guides. Not for an F trained end to end (its encoder saw every take).")
+    _add_out(p, "estimation model folder (from 'train regressor'); its guides are replaced")
+    p.add_argument("--by", choices=["person", "take"], default="person",
+                   help="what one fold holds out (default: person)")
+    p.set_defaults(func=cmd_train_guides)
     p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
                       description="Train the estimation policy with PPO on the training takes of the estimation model "
                       "OUT (written by 'egopose train regressor --out OUT'): 200-frame episodes from the ground-truth "

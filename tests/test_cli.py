@@ -31,7 +31,7 @@ def test_the_command_list_is_complete():
                       ("mocap", "import"), ("mocap", "show"), ("data", "build"), ("data", "info"),
                       ("video", "render"), ("video", "import"), ("video", "show"), ("features", "compute"),
                       ("features", "train-encoder"), ("train", "tracker"), ("train", "regressor"),
-                      ("train", "estimator"), ("train", "forecaster"), ("train", "forecast-baseline"), ("train", "pathpose"),
+                      ("train", "guides"), ("train", "estimator"), ("train", "forecaster"), ("train", "forecast-baseline"), ("train", "pathpose"),
                           ("forecast",),
                       ("stream",), ("view",)}
     assert {(), ("humanoid",), ("mocap",), ("data",), ("video",), ("features",), ("train",)} <= set(COMMANDS)

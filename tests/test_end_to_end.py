@@ -224,3 +224,40 @@ def test_scratch_and_finetune_together_is_refused(videos, tmp_path, capsys):
     assert main(["train", "regressor", "--data", str(videos.path), "--out", str(tmp_path / "m"),
                  "--finetune-encoder", "--scratch-encoder"]) == 2
     assert "give one of them" in capsys.readouterr().err
+
+
+def test_train_guides_by_person_replaces_only_the_guides(videos, tiny_encoder, tmp_path, capsys):
+    """``train guides --by person``: every training take's guide from an F that never saw its person, F and the
+    encoder untouched, deterministic, recorded in model.json; an end-to-end model is refused untouched."""
+    model = tmp_path / "model"
+    args = ["--steps", "3", "--window", "8", "--batch", "2", "--scenes", "2"]
+    assert main(["train", "regressor", "--data", str(videos.path), "--out", str(model), "--encoder",
+                 str(tiny_encoder), *args]) == 0
+    before = {f: (model / f).read_bytes() for f in ("regressor/regressor.safetensors", "encoder/encoder.safetensors")}
+    with np.load(model / "guides_train.npz") as g:
+        old = {k: g[k] for k in g.files}
+    capsys.readouterr()
+    assert main(["train", "guides", "--out", str(model), "--by", "person", "-q"]) == 0
+    assert "never saw its person (4 folds of" in capsys.readouterr().out
+    assert all((model / f).read_bytes() == b for f, b in before.items())
+    with np.load(model / "guides_train.npz") as g:
+        new = {k: g[k] for k in g.files}
+    assert new.keys() == old.keys()
+    assert all(new[k].shape == old[k].shape for k in new) and not all(np.allclose(new[k], old[k]) for k in new)
+    rec = json.loads((model / "model.json").read_text())["guides"]
+    assert rec["by"] == "person" and rec["groups"] == ["47", "56", "69", "77"]
+    assert rec["steps"] == load_regressor(model / "regressor").train.steps
+    assert rec["replaced_mse_standardised"]["all"] > 0 and rec["mse_standardised"]["pose"] > 0
+    first = (model / "guides_train.npz").read_bytes()
+    assert main(["train", "guides", "--out", str(model), "-q"]) == 0
+    assert (model / "guides_train.npz").read_bytes() == first  # the same folds, seeds and steps: the same guides
+
+    e2e = tmp_path / "e2e"
+    assert main(["train", "regressor", "--data", str(videos.path), "--out", str(e2e), "--finetune-encoder",
+                 "--encoder", str(tiny_encoder), *E2E_ARGS]) == 0
+    kept = (e2e / "guides_train.npz").read_bytes()
+    capsys.readouterr()
+    assert main(["train", "guides", "--out", str(e2e)]) == 2
+    err = capsys.readouterr().err
+    assert "regressor.json" in err and "end to end" in err and "Traceback" not in err
+    assert (e2e / "guides_train.npz").read_bytes() == kept

@@ -236,3 +236,41 @@ def test_starts_in_the_estimate_need_its_states(embedded_dataset, humanoid):
     with pytest.raises(ValueError, match="needs guides"):
         ImitationBatch(humanoid, refs, 1, cfg)
     ImitationBatch(humanoid, refs, 1, ESTIMATION_ENV, guides=[Guide(g.obs, g.base)])  # no such starts: fine
+
+
+def test_leave_group_out_predicts_each_person_with_a_model_that_never_saw_them(monkeypatch):
+    from egopose.models import regressor as R
+
+    runs = []
+
+    class Fake:
+        def __init__(self, parts):
+            self.parts = parts
+
+        def predict(self, psi):
+            # 1 on every frame this model trained on, so any leak shows
+            trained = np.zeros(len(psi))
+            for p, _ in self.parts:
+                for row in p:
+                    trained[np.all(psi == row, axis=1)] = 1
+            return np.repeat(trained[:, None], 2, 1), np.full((len(psi), 3), len(runs), np.float32)
+
+    def fake_train(parts, cfg, model_cfg=None, callback=None, val=()):
+        assert not val  # no step is picked on the frames it will predict
+        runs.append((cfg.seed, cfg.steps, len(parts)))
+        return Fake(parts)
+
+    monkeypatch.setattr(R, "train_regressor", fake_train)
+    rng = np.random.default_rng(0)
+    seqs = [(rng.normal(size=(n, 4)), np.zeros((n, 2))) for n in (31, 17, 12)]
+    views = [[rng.normal(size=(31, 4))], [], []]           # take 0 in a second scene
+    out = R.leave_group_out_predictions(seqs, ["b", "a", "b"], R.RegressorTrainConfig(steps=7, seed=2), views=views)
+    # fold 0 holds out "a" (trains on takes 0, its view, and 2), fold 1 holds out "b" (trains on take 1)
+    assert runs == [(2 + 101, 7, 3), (2 + 202, 7, 1)]
+    for (z_hat, phi), fold in zip(out, (2, 1, 2)):
+        assert (z_hat == 0).all()            # no take was predicted by a model that saw a frame of its group
+        assert (phi == fold).all()           # ... and each by its own group's fold
+    with pytest.raises(ValueError, match="at least two groups"):
+        R.leave_group_out_predictions(seqs, ["a", "a", "a"])
+    with pytest.raises(ValueError, match="group labels"):
+        R.leave_group_out_predictions(seqs, ["a", "b"])

@@ -5,6 +5,7 @@ Layout (``MODEL/``)::
     encoder/      flow CNN (encoder.safetensors + encoder.json)          — ψ_t from optical flow
     regressor/    state regressor F (regressor.safetensors + .json)      — ẑ_t, φ_t from ψ
     guides_train.npz  cross-fitted F outputs on the training takes        — what the policy trains on
+                      (``write_group_guides``: each take's from an F that never saw its person)
     policy/       estimation policy, value and z-filter (PPO checkpoint)  — π(a | z_t, φ_t), V(s)
     model.json    dataset, held-out subject, training takes, commands
 
@@ -86,6 +87,27 @@ def _video_flow(d: Path, take: str, flow_cfg) -> np.ndarray:
     return read_cached_flow(d, flow_cfg)
 
 
+def _training_inputs(ds, takes: list[str], scenes: int, read: Callable[[Path, str], np.ndarray]):
+    """F's training sequences: per take (input of scene 0 (T, ...), state z (T, S)) and the inputs of its other
+    scenes (``video_pool``); ``read(video_dir, take)`` gives one input (ψ, or the cached flow)."""
+    from egopose.data.protocols import video_pool
+    from egopose.sim.features import state_vector
+
+    pool = video_pool(ds, takes, scenes=scenes)
+    seqs, views = [], []
+    for n in takes:
+        t = ds.take(n)
+        xs = []
+        for d in pool[n]:
+            x = read(d, n)
+            if len(x) != t.num_frames:
+                raise InputError(d, f"{len(x)} video frames but {t.num_frames} poses")
+            xs.append(x)
+        seqs.append((xs[0], state_vector(t.qpos, t.qvel)))
+        views.append(xs[1:])
+    return seqs, views
+
+
 def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: str | None = None,
                                 encoder_dir: str | Path | None = None, cfg=None, folds: int = 3,
                                 callback: Callable[[dict], None] | None = None, scenes: int = 1,
@@ -107,7 +129,7 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
             stays frozen and is copied.
     """
     from egopose.data.dataset import Dataset, check_scenes
-    from egopose.data.protocols import held_out_subject, training_takes, video_pool
+    from egopose.data.protocols import held_out_subject, training_takes
     from egopose.data.provenance import PROVENANCE_FILE, write_provenance
     from egopose.features.cache import default_encoder_dir
     from egopose.features.cnn import EncoderConfig, load_encoder, save_encoder
@@ -115,7 +137,7 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
                                           train_regressor)
     from egopose.rl.estimation import guide_from_estimate
     from egopose.rl.guides import save_guides
-    from egopose.sim.features import StateLayout, state_vector
+    from egopose.sim.features import StateLayout
 
     ds = Dataset(dataset)
     out = Path(out)
@@ -132,18 +154,8 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
     else:
         enc_dir = Path(encoder_dir) if encoder_dir else default_encoder_dir(ds.path)
         enc = load_encoder(enc_dir)
-    pool = video_pool(ds, takes, scenes=scenes)
-    seqs, views = [], []
-    for n in takes:
-        t = ds.take(n)
-        xs = []
-        for d in pool[n]:
-            x = _video_psi(d, d.parent.name, n, enc) if end_to_end is None else _video_flow(d, n, enc.flow)
-            if len(x) != t.num_frames:
-                raise InputError(d, f"{len(x)} video frames but {t.num_frames} poses")
-            xs.append(x)
-        seqs.append((xs[0], state_vector(t.qpos, t.qvel)))
-        views.append(xs[1:])
+    seqs, views = _training_inputs(ds, takes, scenes, (lambda d, n: _video_psi(d, d.parent.name, n, enc))
+                                   if end_to_end is None else (lambda d, n: _video_flow(d, n, enc.flow)))
     fit = None
     if end_to_end is not None:
         from egopose.models.end_to_end import crossfit_fit, train_end_to_end
@@ -189,4 +201,66 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
                          "crossfit_val_curve": val_curve, "crossfit_mse_standardised": mse_cf,
                          **({"end_to_end": e2e_rec} if e2e_rec else {})}}
     write_json(out / MODEL_FILE, rec)
+    return rec
+
+
+#: how ``egopose train guides`` groups the training takes: one fold per person, or per take
+GUIDE_GROUPS = ("person", "take")
+
+
+def write_group_guides(model_dir: str | Path, by: str = "person",
+                       callback: Callable[[dict], None] | None = None) -> dict:
+    """Rewrite ``MODEL/guides_train.npz`` with F's outputs as on a new person: each training take is predicted
+    by an F trained on the other people's takes (``by="person"``; ``"take"``: on every other take) with the
+    model's own F recipe (its ``regressor.json`` training config, hence its number of steps), on the model's
+    own encoder (:func:`~egopose.models.regressor.leave_group_out_predictions`). F itself, the encoder and
+    the policy stay as they are; ``model.json`` records the scheme under ``"guides"`` with the standardised
+    MSE of the old and the new guides (every state dimension, and the pose ones). The old guides are
+    replaced (copy the folder first to keep them). A model whose encoder was trained end to end is refused:
+    that encoder has seen every training take's video, the held-out people's too."""
+    from egopose.data.dataset import Dataset
+    from egopose.features.cnn import load_encoder
+    from egopose.models.regressor import leave_group_out_predictions, load_regressor, validation_dims
+    from egopose.rl.estimation import guide_from_estimate
+    from egopose.rl.guides import load_guides, save_guides
+    from egopose.sim.features import StateLayout
+
+    model = Path(model_dir)
+    if by not in GUIDE_GROUPS:
+        raise InputError(None, f"--by must be one of {', '.join(GUIDE_GROUPS)}, not {by!r}")
+    meta = read_model_meta(model, required=True)
+    ds = Dataset(meta["dataset"])
+    check_model_dataset(model, meta, ds)
+    full = load_regressor(model / "regressor")
+    reg_meta = read_json(model / "regressor" / "regressor.json")
+    if reg_meta.get("end_to_end") or meta.get("regressor", {}).get("end_to_end"):
+        raise InputError(model / "regressor" / "regressor.json", "F was trained end to end with its encoder, which "
+                         "has seen every training take: guides by held-out group need a frozen encoder")
+    takes = list(meta["training_takes"])
+    groups = [ds.entry(n)["subject"] if by == "person" else n for n in takes]
+    if len(set(groups)) < 2:
+        raise InputError(model / MODEL_FILE, f"one {by} in the training takes ({groups[0]}): nothing to hold out")
+    enc = load_encoder(model / "encoder")
+    seqs, views = _training_inputs(ds, takes, int(meta.get("scenes", 1)),
+                                   lambda d, n: _video_psi(d, d.parent.name, n, enc))
+    preds = leave_group_out_predictions(seqs, groups, full.train, callback, views)
+    dims = validation_dims(seqs[0][1].shape[1], "pose")
+
+    def mse(z_hats) -> dict:
+        e = [(full.z_scaler.encode(zh) - full.z_scaler.encode(z)) ** 2 for zh, (_, z) in zip(z_hats, seqs)]
+        return {"all": float(np.mean([x.sum(1).mean() for x in e])),
+                "pose": float(np.mean([x[:, dims].sum(1).mean() for x in e]))}
+
+    guides_file = model / "guides_train.npz"
+    old = None
+    if guides_file.exists():
+        olds = load_guides(guides_file, takes)
+        if all(g.state is not None for g in olds):
+            old = mse([g.state for g in olds])
+    layout = StateLayout((seqs[0][1].shape[1] - 11) // 2)
+    save_guides(guides_file, {n: guide_from_estimate(z_hat, phi, layout) for n, (z_hat, phi) in zip(takes, preds)})
+    rec = {"by": by, "groups": sorted(set(groups)), "steps": full.train.steps, "seed": full.train.seed,
+           "mse_standardised": mse([z for z, _ in preds]), "replaced_mse_standardised": old}
+    meta["guides"] = rec
+    write_json(model / MODEL_FILE, meta)
     return rec

@@ -359,6 +359,37 @@ def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: Regress
     return list(zip(zs, phis)), mean_val
 
 
+def leave_group_out_predictions(seqs: Sequence[Sequence_], groups: Sequence[str],
+                                cfg: RegressorTrainConfig = RegressorTrainConfig(),
+                                callback: Callable[[dict], None] | None = None,
+                                views: Sequence[Sequence[np.ndarray]] | None = None
+                                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """F's output on training takes as it is on a *person* it never saw: for every group label ``g`` (a
+    person, or a take; sorted), an F trained on the takes of every other group (their ``views`` too) for
+    exactly ``cfg.steps`` steps — the full F's recipe, no step picked on the predicted frames — predicts the
+    takes of ``g`` (whole-take context). Returns per take (z (T, S), φ (T, C)). :func:`crossfit_predictions`
+    holds out pieces of every take instead, so its F has seen the person of the frames it predicts.
+
+    Fold ``k`` (the ``k``-th label) trains with seed ``cfg.seed + 101 (k + 1)``. Needs at least two groups."""
+    if len(groups) != len(seqs):
+        raise ValueError(f"{len(groups)} group labels for {len(seqs)} takes")
+    labels = sorted(set(groups))
+    if len(labels) < 2:
+        raise ValueError(f"leaving a group out needs at least two groups, got {labels}")
+    views = views or [[] for _ in seqs]
+    if len(views) != len(seqs):
+        raise ValueError(f"{len(views)} view lists for {len(seqs)} takes")
+    out: list = [None] * len(seqs)
+    for k, g in enumerate(labels):
+        parts = [(v, z) for (x, z), more, gi in zip(seqs, views, groups) if gi != g for v in [x, *more]]
+        f = train_regressor(parts, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)),
+                            callback=None if callback is None else (lambda r, g=g: callback({"group": g, **r})))
+        for i, ((x, _), gi) in enumerate(zip(seqs, groups)):
+            if gi == g:
+                out[i] = f.predict(x)
+    return out
+
+
 def save_regressor(directory: str | Path, tr: TrainedRegressor, extra: dict | None = None) -> Path:
     """``regressor.safetensors`` (weights and scalers) then ``regressor.json`` (configs, history)."""
     directory = Path(directory)

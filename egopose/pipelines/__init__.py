@@ -21,6 +21,7 @@ command                    job
 ``features train-encoder`` :func:`train_encoder`
 ``train tracker``          :func:`train_tracker`
 ``train regressor``        :func:`train_regressor`
+``train guides``           :func:`train_guides`
 ``train estimator``        :func:`train_estimator`
 ``train forecaster``       :func:`train_forecaster`
 ``train pathpose``         :func:`train_pathpose`
@@ -41,11 +42,12 @@ from egopose.pipelines.estimate import demo, estimate_video, evaluate, train_pat
 from egopose.pipelines.forecast import evaluate_forecast, forecast_video, train_forecast_baseline
 from egopose.pipelines.stream import stream_video, view_result
 from egopose.pipelines.train import (ForecastRun, PPORun, RegressorRun, train_encoder, train_estimator, train_forecaster,
-                                    train_regressor, train_tracker)
+                                    train_guides, train_regressor, train_tracker)
 
 __all__ = ["ForecastRun", "PPORun", "RegressorRun", "build_data", "build_humanoid", "compute_features", "data_info",
            "default_model_dir", "demo", "ensure_video", "estimate_video", "evaluate", "evaluate_forecast",
            "forecast_video", "humanoid_info", "import_mocap", "import_videos", "open_dataset", "read_frames",
            "render_mocap_take", "render_video", "show_mocap", "show_video", "stream_video", "train_encoder",
-           "train_estimator", "train_forecast_baseline", "train_pathpose", "train_forecaster", "train_regressor", "train_tracker",
+           "train_estimator", "train_forecast_baseline", "train_guides", "train_pathpose", "train_forecaster",
+           "train_regressor", "train_tracker",
            "view_result"]

@@ -233,6 +233,34 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
     return rec
 
 
+def train_guides(out: str | Path, by: str = "person", progress: bool = True, echo: Echo = print) -> dict:
+    """``egopose train guides``: rewrite the estimation model ``out``'s training guides with F's outputs as on a
+    person it never saw (:func:`~egopose.models.estimator.write_group_guides`: each training take predicted by an
+    F of the model's recipe trained on the other people's takes, ``by="take"``: on the other takes); F, the
+    encoder and the policy are kept. Returns the ``model.json`` record."""
+    from tqdm import tqdm
+
+    from egopose.models.estimator import write_group_guides
+
+    check_output_path(out, "dir", "--out")
+    bar = tqdm(desc=f"guides by {by}", unit="step", disable=not progress)
+
+    def report(r: dict) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"{by} {r['group']} held out")
+
+    try:
+        rec = write_group_guides(out, by, callback=report)
+    finally:
+        bar.close()
+    old, new = rec["replaced_mse_standardised"], rec["mse_standardised"]
+    was = "" if old is None else f" (the replaced guides: {old['all']:.2f} / {old['pose']:.2f})"
+    echo(f"wrote {out}/guides_train.npz: every training take predicted by an F that never saw its {by} "
+         f"({len(rec['groups'])} folds of {rec['steps']} steps); standardised MSE {new['all']:.2f}, pose "
+         f"{new['pose']:.2f}{was}")
+    return rec
+
+
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
                     velocity_target: bool = False, vgail: bool = False, reward: str = "paper",
