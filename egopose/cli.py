@@ -183,7 +183,7 @@ def cmd_train_regressor(args) -> None:
 def cmd_train_guides(args) -> None:
     from egopose.pipelines import train_guides
 
-    train_guides(args.out, args.by, progress=args.progress)
+    train_guides(args.out, args.by, args.align_context, progress=args.progress)
 
 
 def cmd_train_estimator(args) -> None:
@@ -483,14 +483,21 @@ def _train_parser(sub) -> None:
     p = tr.add_parser("guides", help="the estimation policy's training guides as F is on a new person",
                       description="Rewrite the training guides (OUT/guides_train.npz) of the estimation model OUT: "
                       "each training take predicted by an F of the model's own recipe (its steps, seed and "
-                      "settings) trained on the other people's takes (--by person) or on every other take "
-                      "(--by take), on the model's encoder. 'train regressor' holds out thirds of every take "
-                      "instead, so its guides come from an F that has seen the person. F, the encoder and the "
-                      "policy are kept; model.json records the scheme and both guides' errors. Copy the folder "
-                      "first to keep the old guides. Not for an F trained end to end (its encoder saw every take).")
+                      "settings, no step picked on the predicted frames) trained on the other people's takes (--by "
+                      "person: F as on a new person), on every other take (--by take) or on the other thirds of "
+                      "every take (--by piece: the cross-fit of 'train regressor', whose F has seen the person), on "
+                      "the model's encoder; --align-context puts each copy's visual context in the full F's "
+                      "coordinates. F, the encoder and the policy are kept; model.json records the scheme and both "
+                      "guides' errors. Copy the folder first to keep the old guides. Not for an F trained end to "
+                      "end (its encoder saw every take).")
     _add_out(p, "estimation model folder (from 'train regressor'); its guides are replaced")
-    p.add_argument("--by", choices=["person", "take"], default="person",
-                   help="what one fold holds out (default: person)")
+    p.add_argument("--by", choices=["person", "take", "piece"], default="person",
+                   help="what one fold holds out: a person, a take, or a third of every take (train regressor's "
+                   "cross-fit, with the full F's steps) (default: person)")
+    p.add_argument("--align-context", action="store_true",
+                   help="map each copy's visual context phi into the full F's coordinates (a least-squares map "
+                   "fitted on the copy's training frames): a copy's BiLSTM has coordinates of its own, unrelated "
+                   "to those of the F the policy reads at test time")
     p.set_defaults(func=cmd_train_guides)
     p = tr.add_parser("estimator", help="PPO estimation policy pi(a | z, phi) of an estimation model",
                       description="Train the estimation policy with PPO on the training takes of the estimation model "

@@ -251,6 +251,11 @@ def test_train_guides_by_person_replaces_only_the_guides(videos, tiny_encoder, t
     first = (model / "guides_train.npz").read_bytes()
     assert main(["train", "guides", "--out", str(model), "-q"]) == 0
     assert (model / "guides_train.npz").read_bytes() == first  # the same folds, seeds and steps: the same guides
+    assert main(["train", "guides", "--out", str(model), "--by", "piece", "--align-context", "-q"]) == 0
+    rec = json.loads((model / "model.json").read_text())["guides"]
+    assert rec["by"] == "piece" and rec["align_context"] and rec["folds"] == 3 and "groups" not in rec
+    with np.load(model / "guides_train.npz") as g:
+        assert all(g[k].shape == old[k].shape and np.isfinite(g[k]).all() for k in old)
 
     e2e = tmp_path / "e2e"
     assert main(["train", "regressor", "--data", str(videos.path), "--out", str(e2e), "--finetune-encoder",

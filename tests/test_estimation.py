@@ -274,3 +274,36 @@ def test_leave_group_out_predicts_each_person_with_a_model_that_never_saw_them(m
         R.leave_group_out_predictions(seqs, ["a", "a", "a"])
     with pytest.raises(ValueError, match="group labels"):
         R.leave_group_out_predictions(seqs, ["a", "b"])
+
+
+def test_context_map_recovers_an_affine_map_and_aligns_every_fold(monkeypatch):
+    """fit_context_map finds W of dst = [src, 1] W exactly; with align_to, a fold whose φ are the full F's in other
+    coordinates hands over the full F's φ on the frames it predicts (both cross-fits)."""
+    from egopose.models import regressor as R
+
+    rng = np.random.default_rng(1)
+    A, b = rng.normal(size=(4, 3)), rng.normal(size=3)
+    src = rng.normal(size=(50, 4))
+    w = R.fit_context_map(src, src @ A + b, ridge=0.0)
+    np.testing.assert_allclose(w, np.r_[A, b[None]], atol=1e-10)
+    np.testing.assert_allclose(R.apply_context_map(src, w), src @ A + b, atol=1e-5)
+    with pytest.raises(ValueError, match="same N"):
+        R.fit_context_map(src, src[:10])
+
+    M = rng.normal(size=(4, 4))
+
+    class Fold:  # a fold's φ: its input; the full F's: the input in other coordinates
+        history = []
+
+        def predict(self, x):
+            return np.zeros((len(x), 2)), x.astype(np.float32)
+
+    monkeypatch.setattr(R, "train_regressor", lambda parts, cfg, model_cfg=None, callback=None, val=(): Fold())
+    full = lambda x: (None, (x @ M + 1.0).astype(np.float32))  # noqa: E731
+    seqs = [(rng.normal(size=(n, 4)), np.zeros((n, 2))) for n in (40, 30, 25)]
+    for out in (R.leave_group_out_predictions(seqs, ["a", "b", "b"], align_to=full),
+                R.crossfit_predictions(seqs, 3, align_to=full)[0]):
+        for (x, _), (_, phi) in zip(seqs, out):
+            np.testing.assert_allclose(phi, x @ M + 1.0, atol=0.02)  # the default ridge shrinks W by ~0.1 %
+    plain = R.leave_group_out_predictions(seqs, ["a", "b", "b"])
+    assert np.allclose(plain[0][1], seqs[0][0])  # without align_to the fold's own coordinates stay

@@ -5,7 +5,7 @@ Layout (``MODEL/``)::
     encoder/      flow CNN (encoder.safetensors + encoder.json)          — ψ_t from optical flow
     regressor/    state regressor F (regressor.safetensors + .json)      — ẑ_t, φ_t from ψ
     guides_train.npz  cross-fitted F outputs on the training takes        — what the policy trains on
-                      (``write_group_guides``: each take's from an F that never saw its person)
+                      (``egopose train guides``: rewritten, e.g. from Fs that never saw the person)
     policy/       estimation policy, value and z-filter (PPO checkpoint)  — π(a | z_t, φ_t), V(s)
     model.json    dataset, held-out subject, training takes, commands
 
@@ -204,30 +204,37 @@ def train_regressor_for_dataset(dataset: str | Path, out: str | Path, held_out: 
     return rec
 
 
-#: how ``egopose train guides`` groups the training takes: one fold per person, or per take
-GUIDE_GROUPS = ("person", "take")
+#: what one fold of ``egopose train guides`` holds out: a third of every take, one person, or one take
+GUIDE_FOLDS = ("piece", "person", "take")
 
 
-def write_group_guides(model_dir: str | Path, by: str = "person",
-                       callback: Callable[[dict], None] | None = None) -> dict:
-    """Rewrite ``MODEL/guides_train.npz`` with F's outputs as on a new person: each training take is predicted
-    by an F trained on the other people's takes (``by="person"``; ``"take"``: on every other take) with the
-    model's own F recipe (its ``regressor.json`` training config, hence its number of steps), on the model's
-    own encoder (:func:`~egopose.models.regressor.leave_group_out_predictions`). F itself, the encoder and
-    the policy stay as they are; ``model.json`` records the scheme under ``"guides"`` with the standardised
-    MSE of the old and the new guides (every state dimension, and the pose ones). The old guides are
-    replaced (copy the folder first to keep them). A model whose encoder was trained end to end is refused:
-    that encoder has seen every training take's video, the held-out people's too."""
+def rewrite_guides(model_dir: str | Path, by: str = "person", align_context: bool = False,
+                   callback: Callable[[dict], None] | None = None) -> dict:
+    """Rewrite ``MODEL/guides_train.npz`` from copies of F trained with the model's own F recipe (its
+    ``regressor.json`` training config, hence its number of steps, no step picked on the predicted frames) on the
+    model's own encoder: ``by="person"``: each training take predicted by an F trained on the other people's takes
+    (:func:`~egopose.models.regressor.leave_group_out_predictions`, F's outputs as on a new person); ``"take"``:
+    on every other take; ``"piece"``: the 3-fold cross-fit of ``train regressor``
+    (:func:`~egopose.models.regressor.crossfit_predictions`). ``align_context``: every copy's visual context φ
+    mapped into the full F's coordinates (:func:`~egopose.models.regressor.fit_context_map` on the copy's
+    training frames): a copy's BiLSTM has its own coordinates, unrelated dimension by dimension to those of the F
+    whose φ the policy reads at test time (docs/estimation.md, "Guides from an F that never saw the person").
+
+    F itself, the encoder and the policy stay as they are; ``model.json`` records the scheme under ``"guides"``
+    with the standardised MSE of the old and the new guides' states (every dimension, and the pose ones). The old
+    guides are replaced (copy the folder first to keep them). A model whose encoder was trained end to end is
+    refused: that encoder has seen every training take's video, the held-out people's too."""
     from egopose.data.dataset import Dataset
     from egopose.features.cnn import load_encoder
-    from egopose.models.regressor import leave_group_out_predictions, load_regressor, validation_dims
+    from egopose.models.regressor import (crossfit_predictions, leave_group_out_predictions, load_regressor,
+                                          train_regressor, validation_dims)
     from egopose.rl.estimation import guide_from_estimate
     from egopose.rl.guides import load_guides, save_guides
     from egopose.sim.features import StateLayout
 
     model = Path(model_dir)
-    if by not in GUIDE_GROUPS:
-        raise InputError(None, f"--by must be one of {', '.join(GUIDE_GROUPS)}, not {by!r}")
+    if by not in GUIDE_FOLDS:
+        raise InputError(None, f"--by must be one of {', '.join(GUIDE_FOLDS)}, not {by!r}")
     meta = read_model_meta(model, required=True)
     ds = Dataset(meta["dataset"])
     check_model_dataset(model, meta, ds)
@@ -235,15 +242,23 @@ def write_group_guides(model_dir: str | Path, by: str = "person",
     reg_meta = read_json(model / "regressor" / "regressor.json")
     if reg_meta.get("end_to_end") or meta.get("regressor", {}).get("end_to_end"):
         raise InputError(model / "regressor" / "regressor.json", "F was trained end to end with its encoder, which "
-                         "has seen every training take: guides by held-out group need a frozen encoder")
+                         "has seen every training take: guides from held-out folds need a frozen encoder")
     takes = list(meta["training_takes"])
     groups = [ds.entry(n)["subject"] if by == "person" else n for n in takes]
-    if len(set(groups)) < 2:
+    if by != "piece" and len(set(groups)) < 2:
         raise InputError(model / MODEL_FILE, f"one {by} in the training takes ({groups[0]}): nothing to hold out")
     enc = load_encoder(model / "encoder")
     seqs, views = _training_inputs(ds, takes, int(meta.get("scenes", 1)),
                                    lambda d, n: _video_psi(d, d.parent.name, n, enc))
-    preds = leave_group_out_predictions(seqs, groups, full.train, callback, views)
+    align_to = full.predict if align_context else None
+    if by == "piece":
+        def fixed(parts, held, cfg, cb):  # the full F's steps, no step picked on the held-out piece
+            f = train_regressor(parts, cfg, callback=cb)
+            return f.predict, f.history
+
+        preds, _ = crossfit_predictions(seqs, 3, full.train, callback, views, fixed, align_to=align_to)
+    else:
+        preds = leave_group_out_predictions(seqs, groups, full.train, callback, views, align_to=align_to)
     dims = validation_dims(seqs[0][1].shape[1], "pose")
 
     def mse(z_hats) -> dict:
@@ -259,8 +274,11 @@ def write_group_guides(model_dir: str | Path, by: str = "person",
             old = mse([g.state for g in olds])
     layout = StateLayout((seqs[0][1].shape[1] - 11) // 2)
     save_guides(guides_file, {n: guide_from_estimate(z_hat, phi, layout) for n, (z_hat, phi) in zip(takes, preds)})
-    rec = {"by": by, "groups": sorted(set(groups)), "steps": full.train.steps, "seed": full.train.seed,
+    rec = {"by": by, "align_context": align_context, "folds": 3 if by == "piece" else len(set(groups)),
+           "steps": full.train.steps, "seed": full.train.seed,
            "mse_standardised": mse([z for z, _ in preds]), "replaced_mse_standardised": old}
+    if by != "piece":
+        rec["groups"] = sorted(set(groups))
     meta["guides"] = rec
     write_json(model / MODEL_FILE, meta)
     return rec

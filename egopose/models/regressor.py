@@ -315,10 +315,30 @@ def _fit_frozen(parts, held, cfg, callback) -> tuple[Predictor, list]:
     return f.predict, f.history
 
 
+def fit_context_map(src: np.ndarray, dst: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """The affine map W ((C + 1), D) with ``[src, 1] W`` ≈ ``dst`` in least squares (ridge ``ridge`` × the mean
+    diagonal of the normal matrix, bias unpenalised): src (N, C), dst (N, D). Two BiLSTMs trained with other
+    seeds or data carry the same information in unrelated coordinates; fitted on frames both models trained
+    on, this map puts a cross-fitted copy's visual context φ into the full F's coordinates."""
+    if src.ndim != 2 or dst.ndim != 2 or len(src) != len(dst) or len(src) == 0:
+        raise ValueError(f"src {src.shape} and dst {dst.shape} must be (N, C) and (N, D) with the same N > 0")
+    x = np.concatenate([src, np.ones((len(src), 1))], 1).astype(np.float64)
+    a = x.T @ x
+    reg = ridge * float(np.mean(np.diag(a)[:-1])) * np.eye(len(a))
+    reg[-1, -1] = 0.0
+    return np.linalg.solve(a + reg, x.T @ dst.astype(np.float64))
+
+
+def apply_context_map(phi: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """φ (T, C) through :func:`fit_context_map`'s W: (T, D) float32."""
+    return (np.concatenate([phi, np.ones((len(phi), 1))], 1) @ w).astype(np.float32)
+
+
 def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: RegressorTrainConfig = RegressorTrainConfig(),
                          callback: Callable[[dict], None] | None = None,
                          views: Sequence[Sequence[np.ndarray]] | None = None,
-                         fit: Callable[..., tuple[Predictor, list]] | None = None
+                         fit: Callable[..., tuple[Predictor, list]] | None = None,
+                         align_to: Predictor | None = None
                          ) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict[int, float]]:
     """F's output on training takes as it is on unseen video: fold ``k`` holds out the ``k``-th contiguous
     piece of every take, trains on the rest (keeping its best step on the held-out piece), and predicts
@@ -329,8 +349,12 @@ def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: Regress
     ``views``: per take, more inputs of the same frames (its video in other scenes): each is cut into the
     same pieces, trained on and validated like the take's own input, never predicted (the outputs are the
     first input's). ``fit(parts, held, cfg, callback) -> (predictor, history)`` trains one fold (default:
-    :func:`train_regressor` on ψ; :func:`~egopose.models.end_to_end.crossfit_fit` trains the encoder too)."""
+    :func:`train_regressor` on ψ; :func:`~egopose.models.end_to_end.crossfit_fit` trains the encoder too).
+    ``align_to``: the full F's predictor; each fold's φ is then mapped into its coordinates
+    (:func:`fit_context_map` on the fold's training frames, scene 0), so that the guides' visual context is in
+    the coordinates the policy reads at test time."""
     fit = fit or _fit_frozen
+    full_phi = None if align_to is None else [align_to(x)[1] for x, _ in seqs]
     views = views or [[] for _ in seqs]
     if len(views) != len(seqs):
         raise ValueError(f"{len(views)} view lists for {len(seqs)} takes")
@@ -347,12 +371,18 @@ def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: Regress
         predict, history = fit(parts, held, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)),
                                None if callback is None else (lambda r, k=k: callback({"fold": k, **r})))
         curves.append({r["step"]: r["val"] for r in history if "val" in r})
-        for i, (x, _) in enumerate(seqs):
-            a, b = fold_pieces(len(x), folds)[k]
-            z_hat, phi = predict(x)
+        fold = [(fold_pieces(len(x), folds)[k], predict(x)) for x, _ in seqs]
+        w = None
+        if full_phi is not None:
+            keep = [np.r_[0:a, b:len(f)] for ((a, b), (_, f)) in fold]
+            w = fit_context_map(np.concatenate([f[j] for (_, (_, f)), j in zip(fold, keep)]),
+                                np.concatenate([g[j] for g, j in zip(full_phi, keep)]))
+        for i, ((a, b), (z_hat, phi)) in enumerate(fold):
             zs[i][a:b] = z_hat[a:b]
+            if w is not None:
+                phi = apply_context_map(phi, w)
             if phis[i] is None:
-                phis[i] = np.zeros((len(x), phi.shape[1]), np.float32)
+                phis[i] = np.zeros((len(phi), phi.shape[1]), np.float32)
             phis[i][a:b] = phi[a:b]
     steps = sorted(set.intersection(*[set(c) for c in curves]))
     mean_val = {s: float(np.mean([c[s] for c in curves])) for s in steps}
@@ -362,15 +392,16 @@ def crossfit_predictions(seqs: Sequence[Sequence_], folds: int = 3, cfg: Regress
 def leave_group_out_predictions(seqs: Sequence[Sequence_], groups: Sequence[str],
                                 cfg: RegressorTrainConfig = RegressorTrainConfig(),
                                 callback: Callable[[dict], None] | None = None,
-                                views: Sequence[Sequence[np.ndarray]] | None = None
-                                ) -> list[tuple[np.ndarray, np.ndarray]]:
+                                views: Sequence[Sequence[np.ndarray]] | None = None,
+                                align_to: Predictor | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """F's output on training takes as it is on a *person* it never saw: for every group label ``g`` (a
     person, or a take; sorted), an F trained on the takes of every other group (their ``views`` too) for
     exactly ``cfg.steps`` steps — the full F's recipe, no step picked on the predicted frames — predicts the
     takes of ``g`` (whole-take context). Returns per take (z (T, S), φ (T, C)). :func:`crossfit_predictions`
     holds out pieces of every take instead, so its F has seen the person of the frames it predicts.
 
-    Fold ``k`` (the ``k``-th label) trains with seed ``cfg.seed + 101 (k + 1)``. Needs at least two groups."""
+    Fold ``k`` (the ``k``-th label) trains with seed ``cfg.seed + 101 (k + 1)``. Needs at least two groups.
+    ``align_to``: as in :func:`crossfit_predictions` (the fold's training frames: the other groups' takes)."""
     if len(groups) != len(seqs):
         raise ValueError(f"{len(groups)} group labels for {len(seqs)} takes")
     labels = sorted(set(groups))
@@ -384,9 +415,15 @@ def leave_group_out_predictions(seqs: Sequence[Sequence_], groups: Sequence[str]
         parts = [(v, z) for (x, z), more, gi in zip(seqs, views, groups) if gi != g for v in [x, *more]]
         f = train_regressor(parts, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)),
                             callback=None if callback is None else (lambda r, g=g: callback({"group": g, **r})))
+        w = None
+        if align_to is not None:
+            train = [x for (x, _), gi in zip(seqs, groups) if gi != g]
+            w = fit_context_map(np.concatenate([f.predict(x)[1] for x in train]),
+                                np.concatenate([align_to(x)[1] for x in train]))
         for i, ((x, _), gi) in enumerate(zip(seqs, groups)):
             if gi == g:
-                out[i] = f.predict(x)
+                z_hat, phi = f.predict(x)
+                out[i] = (z_hat, phi if w is None else apply_context_map(phi, w))
     return out
 
 

@@ -233,31 +233,34 @@ def train_regressor(out: str | Path, data: str | Path | None = None, held_out: s
     return rec
 
 
-def train_guides(out: str | Path, by: str = "person", progress: bool = True, echo: Echo = print) -> dict:
-    """``egopose train guides``: rewrite the estimation model ``out``'s training guides with F's outputs as on a
-    person it never saw (:func:`~egopose.models.estimator.write_group_guides`: each training take predicted by an
-    F of the model's recipe trained on the other people's takes, ``by="take"``: on the other takes); F, the
-    encoder and the policy are kept. Returns the ``model.json`` record."""
+def train_guides(out: str | Path, by: str = "person", align_context: bool = False, progress: bool = True,
+                 echo: Echo = print) -> dict:
+    """``egopose train guides``: rewrite the estimation model ``out``'s training guides from copies of its F
+    trained on held-out folds (:func:`~egopose.models.estimator.rewrite_guides`; ``by="person"``: F's outputs as
+    on a person it never saw), ``align_context``: their φ in the full F's coordinates. F, the encoder and the
+    policy are kept. Returns the ``model.json`` record."""
     from tqdm import tqdm
 
-    from egopose.models.estimator import write_group_guides
+    from egopose.models.estimator import rewrite_guides
 
     check_output_path(out, "dir", "--out")
     bar = tqdm(desc=f"guides by {by}", unit="step", disable=not progress)
 
     def report(r: dict) -> None:
         bar.update(1)
-        bar.set_postfix_str(f"{by} {r['group']} held out")
+        bar.set_postfix_str(f"{by} {r.get('group', r.get('fold'))} held out")
 
     try:
-        rec = write_group_guides(out, by, callback=report)
+        rec = rewrite_guides(out, by, align_context, callback=report)
     finally:
         bar.close()
     old, new = rec["replaced_mse_standardised"], rec["mse_standardised"]
     was = "" if old is None else f" (the replaced guides: {old['all']:.2f} / {old['pose']:.2f})"
-    echo(f"wrote {out}/guides_train.npz: every training take predicted by an F that never saw its {by} "
-         f"({len(rec['groups'])} folds of {rec['steps']} steps); standardised MSE {new['all']:.2f}, pose "
-         f"{new['pose']:.2f}{was}")
+    what = {"person": "never saw its person", "take": "never saw the take",
+            "piece": "never saw that third of the take"}[by]
+    echo(f"wrote {out}/guides_train.npz: every training frame predicted by an F that {what} ({rec['folds']} folds "
+         f"of {rec['steps']} steps{', context aligned to F' if align_context else ''}); standardised MSE "
+         f"{new['all']:.2f}, pose {new['pose']:.2f}{was}")
     return rec
 
 
