@@ -410,16 +410,17 @@ def leave_group_out_predictions(seqs: Sequence[Sequence_], groups: Sequence[str]
     views = views or [[] for _ in seqs]
     if len(views) != len(seqs):
         raise ValueError(f"{len(views)} view lists for {len(seqs)} takes")
+    full_phi = None if align_to is None else [align_to(x)[1] for x, _ in seqs]  # once, not once per fold
     out: list = [None] * len(seqs)
     for k, g in enumerate(labels):
         parts = [(v, z) for (x, z), more, gi in zip(seqs, views, groups) if gi != g for v in [x, *more]]
         f = train_regressor(parts, dataclasses.replace(cfg, seed=cfg.seed + 101 * (k + 1)),
                             callback=None if callback is None else (lambda r, g=g: callback({"group": g, **r})))
         w = None
-        if align_to is not None:
-            train = [x for (x, _), gi in zip(seqs, groups) if gi != g]
-            w = fit_context_map(np.concatenate([f.predict(x)[1] for x in train]),
-                                np.concatenate([align_to(x)[1] for x in train]))
+        if full_phi is not None:
+            train = [i for i, gi in enumerate(groups) if gi != g]
+            w = fit_context_map(np.concatenate([f.predict(seqs[i][0])[1] for i in train]),
+                                np.concatenate([full_phi[i] for i in train]))
         for i, ((x, _), gi) in enumerate(zip(seqs, groups)):
             if gi == g:
                 z_hat, phi = f.predict(x)
