@@ -166,7 +166,8 @@ def cmd_train_tracker(args) -> None:
     train_tracker(args.out, args.data, _ppo_run(args), progress=args.progress, held_out=args.held_out or (),
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
                   joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise,
-                  person_balance=args.balance_people, velocity_target=args.velocity_target)
+                  person_balance=args.balance_people, velocity_target=args.velocity_target,
+                  init_from=args.init_from)
 
 
 def cmd_train_regressor(args) -> None:
@@ -431,6 +432,12 @@ def _train_parser(sub) -> None:
                    "training mocap's angles stored beside the humanoid (data)")
     p.add_argument("--self-collision", action="store_true",
                    help="the humanoid's bodies collide with each other, not only with the floor")
+    p.add_argument("--init-from", metavar="DIR",
+                   help="warm start from another tracker's run or checkpoint folder (same observation; with "
+                   "--residual-force from a tracker without it, the wrench's outputs start at zero, so the "
+                   "warm-started policy acts exactly as its source); ignored when OUT/checkpoint exists")
+    p.add_argument("--keep-normalizer", action="store_true",
+                   help="with --init-from: keep the source's z-filter as it is (its count uncapped)")
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_tracker)
     p = tr.add_parser("regressor", help="state regressor F (BiLSTM + MLP on psi) for an estimation model",

@@ -198,3 +198,40 @@ def test_estimation_with_a_velocity_target_policy_adds_fs_velocity_lead(humanoid
         sent[on] = sent[on] - act
     np.testing.assert_allclose(sent[False], z_next[lay.hinge_pos], atol=1e-12)
     np.testing.assert_allclose(sent[True], z_next[lay.hinge_pos] + 0.1 * z_next[lay.hinge_vel], atol=1e-12)
+
+
+def test_a_tracker_warm_started_into_residual_force_control_acts_as_its_source(tmp_path, embedded_dataset):
+    """``train tracker --init-from SRC --residual-force S``: the hinge outputs are the source's, the wrench's 6
+    outputs start at a zero mean (so the first collection is the source's motion), the value is the source's;
+    a paper-mode run cannot be warm-started from a residual-force one, nor across the PD law."""
+    from egopose.errors import InputError
+    from egopose.pipelines.train import _check_tracker_source
+    from egopose.rl.ppo import PPOConfig
+    from egopose.rl.tracking import TRACKING_ENV
+    from egopose.rl.trainer import PPOTrainConfig, Trainer
+
+    names = embedded_dataset.take_names[:1]
+    base = dict(dataset=str(embedded_dataset.path), takes=tuple(names), steps_per_iter=64, num_workers=1,
+                envs_per_worker=2, inline=True)
+    src = Trainer(PPOTrainConfig(out=str(tmp_path / "src"), iterations=1, env=TRACKING_ENV,
+                                 ppo=PPOConfig(epochs=1, minibatch=64), **base), progress=False)
+    src.train()
+    rfc_env = dataclasses.replace(TRACKING_ENV, residual_force=0.5)
+    _check_tracker_source(tmp_path / "src", rfc_env)
+    dst = Trainer(PPOTrainConfig(out=str(tmp_path / "dst"), iterations=0, env=rfc_env, init_from=str(tmp_path / "src"),
+                                 keep_normalizer=True, **base), progress=False)
+    H = src.policy.net[-1].out_features
+    assert dst.policy.net[-1].out_features == H + RFC_DIM
+    x = torch.randn(7, src.policy.net[0].in_features)
+    with torch.no_grad():
+        mu, mu0 = dst.policy.net(x), src.policy.net(x)
+        np.testing.assert_allclose(mu[:, :H].numpy(), mu0.numpy(), atol=1e-6)
+        assert torch.count_nonzero(mu[:, H:]) == 0
+        np.testing.assert_allclose(dst.value.net(x).numpy(), src.value.net(x).numpy(), atol=1e-6)
+    np.testing.assert_array_equal(dst.norm.mean, src.norm.mean)
+    assert dst.norm.count == src.norm.count
+    dst.save()
+    with pytest.raises(InputError, match="residual-force one"):
+        _check_tracker_source(tmp_path / "dst", TRACKING_ENV)
+    with pytest.raises(InputError, match="velocity-target"):
+        _check_tracker_source(tmp_path / "src", dataclasses.replace(rfc_env, velocity_target=True))

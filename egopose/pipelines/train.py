@@ -104,12 +104,13 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
                   init_noise: float = 0.0, person_balance: float = 0.0, velocity_target: bool = False,
-                  echo: Echo = print) -> list[dict]:
+                  init_from: str | Path | None = None, echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
     ``joint_ranges``, ``self_collision``, ``init_noise``, ``velocity_target``: see :class:`~egopose.sim.env.EnvConfig`;
     ``person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`;
-    0: ∝ frames)."""
+    0: ∝ frames); ``init_from``: a tracker run or checkpoint folder to warm-start from
+    (:func:`~egopose.rl.estimation.warm_start`; e.g. a paper-mode tracker into residual force control)."""
     import dataclasses
 
     from egopose.rl.tracking import TRACKING_ENV, single_subject_takes
@@ -129,12 +130,33 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
         from egopose.data.protocols import person_balance_weights
 
         weights = person_balance_weights(ds, takes, person_balance)
+    if init_from is not None:
+        _check_tracker_source(init_from, env)
     cfg = PPOTrainConfig(dataset=str(ds.path), takes=tuple(takes), out=str(out), env=env, take_weights=weights,
-                         **run.trainer_fields())
+                         init_from=None if init_from is None else str(init_from), **run.trainer_fields())
     run.set_threads()
     rows = Trainer(cfg, progress=progress).train()
     _trained(rows, f"{out}/checkpoint and {out}/train_log.csv", echo)
     return rows
+
+
+def _check_tracker_source(source: str | Path, env) -> None:
+    """A tracker's warm start needs a tracker source of the same observation and PD law: one clear error
+    naming the source's config otherwise."""
+    from egopose.rl.checkpoint import CONFIG_FILE, checkpoint_dir, read_config
+
+    ck = checkpoint_dir(source)
+    src = read_config(ck)
+    senv = src.get("env", {})
+    if src.get("guides") is not None or not senv.get("obs_reference", True):
+        raise InputError(ck / CONFIG_FILE, "cannot warm-start a tracker: the source is not a tracking policy")
+    if bool(senv.get("velocity_target", False)) != env.velocity_target:
+        raise InputError(ck / CONFIG_FILE, "cannot warm-start: the source was trained "
+                         + ("with" if senv.get("velocity_target", False) else "without")
+                         + " --velocity-target, this run " + ("has" if env.velocity_target else "has not"))
+    if float(senv.get("residual_force", 0.0)) > 0 and env.residual_force <= 0:
+        raise InputError(ck / CONFIG_FILE, "cannot warm-start a paper-mode tracker from a residual-force one "
+                         "(its wrench outputs would be dropped)")
 
 
 @dataclass(frozen=True)

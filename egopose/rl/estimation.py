@@ -39,8 +39,9 @@ def guide_from_estimate(z_hat: np.ndarray, phi: np.ndarray, layout: StateLayout)
 def warm_start(trainer, source: str | Path) -> None:
     """Initialise a trainer's policy, value and z-filter from a run whose observation is a prefix of ours.
 
-    Weights of the extra inputs start at zero (so the warm-started networks compute exactly what the source
-    computed); the z-filter of the extra inputs starts from their statistics in the guide file, and the
+    Weights of the extra inputs start at zero, and so do the rows of extra outputs (a tracker warm-started
+    into residual force control: the root wrench's 6 action numbers start at a zero mean), so the warm-started
+    networks compute exactly what the source computed; the z-filter of the extra inputs starts from their statistics in the guide file, and the
     filter's count is capped so that it keeps adapting to the new task — unless ``trainer.cfg.keep_normalizer``:
     then the source's count stays, and the filter, hence what the warm-started policy computes from a raw
     observation, barely moves (a filter re-adapting under a policy that has not learned the new inputs' scale
@@ -54,8 +55,12 @@ def warm_start(trainer, source: str | Path) -> None:
             if sd[k].shape == v.shape:
                 sd[k] = v.clone()
             elif v.ndim == 2 and sd[k].shape[0] == v.shape[0] and sd[k].shape[1] > v.shape[1]:
-                w = torch.zeros_like(sd[k])
+                w = torch.zeros_like(sd[k])   # more inputs: the extra inputs' weights start at zero
                 w[:, :v.shape[1]] = v
+                sd[k] = w
+            elif v.ndim in (1, 2) and sd[k].shape[0] > v.shape[0] and sd[k].shape[1:] == v.shape[1:]:
+                w = torch.zeros_like(sd[k])   # more outputs (the residual wrench): they start at zero
+                w[:v.shape[0]] = v
                 sd[k] = w
             else:
                 raise InputError(ck / (POLICY_FILE if what == "policy" else VALUE_FILE),
