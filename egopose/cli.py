@@ -192,7 +192,7 @@ def cmd_train_estimator(args) -> None:
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
                     pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail,
-                    reward=args.reward, action_filter=args.action_filter)
+                    reward=args.reward, action_filter=args.action_filter, residual_force=args.residual_force)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -534,6 +534,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--action-filter", type=_number(0.0, 0.99), default=0.0, metavar="ALPHA",
                    help="low-pass the policy's correction, applied_t = ALPHA applied_(t-1) + (1 - ALPHA) a_t, in "
                    "training and at inference (not in the paper; default 0 = off; docs/estimation.md)")
+    p.add_argument("--residual-force", type=_number(), default=0.0, metavar="S",
+                   help="residual force control (not in the paper): the policy also pushes the root with a wrench "
+                   "of S body weights per unit action, in training and at inference (default 0 = off; "
+                   "--init-from a residual-force tracker needs the same S)")
     _add_pose_half_angle(p)
     _add_ppo_args(p)
     p.set_defaults(func=cmd_train_estimator)

@@ -205,7 +205,7 @@ def test_a_tracker_warm_started_into_residual_force_control_acts_as_its_source(t
     outputs start at a zero mean (so the first collection is the source's motion), the value is the source's;
     a paper-mode run cannot be warm-started from a residual-force one, nor across the PD law."""
     from egopose.errors import InputError
-    from egopose.pipelines.train import _check_tracker_source
+    from egopose.pipelines.train import _check_residual_force_source, _check_tracker_source
     from egopose.rl.ppo import PPOConfig
     from egopose.rl.tracking import TRACKING_ENV
     from egopose.rl.trainer import PPOTrainConfig, Trainer
@@ -235,3 +235,56 @@ def test_a_tracker_warm_started_into_residual_force_control_acts_as_its_source(t
         _check_tracker_source(tmp_path / "dst", TRACKING_ENV)
     with pytest.raises(InputError, match="velocity-target"):
         _check_tracker_source(tmp_path / "src", dataclasses.replace(rfc_env, velocity_target=True))
+    # an estimation policy warm-started from it must use the same S
+    _check_residual_force_source(tmp_path / "dst", 0.5)
+    _check_residual_force_source(tmp_path / "src", 0.0)
+    with pytest.raises(InputError, match="S = 0.5"):
+        _check_residual_force_source(tmp_path / "dst", 0.25)
+
+
+def test_estimation_with_a_residual_force_policy_pushes_the_root(humanoid):
+    """A residual-force estimation policy's last 6 outputs become the root wrench at inference (world frame,
+    S body weights per unit), its first H the correction; the step's force is reported in body weights; with the
+    correction scaled to 0 no wrench pushes."""
+    import copy
+
+    from egopose.geometry import quat_rotate
+    from egopose.infer.estimate import EstimationModel
+    from egopose.infer.stepper import EstimationStepper
+    from egopose.pipelines import default_model_dir
+    from egopose.sim.features import StateLayout
+
+    model = EstimationModel.load(default_model_dir())
+    lay, H = StateLayout(humanoid.num_hinges), humanoid.num_hinges
+    rng = np.random.default_rng(1)
+    z = np.zeros(lay.size)
+    z[lay.root_height] = 0.9
+    z[lay.root_quat] = quat_from_axis_angle(np.array([0, 0, 1.0]), np.array(0.7))  # a turned root: frames differ
+    z_next = z.copy()
+    z_next[lay.hinge_pos] = rng.normal(0, 0.1, H)
+    phi = np.zeros(model.policy.obs_dim - 2 * lay.size)
+    a = rng.normal(0, 0.3, H + RFC_DIM)
+
+    class Pushing:
+        env = EnvConfig(residual_action=True, residual_force=0.5)
+        obs_dim, path = model.policy.obs_dim, model.policy.path
+
+        def act(self, obs):
+            return a[None].copy()
+
+        def value(self, obs):
+            return np.ones(len(obs))
+
+    for scale in (1.0, 0.0):
+        st = EstimationStepper(model, policy=Pushing(), action_scale=scale)
+        st.start(z, phi)
+        q_root = st.env.qpos[0, 3:7].copy()
+        sent = {}
+        st.env.simulate = lambda targets, wrench=None: sent.update(targets=targets[0].copy(), wrench=wrench)
+        corr = st.advance(z_next, phi)
+        assert corr.shape == (H,)
+        np.testing.assert_allclose(sent["targets"], z_next[lay.hinge_pos] + scale * a[:H], atol=1e-12)
+        u = scale * a[H:] * 0.5 * st.env._weight
+        np.testing.assert_allclose(sent["wrench"][0], np.concatenate([quat_rotate(q_root, u[:3]), quat_rotate(q_root, u[3:])]),
+                                   atol=1e-9)
+        assert st.force_bw == pytest.approx(scale * 0.5 * np.linalg.norm(a[H:H + 3]))

@@ -86,7 +86,8 @@ class Estimate:
     qpos (T, nq): the simulated humanoid; qpos_regressor (T, nq): PoseReg (F's states, root integrated);
     z_regressor (T, S): F's states; values (T,): V(s_t) (NaN at frame 0); resets: frames where the
     fail-safe reset the humanoid; mode: the fail-safe mode; actions (T − 1, H): the correction applied
-    to F's next joint angles at each step (the policy's mean times the correction scale)."""
+    to F's next joint angles at each step (the policy's mean times the correction scale); force_bw (T − 1,):
+    a residual-force policy's root force at each step in body weights (``None`` for a paper-mode policy)."""
 
     qpos: np.ndarray
     qpos_regressor: np.ndarray
@@ -96,6 +97,7 @@ class Estimate:
     mode: str
     actions: np.ndarray
     warnings: list[str] = field(default_factory=list)
+    force_bw: np.ndarray | None = None
 
     @property
     def num_resets(self) -> int:
@@ -132,8 +134,10 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     out[0] = st.start(z_hat[0], phi[0], start_xy, start_heading)
     values = np.full(T, np.nan)
     actions = np.zeros((max(T - 1, 0), h.num_hinges))
+    force = np.zeros(max(T - 1, 0))
     for t in tqdm(range(T - 1), desc="estimate", unit="frame", disable=not progress):
         actions[t] = st.advance(z_hat[t + 1], phi[t + 1])  # now at frame t + 1
+        force[t] = st.force_bw
         k = min(t + 2, T - 1)
         values[t + 1], _ = st.check(z_hat[t + 1], z_hat[k], phi[k])
         out[t + 1] = st.qpos
@@ -141,7 +145,8 @@ def simulate_estimate(model: EstimationModel, z_hat: np.ndarray, phi: np.ndarray
     if T < 2 * CONTEXT_PAD + 1:
         warnings.append(f"only {T} frames: less visual context than the {CONTEXT_PAD}-frame padding on both "
                         "sides that training used; the estimate is less reliable")
-    return Estimate(out, posereg, z_hat, values, list(st.resets), mode, actions, warnings)
+    rfc = st.env is not None and st.env.cfg.residual_force > 0
+    return Estimate(out, posereg, z_hat, values, list(st.resets), mode, actions, warnings, force if rfc else None)
 
 
 def estimate(model: EstimationModel, frames: np.ndarray | None = None, psi: np.ndarray | None = None,
@@ -196,13 +201,14 @@ def write_estimate_bvh(path: str | Path, humanoid, qpos: np.ndarray, fps: float 
 def save_estimate(path: str | Path, est: Estimate, humanoid, fps: float = 30.0, source: str = "",
                   extra: dict | None = None) -> Path:
     """``result.npz``: qpos (T, nq), joints (T, B, 3) world body positions (m), body_names, qpos_regressor,
-    z_regressor, values, resets, actions (T − 1, H), fps, mode, source, and the arrays of ``extra`` (streaming
-    adds its forecasts) — written atomically."""
+    z_regressor, values, resets, actions (T − 1, H), fps, mode, source, for a residual-force policy force_bw
+    (T − 1,), and the arrays of ``extra`` (streaming adds its forecasts) — written atomically."""
     from egopose.io import write_npz
 
     joints, names = joint_positions(humanoid, est.qpos)
     write_npz(path, qpos=est.qpos, joints=joints, body_names=np.array(names), qpos_regressor=est.qpos_regressor,
               z_regressor=est.z_regressor, values=est.values, resets=np.array(est.resets, dtype=np.int64),
               actions=est.actions, fps=np.array(fps), mode=np.array(est.mode), source=np.array(source),
+              **({} if est.force_bw is None else {"force_bw": est.force_bw}),
               **{k: np.asarray(v) for k, v in (extra or {}).items()})
     return Path(path)

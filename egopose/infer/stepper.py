@@ -12,7 +12,8 @@ for frame t + 1 known:
 2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``; through
    the env's action filter for a policy trained with one), PD targets = ẑ_{t+1}'s joint angles + a_t (+ the
    velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
-   ``velocity_target``), 15 physics substeps: the humanoid is at frame t + 1.
+   ``velocity_target``; a residual-force policy's last 6 outputs push the root: ``force_bw``), 15 physics
+   substeps: the humanoid is at frame t + 1.
 
 The observation is z_t ⊕ ẑ_{t+1} ⊕ φ_{t+1} (the estimation env's guide layout, :mod:`egopose.rl.estimation`).
 """
@@ -55,6 +56,7 @@ class EstimationStepper:
         self.frame = -1
         self.resets: list[int] = []
         self._prev_qpos = None
+        self.force_bw = 0.0   # the last step's residual root force in body weights (0 for a paper-mode policy)
 
     # ---- sizes ---------------------------------------------------------------------------------------------
     def _check_dims(self, phi: np.ndarray) -> None:
@@ -123,17 +125,22 @@ class EstimationStepper:
         """Step 2: the policy's correction on s_t, PD targets ẑ_{t+1} joints + correction, physics to frame t + 1.
         Returns the applied correction (H,)."""
         if self.action_scale == 0:
-            act = np.zeros((1, self.h.num_hinges))
+            act = np.zeros((1, self.env.action_dim))
         else:
             act = self.action_scale * self.policy.act(self.observation(z_next, phi_next))
         if self.env.cfg.actuation == "torque":  # the action is the torques (a control baseline without PD)
             self.env.simulate(act)
             self.frame += 1
             return act[0]
+        wrench = None
+        if self.env.cfg.residual_force > 0:  # residual force control: the last 6 outputs are the root wrench
+            wrench = self.env.residual_wrench(act)
+            self.force_bw = float(self.env.cfg.residual_force * np.linalg.norm(act[0, self.h.num_hinges:][:3]))
+            act = act[:, :self.h.num_hinges]
         act = self.env.filter_action(act)  # the trained action filter, if any (a reset restarts it)
         z_next = np.asarray(z_next, float)
         base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(z_next[self.layout.hinge_vel])
-        self.env.simulate(base[None] + act)
+        self.env.simulate(base[None] + act, wrench)
         self.frame += 1
         return act[0]
 

@@ -39,7 +39,9 @@ def estimate_video(video: str | Path, out: str | Path, model: str | Path | None 
         if bvh:
             with atomic_path(bvh) as tmp_bvh:
                 write_estimate_bvh(tmp_bvh, m.humanoid, est.qpos)
-    msg = f"wrote {out} ({len(est.qpos)} frames, {est.num_resets} fail-safe resets, {time.time() - t0:.1f} s)"
+    force = "" if est.force_bw is None or not len(est.force_bw) else \
+        f", residual root force {float(est.force_bw.mean()):.3f} body weights on average (not in the paper)"
+    msg = f"wrote {out} ({len(est.qpos)} frames, {est.num_resets} fail-safe resets{force}, {time.time() - t0:.1f} s)"
     echo(msg + (f" and {bvh}" if bvh else ""))
     return est
 

@@ -159,6 +159,18 @@ def _check_tracker_source(source: str | Path, env) -> None:
                          "(its wrench outputs would be dropped)")
 
 
+def _check_residual_force_source(source: str | Path, residual_force: float) -> None:
+    """An estimation policy warm-started from a residual-force tracker must push the root with the same S (its
+    wrench outputs mean S body weights per unit): one clear error naming the source's config otherwise."""
+    from egopose.rl.checkpoint import CONFIG_FILE, checkpoint_dir, read_config
+
+    ck = checkpoint_dir(source)
+    src = float(read_config(ck).get("env", {}).get("residual_force", 0.0))
+    if src > 0 and src != residual_force:
+        raise InputError(ck / CONFIG_FILE, f"cannot warm-start: the source pushes the root with residual force "
+                         f"S = {src:g}, this run has --residual-force {residual_force:g} (give the same S)")
+
+
 @dataclass(frozen=True)
 class RegressorRun:
     """The options of ``egopose train regressor`` beyond its data (see its ``--help``). ``window``/``batch``
@@ -289,13 +301,15 @@ def train_guides(out: str | Path, by: str = "person", align_context: bool = Fals
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
                     velocity_target: bool = False, vgail: bool = False, reward: str = "paper",
-                    action_filter: float = 0.0, echo: Echo = print) -> list[dict]:
+                    action_filter: float = 0.0, residual_force: float = 0.0, echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
     :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
     video-conditioned discriminator (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2
     (:data:`~egopose.sim.rewards.REWARDS`; ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
-    policy's correction (``EnvConfig.action_filter``; inference applies the same filter)."""
+    policy's correction (``EnvConfig.action_filter``; inference applies the same filter). ``residual_force``:
+    S of residual force control (``EnvConfig.residual_force``; inference applies the wrench too); a warm start
+    from a residual-force tracker needs the same S."""
     import dataclasses
 
     from egopose.data.dataset import Dataset
@@ -312,14 +326,17 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     if reward not in REWARDS:
         raise InputError(None, f"--reward must be one of {', '.join(REWARDS)}, not {reward!r}")
     env = dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate, pose_half_angle=pose_half_angle,
-                              velocity_target=velocity_target, reward=reward, action_filter=action_filter)
+                              velocity_target=velocity_target, reward=reward, action_filter=action_filter,
+                              residual_force=residual_force)
+    if init_from is not None:
+        _check_residual_force_source(init_from, residual_force)
     gail = None
     if vgail:
         from egopose.rl.gail import GailConfig
 
-        if init_from is not None or velocity_target or reward != "paper" or action_filter:
+        if init_from is not None or velocity_target or reward != "paper" or action_filter or residual_force:
             raise InputError(None, "--vgail trains torques from scratch on its discriminator's reward: no --init-from, "
-                             "no --velocity-target, no --reward, no --action-filter")
+                             "no --velocity-target, no --reward, no --action-filter, no --residual-force")
         env, gail = dataclasses.replace(env, actuation="torque", residual_action=False), GailConfig()
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"), env=env, gail=gail,

@@ -186,14 +186,15 @@ class EnvConfig:
 def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     """The env inference steps in (estimation, streaming, forecasting): the physics a policy was trained with
     (substeps, fall margin, PD gains, joint ranges, self-collision; ``None``: the defaults), one endless
-    episode, no reference in the observation; the trained residual, velocity-target and action-filter settings
-    (inference computes its PD targets itself, adds :meth:`ImitationBatch.velocity_lead` and passes the policy's
-    correction through :meth:`ImitationBatch.filter_action`)."""
+    episode, no reference in the observation; the trained residual, velocity-target, action-filter and
+    residual-force settings (inference computes its PD targets itself, adds :meth:`ImitationBatch.velocity_lead`,
+    passes the policy's correction through :meth:`ImitationBatch.filter_action` and, for a residual-force policy,
+    applies :meth:`ImitationBatch.residual_wrench` of its last 6 outputs)."""
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
                      residual_action=t.residual_action, velocity_target=t.velocity_target, actuation=t.actuation,
-                     action_filter=t.action_filter)
+                     action_filter=t.action_filter, residual_force=t.residual_force)
 
 
 def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
