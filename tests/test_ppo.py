@@ -194,6 +194,11 @@ def test_training_stages_continue_each_others_sample_count(tmp_path):
     assert bounds == [(0.0, "one"), (200.0, "two")]
     png = plot_training_curve([(a, "one"), (b, "two")], tmp_path / "c.png", "t")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from egopose.viz.training_curve import HEALTH_PANELS, plot_ppo_runs
+
+    panels = (("episode_len", "length"),) + HEALTH_PANELS[1:]
+    png = plot_ppo_runs({"a": a, "b": b}, tmp_path / "runs.png", "t", panels=panels)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(tmp_path.glob("*.tmp*"))
 
 
 def test_action_magnitude_loss_by_hand_and_it_shrinks_the_mean():

@@ -79,9 +79,10 @@ HEALTH_PANELS = (("reward", "reward per step (training)"), ("episode_len", "mean
                  ("clip_frac", "clip fraction"), ("policy_lr", "policy learning rate"))
 
 
-def plot_ppo_runs(logs: dict[str, str | Path], out_png: str | Path, title: str) -> Path:
+def plot_ppo_runs(logs: dict[str, str | Path], out_png: str | Path, title: str, panels=HEALTH_PANELS) -> Path:
     """Several runs side by side against samples: reward, episode length, falls per minute, KL, clip
-    fraction and the (adapted) learning rate. ``logs``: label -> ``train_log.csv``."""
+    fraction and the (adapted) learning rate (``panels``: six (column, axis label) pairs to draw instead).
+    ``logs``: label -> ``train_log.csv``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,10 +92,10 @@ def plot_ppo_runs(logs: dict[str, str | Path], out_png: str | Path, title: str) 
     for label, log in logs.items():
         rows, _ = concat_stages([(log, None)])
         x = _col(rows, "samples") / 1e6
-        for ax, (k, _) in zip(axes.ravel(), HEALTH_PANELS):
+        for ax, (k, _) in zip(axes.ravel(), panels):
             if rows and k in rows[-1]:
                 ax.plot(x, _col(rows, k), label=label, lw=1.0)
-    for ax, (k, name) in zip(axes.ravel(), HEALTH_PANELS):
+    for ax, (k, name) in zip(axes.ravel(), panels):
         ax.set_xlabel("samples (millions)")
         ax.set_ylabel(name)
         if k == "policy_lr":
