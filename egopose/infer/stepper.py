@@ -135,7 +135,7 @@ class EstimationStepper:
         wrench = None
         if self.env.cfg.residual_force > 0:  # residual force control: the last 6 outputs are the root wrench
             wrench = self.env.residual_wrench(act)
-            self.force_bw = float(self.env.cfg.residual_force * np.linalg.norm(act[0, self.h.num_hinges:][:3]))
+            self.force_bw = float(self.env.residual_force_bw(act)[0])
             act = act[:, :self.h.num_hinges]
         act = self.env.filter_action(act)  # the trained action filter, if any (a reset restarts it)
         z_next = np.asarray(z_next, float)

@@ -344,6 +344,11 @@ class ImitationBatch:
         q = self.qpos[:, 3:7]
         return np.concatenate([quat_rotate(q, u[:, :3]), quat_rotate(q, u[:, 3:])], axis=1)
 
+    def residual_force_bw(self, actions: np.ndarray) -> np.ndarray:
+        """Size of the residual root force of actions (N, A) in body weights. -> (N,)"""
+        H = self.h.num_hinges
+        return self.cfg.residual_force * np.linalg.norm(np.asarray(actions)[:, H:H + 3], axis=1)
+
     @property
     def obs_dim(self) -> int:
         extra = 0 if self.guides is None else self._guide_obs.shape[1]
@@ -551,7 +556,7 @@ class ImitationBatch:
         reward = self.total_reward(terms)
         if rfc:
             terms["residual_force"] = R.residual_force_reward(actions[:, H:])
-            terms["force_bw"] = self.cfg.residual_force * np.linalg.norm(actions[:, H:H + 3], axis=1)  # × body weight
+            terms["force_bw"] = self.residual_force_bw(actions)
             reward = reward + self.cfg.residual_force_weight * terms["residual_force"]
         if self.cfg.decay:
             reward = reward * R.decay_factor(self.t - 1, self.cfg.horizon)
