@@ -167,7 +167,7 @@ def cmd_train_tracker(args) -> None:
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
                   joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise,
                   person_balance=args.balance_people, velocity_target=args.velocity_target,
-                  init_from=args.init_from)
+                  velocity_target_step=args.velocity_target_step, init_from=args.init_from)
 
 
 def cmd_train_regressor(args) -> None:
@@ -192,7 +192,8 @@ def cmd_train_estimator(args) -> None:
 
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
                     pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail,
-                    reward=args.reward, action_filter=args.action_filter, residual_force=args.residual_force)
+                    reward=args.reward, action_filter=args.action_filter, residual_force=args.residual_force,
+                    velocity_target_step=args.velocity_target_step)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -400,6 +401,10 @@ def _add_pose_half_angle(p, velocity_target: bool = True) -> None:
                         "the next reference frame's hinge velocities (tracking) or F's estimate of them "
                         "(estimation); the paper's Eq. 1 damps towards rest, so joints trail a moving target by "
                         "(kd/kp) qdot (docs/sim.md)")
+    p.add_argument("--velocity-target-step", action="store_true",
+                   help="--velocity-target with v* the velocity of the step into the target frame (the current "
+                        "frame's, reference or F's) instead of the target frame's own onward velocity, which drives "
+                        "the humanoid a frame ahead (docs/sim.md); implies --velocity-target")
 
 
 def _add_balance_people(p) -> None:

@@ -198,6 +198,23 @@ def test_estimation_with_a_velocity_target_policy_adds_fs_velocity_lead(humanoid
         sent[on] = sent[on] - act
     np.testing.assert_allclose(sent[False], z_next[lay.hinge_pos], atol=1e-12)
     np.testing.assert_allclose(sent[True], z_next[lay.hinge_pos] + 0.1 * z_next[lay.hinge_vel], atol=1e-12)
+    # velocity_target_step: the lead is ẑ_t's velocities (given to start, then to check), as in training
+    z_now = z.copy()
+    z_now[lay.hinge_vel] = rng.normal(0, 2.0, humanoid.num_hinges)
+    policy = copy.copy(model.policy)
+    policy.env = dataclasses.replace(model.policy.env or EnvConfig(), velocity_target=True, velocity_target_step=True)
+    assert inference_env_config(policy.env).velocity_target_step
+    st = EstimationStepper(model, policy=policy)
+    st.start(z_now, phi)
+    real_simulate = st.env.simulate
+    st.env.simulate = lambda targets, wrench=None: sent.__setitem__("step", targets[0].copy())
+    act = st.advance(z_next, phi)
+    np.testing.assert_allclose(sent["step"] - act, z_next[lay.hinge_pos] + 0.1 * z_now[lay.hinge_vel], atol=1e-12)
+    real_simulate(np.zeros((1, humanoid.num_hinges)))
+    st.frame += 1
+    st.check(z_next, z, phi)
+    act = st.advance(z, phi)
+    np.testing.assert_allclose(sent["step"] - act, z[lay.hinge_pos] + 0.1 * z_next[lay.hinge_vel], atol=1e-12)
 
 
 def test_a_tracker_warm_started_into_residual_force_control_acts_as_its_source(tmp_path, embedded_dataset):

@@ -180,6 +180,43 @@ def test_velocity_target_removes_the_damping_lag(humanoid, refs):
     assert lead < 0.85 * plain, (plain, lead)
 
 
+def test_velocity_target_step_steers_to_the_velocity_into_the_target_frame(humanoid, refs):
+    """With ``velocity_target_step`` q̇* is the current frame's forward-difference velocity — the step's own, from
+    frame f − 1 to the target f — not the target frame's (onward from f); the pose target is unchanged."""
+    lay = StateLayout(humanoid.num_hinges)
+    env = ImitationBatch(humanoid, refs, 1, EnvConfig(residual_action=True, velocity_target=True,
+                                                      velocity_target_step=True), seed=0)
+    env.reset_env(0, take=0, start=40)
+    a = np.random.default_rng(4).normal(0, 0.05, (1, humanoid.num_hinges))
+    now, nxt = env._rows(env.frame())[0], env._rows(env.frame() + 1)[0]
+    q_ref, v_step = env._ref["qpos"][nxt, 7:], env._ref["state"][now][lay.hinge_vel]
+    np.testing.assert_allclose(v_step, (q_ref - env._ref["qpos"][now, 7:]) * 30.0, atol=1e-9)
+    np.testing.assert_allclose(env.pd_targets(a)[0], q_ref + a[0] + 0.1 * v_step, atol=1e-12)
+    with pytest.raises(ValueError, match="velocity_target_step"):
+        EnvConfig(residual_action=True, velocity_target_step=True)
+
+
+def test_the_steps_velocity_keeps_the_humanoid_on_the_target_frame(humanoid, refs):
+    """Zero action, the first 8 steps of a walk from three start frames: steering to the step's velocity puts the
+    hinges nearer the target frame than steering to the target frame's own (onward) velocity, and than the paper's
+    PD law; and nearer the target than the frame after it."""
+    def errors(**kw):
+        e = {d: [] for d in (0, 1)}
+        env = ImitationBatch(humanoid, refs, 1, EnvConfig(residual_action=True, **kw), seed=0)
+        for start in (20, 60, 100):
+            env.reset_env(0, take=0, start=start)
+            for _ in range(8):
+                env.step(np.zeros((1, humanoid.num_hinges)))
+                for d in e:
+                    e[d].append(np.linalg.norm(env.qpos[0, 7:] - env._ref["qpos"][env._rows(env.frame() + d)[0], 7:]))
+        return {d: float(np.mean(v)) for d, v in e.items()}
+
+    plain, onward = errors(), errors(velocity_target=True)
+    step = errors(velocity_target=True, velocity_target_step=True)
+    assert step[0] < 0.85 * onward[0] and onward[0] < plain[0], (plain, onward, step)
+    assert step[0] < step[1], step
+
+
 def test_fall_terminates(humanoid, refs):
     env = ImitationBatch(humanoid, refs, 1, EnvConfig(), seed=0)
     env.reset_env(0, take=0, start=10)

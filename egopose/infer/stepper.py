@@ -12,7 +12,8 @@ for frame t + 1 known:
 2. :meth:`EstimationStepper.advance` — the policy's mean action a_t on s_t (times ``action_scale``; through
    the env's action filter for a policy trained with one), PD targets = ẑ_{t+1}'s joint angles + a_t (+ the
    velocity lead of ẑ_{t+1}'s hinge velocities for a policy trained with
-   ``velocity_target``; a residual-force policy's last 6 outputs push the root: ``force_bw``), 15 physics
+   ``velocity_target``, of ẑ_t's for one trained with ``velocity_target_step``; a residual-force policy's last 6
+   outputs push the root: ``force_bw``), 15 physics
    substeps: the humanoid is at frame t + 1.
 
 The observation is z_t ⊕ ẑ_{t+1} ⊕ φ_{t+1} (the estimation env's guide layout, :mod:`egopose.rl.estimation`).
@@ -56,6 +57,7 @@ class EstimationStepper:
         self.frame = -1
         self.resets: list[int] = []
         self._prev_qpos = None
+        self._z_now = None    # F's estimate of the current frame (the target velocity of a velocity_target_step policy)
         self.force_bw = 0.0   # the last step's residual root force in body weights (0 for a paper-mode policy)
 
     # ---- sizes ---------------------------------------------------------------------------------------------
@@ -81,7 +83,9 @@ class EstimationStepper:
         self._check_dims(np.asarray(phi0))
         q0, v0 = pose_from_state(np.asarray(z0, float), self.layout, np.asarray(xy, float), np.asarray(heading, float))
         self._note_head(z0, q0)
-        return self.start_state(q0, v0, self.lift)
+        frame0 = self.start_state(q0, v0, self.lift)
+        self._z_now = np.asarray(z0, float)
+        return frame0
 
     def start_state(self, qpos: np.ndarray, qvel: np.ndarray, lift: bool = False) -> np.ndarray:
         """Place the humanoid in (qpos (nq,), qvel (nv,)) as frame 0 (a forecast continuing an estimate).
@@ -91,6 +95,7 @@ class EstimationStepper:
         self.env = ImitationBatch(self.h, [self._ref], 1, inference_env_config(getattr(self.policy, "env", None)))
         self.env.reset_to(0, qpos, qvel, lift=lift)
         self.frame = 0
+        self._z_now = None
         self._prev_qpos = self.qpos
         return self._prev_qpos
 
@@ -105,6 +110,7 @@ class EstimationStepper:
         of a take, frame t's own)."""
         t = self.frame
         self._note_head(z_now)
+        self._z_now = np.asarray(z_now, float)
         finite = np.isfinite(self.env.qpos).all() and np.isfinite(self.env.qvel).all()
         value = float(self.policy.value(self.observation(z_next, phi_next))[0]) if finite else float("nan")
         if finite:
@@ -139,10 +145,20 @@ class EstimationStepper:
             act = act[:, :self.h.num_hinges]
         act = self.env.filter_action(act)  # the trained action filter, if any (a reset restarts it)
         z_next = np.asarray(z_next, float)
-        base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(z_next[self.layout.hinge_vel])
+        base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(self._target_velocity(z_next))
         self.env.simulate(base[None] + act, wrench)
         self.frame += 1
         return act[0]
+
+    def _target_velocity(self, z_next: np.ndarray) -> np.ndarray:
+        """The hinge velocities the PD law steers to (used only by a ``velocity_target`` policy): ẑ_{t+1}'s, or, for
+        a ``velocity_target_step`` policy, ẑ_t's (the velocity onward from frame t, as in training) — the
+        humanoid's own where no estimate of frame t was given (a start from a state). Shape: (H,)"""
+        if not self.env.cfg.velocity_target_step:
+            return z_next[self.layout.hinge_vel]
+        if self._z_now is None:
+            return self.env.qvel[0, self.h.hinge_dof_slice].copy()
+        return self._z_now[self.layout.hinge_vel]
 
     def _note_head(self, z: np.ndarray, q: np.ndarray | None = None) -> None:
         """Streaming's fall threshold: the lowest head height of F's estimates so far (only the ``fallen`` mode

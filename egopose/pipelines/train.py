@@ -104,10 +104,12 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
                   held_out: Sequence[str] = (), pose_half_angle: bool = False, gains: str = "builder",
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
                   init_noise: float = 0.0, person_balance: float = 0.0, velocity_target: bool = False,
-                  init_from: str | Path | None = None, echo: Echo = print) -> list[dict]:
+                  init_from: str | Path | None = None, velocity_target_step: bool = False,
+                  echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
-    ``joint_ranges``, ``self_collision``, ``init_noise``, ``velocity_target``: see :class:`~egopose.sim.env.EnvConfig`;
+    ``joint_ranges``, ``self_collision``, ``init_noise``, ``velocity_target``, ``velocity_target_step`` (implies
+    ``velocity_target``): see :class:`~egopose.sim.env.EnvConfig`;
     ``person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`;
     0: ∝ frames); ``init_from``: a tracker run or checkpoint folder to warm-start from
     (:func:`~egopose.rl.estimation.warm_start`; e.g. a paper-mode tracker into residual force control)."""
@@ -124,7 +126,8 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
     takes = [n for n in single_subject_takes(ds, "train") if ds.entry(n)["subject"] not in set(held_out)]
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
                               residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision,
-                              init_noise=init_noise, velocity_target=velocity_target)
+                              init_noise=init_noise, velocity_target=velocity_target or velocity_target_step,
+                              velocity_target_step=velocity_target_step)
     weights = None
     if person_balance > 0:
         from egopose.data.protocols import person_balance_weights
@@ -301,10 +304,11 @@ def train_guides(out: str | Path, by: str = "person", align_context: bool = Fals
 def train_estimator(out: str | Path, init_from: str | Path | None = None, start_from_estimate: float = 0.0,
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
                     velocity_target: bool = False, vgail: bool = False, reward: str = "paper",
-                    action_filter: float = 0.0, residual_force: float = 0.0, echo: Echo = print) -> list[dict]:
+                    action_filter: float = 0.0, residual_force: float = 0.0, velocity_target_step: bool = False,
+                    echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
-    :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
+    :class:`~egopose.sim.env.EnvConfig` (``velocity_target_step`` implies ``velocity_target``). ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
     video-conditioned discriminator (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2
     (:data:`~egopose.sim.rewards.REWARDS`; ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
     policy's correction (``EnvConfig.action_filter``; inference applies the same filter). ``residual_force``:
@@ -326,7 +330,8 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     if reward not in REWARDS:
         raise InputError(None, f"--reward must be one of {', '.join(REWARDS)}, not {reward!r}")
     env = dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate, pose_half_angle=pose_half_angle,
-                              velocity_target=velocity_target, reward=reward, action_filter=action_filter,
+                              velocity_target=velocity_target or velocity_target_step,
+                              velocity_target_step=velocity_target_step, reward=reward, action_filter=action_filter,
                               residual_force=residual_force)
     if init_from is not None:
         _check_residual_force_source(init_from, residual_force)
@@ -334,7 +339,8 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     if vgail:
         from egopose.rl.gail import GailConfig
 
-        if init_from is not None or velocity_target or reward != "paper" or action_filter or residual_force:
+        if init_from is not None or velocity_target or velocity_target_step or reward != "paper" or action_filter \
+                or residual_force:
             raise InputError(None, "--vgail trains torques from scratch on its discriminator's reward: no --init-from, "
                              "no --velocity-target, no --reward, no --action-filter, no --residual-force")
         env, gail = dataclasses.replace(env, actuation="torque", residual_action=False), GailConfig()

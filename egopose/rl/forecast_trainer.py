@@ -221,6 +221,10 @@ class ForecastTrainer:
                              + " PD towards a target velocity, this forecaster "
                              + ("has" if self.cfg.net.velocity_lead else "has no")
                              + " velocity lead (egopose train forecaster --velocity-target)")
+        if env.get("velocity_target_step", False):
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker steers to the velocity of the step into "
+                             "its target (--velocity-target-step); the forecaster's velocity lead is the target "
+                             "frame's own")
         pol, _ = read_state_dicts(ck)
         nm = read_normalizer(ck)
         S = self.layout.size

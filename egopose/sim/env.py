@@ -119,6 +119,9 @@ class EnvConfig:
     residual_force_weight: float = 0.1    # weight of the RFC penalty term exp(-‖u‖²) added to Eq. 2
     min_start: int = 0                    # episodes start at frame >= this (forecasting: the ψ context before it)
     velocity_target: bool = False         # PD with a target velocity (not in the paper): τ = kp(a − q) + kd(q̇* − q̇)
+    velocity_target_step: bool = False    # q̇* = the velocity of the step into the target frame (the current frame's
+                                          # forward difference); off: the target frame's own, onward from it, which
+                                          # drives the humanoid a frame ahead (docs/sim.md, twenty-first session)
     actuation: str = "pd"                 # "pd" (the paper) or "torque": the action is each joint's torque / its limit
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
     action_filter: float = 0.0            # α of a low-pass on the policy's action (not in the paper; 0 = off):
@@ -140,7 +143,7 @@ class EnvConfig:
             if getattr(self, name) > 1:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)!r}")
         for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision",
-                     "velocity_target"):
+                     "velocity_target", "velocity_target_step"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.reward not in R.REWARDS:
@@ -158,6 +161,8 @@ class EnvConfig:
         if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
                 or not 0 <= self.action_filter < 1:
             raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
+        if self.velocity_target_step and not self.velocity_target:
+            raise ValueError("velocity_target_step chooses the target velocity of velocity_target, which is off")
         if self.velocity_target and not self.residual_action:
             raise ValueError("velocity_target needs residual_action (the target velocity is the reference's or "
                              "the guide's, the pose the action is added to)")
@@ -193,7 +198,8 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
-                     residual_action=t.residual_action, velocity_target=t.velocity_target, actuation=t.actuation,
+                     residual_action=t.residual_action, velocity_target=t.velocity_target,
+                     velocity_target_step=t.velocity_target_step, actuation=t.actuation,
                      action_filter=t.action_filter, residual_force=t.residual_force)
 
 
@@ -520,13 +526,15 @@ class ImitationBatch:
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         """PD targets (N, H): the action, or (``residual_action``) the next reference frame's pose — the guide's
         estimate when there are guides — plus the action, plus :meth:`velocity_lead` of that frame's hinge
-        velocities."""
+        velocities (``cfg.velocity_target_step``: of the current frame's, i.e. the step's own velocity: the
+        velocities are forward differences, so a frame's row holds the velocity onward from it)."""
         if not self.cfg.residual_action:
             return actions
         rows = self._rows(self.frame() + 1)
         base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
         if self.cfg.velocity_target:
-            vel = self._ref["state"][rows][:, self.layout.hinge_vel] if self.guides is None else self._guide_vel[rows]
+            vrows = self._rows(self.frame()) if self.cfg.velocity_target_step else rows
+            vel = self._ref["state"][vrows][:, self.layout.hinge_vel] if self.guides is None else self._guide_vel[vrows]
             base = base + self.velocity_lead(vel)
         return base + actions
 
