@@ -110,3 +110,19 @@ def test_results_per_person_combine_to_the_joint_evaluation(embedded_dataset, hu
     assert got["steps"] == joint["steps"] and got["episodes"] == joint["episodes"]
     for k in ("reward", "E_pose_hinges", "episode_len", "falls_per_min", "force_bw"):
         assert got[k] == pytest.approx(joint[k], rel=1e-12, abs=1e-12), k
+
+
+def test_evaluation_hands_out_the_hinge_errors_it_scores(embedded_dataset, humanoid):
+    """``evaluate(errors=...)``: one hinge error vector per scored step for each frame offset; offset 0's norms
+    average to the E_pose it returns, and the paper's PD law (no learning) trails its reference: nearer the frame
+    before the scored one than the one after."""
+    from egopose.rl.tracking import TRACKING_ENV, evaluate
+
+    refs = load_references(embedded_dataset, embedded_dataset.take_names[:2], humanoid)
+    errors = {-1: [], 0: [], 1: []}
+    r = evaluate(humanoid, refs, lambda o: np.zeros((len(o), humanoid.num_hinges)), TRACKING_ENV,
+                 episodes_per_take=2, errors=errors)
+    assert all(len(v) == r["steps"] and v[0].shape == (humanoid.num_hinges,) for v in errors.values())
+    norms = {d: np.linalg.norm(np.asarray(v), axis=1).mean() for d, v in errors.items()}
+    assert norms[0] == pytest.approx(r["E_pose_hinges"], rel=1e-12)
+    assert norms[-1] < norms[0] < norms[1], norms

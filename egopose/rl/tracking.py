@@ -18,12 +18,14 @@ def single_subject_takes(dataset, part: str) -> list[str]:
 
 
 def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_per_take: int = 4,
-             seed: int = 123) -> dict[str, float]:
+             seed: int = 123, errors: dict[int, list] | None = None) -> dict[str, float]:
     """Deterministic evaluation on fixed start frames spread over each take.
 
     ``policy_fn(obs (N, S)) -> actions (N, A)``. Returns mean reward per step, mean episode length
     (steps), E_pose (mean L2 over hinge angles + root roll/pitch is issue 5's metric; here: L2 of hinge
-    angle error, radians) and falls per minute of simulated time.
+    angle error, radians) and falls per minute of simulated time. ``errors``: for each key d, the hinge error
+    vectors (H,) of every step against reference frame f + d (f the frame the step is scored against; clipped to
+    the take) are appended to its list — d = 0 gives E_pose's, d = ±1 how far ahead or behind the humanoid is.
     """
     env = ImitationBatch(humanoid, refs, 1, cfg, seed=seed)
     rewards, lengths, pose_err, falls, steps, force = [], [], [], 0, 0, []
@@ -40,9 +42,10 @@ def evaluate(humanoid, refs, policy_fn, cfg: EnvConfig = TRACKING_ENV, episodes_
                 if "force_bw" in info["terms"]:
                     force.append(float(info["terms"]["force_bw"][0]))
                 f = min(int(s) + t + 1, T - 1)
-                pose_err.append(float(np.linalg.norm(env.qpos[0, 7:] - ref.qpos[f, 7:]) if not (term[0] or trunc[0])
-                                      else np.linalg.norm(info["final_obs"][0, 5:5 + env.h.num_hinges]
-                                                          - ref.qpos[f, 7:])))
+                q = env.qpos[0, 7:] if not (term[0] or trunc[0]) else info["final_obs"][0, 5:5 + env.h.num_hinges]
+                pose_err.append(float(np.linalg.norm(q - ref.qpos[f, 7:])))
+                for d, out in (errors or {}).items():
+                    out.append(q - ref.qpos[min(max(f + d, 0), T - 1), 7:])
                 steps += 1
                 if term[0] or trunc[0]:
                     lengths.append(t + 1)
