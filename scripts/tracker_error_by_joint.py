@@ -4,7 +4,7 @@
         --held-out runs/data/embedded-level:16 runs/data/paper-scale-v6:131 [--episodes-per-take 10] [--top 12]
 
 The episodes of ``scripts/eval_tracker.py`` (the deterministic policy, fixed starts, up to 200 steps; the
-no-learning controller first). Per controller: hinge E_pose against the reference frame the step is scored on (f)
+no-learning controller first; ``--velocity-laws`` adds it under both target-velocity laws). Per controller: hinge E_pose against the reference frame the step is scored on (f)
 and against the frames before and after it (f − 1, f + 1: a humanoid that trails or leads its reference by a frame
 is nearer one of them), then the hinges with the largest share of the mean squared error, each with its RMS error
 and its mean (bias), all in radians.
@@ -21,10 +21,13 @@ import numpy as np
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", nargs="+", required=True, help="training runs or model folders")
+    ap.add_argument("--run", nargs="*", default=[], help="training runs or model folders")
     ap.add_argument("--held-out", nargs="+", required=True, metavar="DATASET:SUBJECT")
     ap.add_argument("--episodes-per-take", type=int, default=10)
     ap.add_argument("--top", type=int, default=12, help="hinges listed per controller")
+    ap.add_argument("--velocity-laws", action="store_true",
+                    help="also the no-learning controller under PD with a target velocity: the target frame's onward "
+                         "velocity (--velocity-target) and the step's own (--velocity-target-step)")
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.checkpoint import load_policy
@@ -35,6 +38,10 @@ def main() -> None:
     names = [x.name for x in h.hinges]
     controllers = [("no learning (PD targets = next reference pose)", lambda o: np.zeros((len(o), h.num_hinges)),
                     TRACKING_ENV)]
+    if args.velocity_laws:
+        controllers += [(f"no learning, PD with {what} as target velocity", controllers[0][1],
+                         dataclasses.replace(TRACKING_ENV, velocity_target=True, velocity_target_step=step))
+                        for what, step in (("the target frame's onward velocity", False), ("the step's velocity", True))]
     for run in map(Path, args.run):
         tracker = load_policy(run)
         controllers.append((f"{run.name} (it {tracker.state['iteration']})", tracker.act, env_config_of(tracker.config)))
