@@ -46,6 +46,30 @@ def test_guides_extend_the_observation_and_set_the_residual_base(embedded_datase
         ImitationBatch(humanoid, refs, 1, ESTIMATION_ENV, guides=[Guide(g.obs[:-1], g.base) for g in guides])
 
 
+def test_guided_pd_steers_to_the_guides_velocity_of_the_chosen_frame(embedded_dataset, humanoid):
+    """``velocity_target`` with guides: the lead is (kd/kp)·F's hinge velocities of the target frame, or with
+    ``velocity_target_step`` of the current frame (the step's own velocity, as for a reference)."""
+    import dataclasses
+
+    from egopose.rl.estimation import ESTIMATION_ENV
+    from egopose.sim.env import Guide, ImitationBatch
+
+    refs = _refs(embedded_dataset, humanoid, embedded_dataset.take_names[:2])
+    lay = StateLayout(humanoid.num_hinges)
+    rng = np.random.default_rng(1)
+    guides = [Guide(rng.normal(size=(r.num_frames, 7)), r.qpos[:, 7:] + 0.05,
+                    rng.normal(size=(r.num_frames, lay.size))) for r in refs]
+    base = np.concatenate([g.base for g in guides])
+    vel = np.concatenate([g.state for g in guides])[:, lay.hinge_vel]
+    a = rng.normal(0, 0.05, (3, humanoid.num_hinges))
+    for step in (False, True):
+        cfg = dataclasses.replace(ESTIMATION_ENV, velocity_target=True, velocity_target_step=step)
+        env = ImitationBatch(humanoid, refs, 3, cfg, seed=1, guides=guides)
+        env.reset()
+        nxt, now = env._rows(env.frame() + 1), env._rows(env.frame())
+        np.testing.assert_allclose(env.pd_targets(a), base[nxt] + a + 0.1 * vel[now if step else nxt], atol=1e-12)
+
+
 def test_regressor_training_is_deterministic_and_learns(tmp_path):
     from egopose.models.regressor import (RegressorConfig, RegressorTrainConfig, load_regressor, save_regressor,
                                           train_regressor)
