@@ -307,10 +307,11 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
                     action_filter: float = 0.0, residual_force: float = 0.0, velocity_target_step: bool = False,
                     echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
-    :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``: see
-    :class:`~egopose.sim.env.EnvConfig` (``velocity_target_step`` implies ``velocity_target``). ``vgail``: the VGAIL baseline instead — torque actions, the reward of a
-    video-conditioned discriminator (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2
-    (:data:`~egopose.sim.rewards.REWARDS`; ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
+    :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``,
+    ``velocity_target_step`` (implies ``velocity_target``): see :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the
+    VGAIL baseline instead — torque actions, the reward of a video-conditioned discriminator
+    (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2 (:data:`~egopose.sim.rewards.REWARDS`;
+    ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
     policy's correction (``EnvConfig.action_filter``; inference applies the same filter). ``residual_force``:
     S of residual force control (``EnvConfig.residual_force``; inference applies the wrench too); a warm start
     from a residual-force tracker needs the same S."""
