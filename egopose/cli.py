@@ -167,7 +167,8 @@ def cmd_train_tracker(args) -> None:
                   pose_half_angle=args.pose_half_angle, gains=args.gains, residual_force=args.residual_force,
                   joint_ranges=args.joint_ranges, self_collision=args.self_collision, init_noise=args.init_noise,
                   person_balance=args.balance_people, velocity_target=args.velocity_target,
-                  velocity_target_step=args.velocity_target_step, init_from=args.init_from)
+                  velocity_target_step=args.velocity_target_step, init_from=args.init_from,
+                  pd_interpolate=args.pd_interpolate)
 
 
 def cmd_train_regressor(args) -> None:
@@ -193,7 +194,7 @@ def cmd_train_estimator(args) -> None:
     train_estimator(args.out, args.init_from, args.start_from_estimate, _ppo_run(args), progress=args.progress,
                     pose_half_angle=args.pose_half_angle, velocity_target=args.velocity_target, vgail=args.vgail,
                     reward=args.reward, action_filter=args.action_filter, residual_force=args.residual_force,
-                    velocity_target_step=args.velocity_target_step)
+                    velocity_target_step=args.velocity_target_step, pd_interpolate=args.pd_interpolate)
 
 
 def cmd_train_forecaster(args) -> None:
@@ -405,6 +406,10 @@ def _add_pose_half_angle(p, velocity_target: bool = True) -> None:
                    help="--velocity-target with v* the velocity of the step into the target frame (the current "
                         "frame's, reference or F's) instead of the target frame's own onward velocity, which drives "
                         "the humanoid a frame ahead (docs/sim.md); implies --velocity-target")
+    p.add_argument("--pd-interpolate", action="store_true",
+                   help="move the PD targets linearly over each policy step's physics substeps, from the last step's "
+                        "to this one's (not in the paper, which holds them for the step; docs/sim.md, 'The floor "
+                        "under the hinge target')")
 
 
 def _add_balance_people(p) -> None:

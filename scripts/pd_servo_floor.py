@@ -9,9 +9,10 @@ every physics substep the free joint's position and orientation are set to the r
 step, and its velocity to the step's), so nothing falls and no balance is needed. What is left is the servo's own
 error: the joints' inertia and coupling, gravity, the feet's contacts with the floor (``contact`` off: none) and the
 PD target held constant over the 15 substeps of a policy step (``interpolate``: moved linearly from the previous
-step's target instead). Gains are scaled from the builder's (kp, kd and, where said, the torque limits). Per row:
-hinge E_pose (L2 over the hinge angles against the frame the step ends on, mean over steps, rad, as
-``scripts/eval_tracker.py``) and the hinges with the largest share of the squared error.
+step's target instead, as ``EnvConfig.pd_interpolate`` does). Gains are scaled from the builder's (kp, kd and, where
+said, the torque limits). Per row: hinge E_pose (L2 over the hinge angles against the frame the step ends on, mean
+over steps, rad, on the starts of ``scripts/eval_tracker.py``'s episodes) and the hinges with the largest share of
+the squared error.
 
 A trained tracker must also balance the unactuated root, so it cannot do better than its row here without learning
 a feed-forward correction of the servo's error.
@@ -58,26 +59,31 @@ def hold_root(d: mujoco.MjData, q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a
 
 
 def servo_errors(env, m: mujoco.MjModel, interpolate: bool, episodes: int, steps: int) -> np.ndarray:
-    """Hinge errors (steps, H) of the no-policy controller with the root held, ``episodes`` starts per take."""
+    """Hinge errors (steps, H) of the no-policy controller with the root held, ``episodes`` starts per take;
+    ``interpolate``: the targets moved within the step as ``EnvConfig.pd_interpolate`` moves them."""
+    from egopose.sim.env import interpolated_target
+
     H = env.h.num_hinges
     d = mujoco.MjData(m)
     out = []
     for k, ref in enumerate(env.refs):
-        n = min(steps, ref.num_frames - 3)
-        for s in np.linspace(0, ref.num_frames - n - 3, episodes).round().astype(int):
+        n = min(steps, ref.num_frames - 2)  # the starts and lengths of scripts/eval_tracker.py's episodes
+        for s in np.linspace(0, max(ref.num_frames - n - 2, 0), episodes).round().astype(int):
             env.reset_env(0, take=k, start=int(s))
             mujoco.mj_resetData(m, d)
             d.qpos[:], d.qvel[:] = ref.qpos[s], ref.qvel[s]
             mujoco.mj_forward(m, d)
+            prev = None  # the last step's targets (the first step holds its own, as the env does)
             for _ in range(n):
                 f = int(env.frame()[0]) + 1
                 target = env.pd_targets(np.zeros((1, H)))[0]
-                prev = ref.qpos[f - 1, 7:] + (target - ref.qpos[f, 7:])  # the previous frame's target, same lead
+                prev = target if prev is None or not interpolate else prev
                 for j in range(env.cfg.substeps):
                     a = (j + 1) / env.cfg.substeps
-                    d.ctrl[:] = (1 - a) * prev + a * target if interpolate else target
+                    d.ctrl[:] = interpolated_target(prev, target, a)
                     mujoco.mj_step(m, d)
                     hold_root(d, ref.qpos[f - 1], ref.qpos[f], ref.qvel[f - 1], a)
+                prev = target
                 env.t += 1
                 out.append(d.qpos[7:] - ref.qpos[f, 7:])
     return np.asarray(out)
@@ -89,6 +95,7 @@ def main() -> None:
     ap.add_argument("--episodes-per-take", type=int, default=6)
     ap.add_argument("--steps", type=int, default=60, help="policy steps per episode")
     ap.add_argument("--top", type=int, default=4, help="hinges listed per row")
+    ap.add_argument("--rows", type=int, nargs="+", metavar="I", help="only these rows of the table (0-based)")
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.tracking import TRACKING_ENV, held_out_references
@@ -103,7 +110,7 @@ def main() -> None:
           f"{args.steps} steps each; root held on the reference; PD towards the step's velocity.\n")
     print("| PD alone, root held | hinge E_pose (rad) | hinges with the most squared error (share, RMS rad) |\n"
           "| --- | --- | --- |")
-    for label, gain, torque, contact, interp in ROWS:
+    for label, gain, torque, contact, interp in [ROWS[i] for i in (args.rows or range(len(ROWS)))]:
         e = servo_errors(env, scaled_model(env.m, gain, torque, contact), interp, args.episodes_per_take, args.steps)
         ms = (e ** 2).mean(axis=0)
         top = ", ".join(f"{names[i]} {ms[i] / ms.sum():.2f}, {np.sqrt(ms[i]):.3f}" for i in np.argsort(-ms)[:args.top])

@@ -4,7 +4,8 @@
         --held-out runs/data/embedded-level:16 runs/data/paper-scale-v6:131 [--episodes-per-take 10] [--top 12]
 
 The episodes of ``scripts/eval_tracker.py`` (the deterministic policy, fixed starts, up to 200 steps; the
-no-learning controller first; ``--velocity-laws`` adds it under both target-velocity laws). Per controller: hinge E_pose against the reference frame the step is scored on (f)
+no-learning controller first; ``--velocity-laws`` adds it under both target-velocity laws, ``--pd-interpolate`` under
+the step's with its PD targets moved within the step). Per controller: hinge E_pose against the reference frame the step is scored on (f)
 and against the frames before and after it (f − 1, f + 1: a humanoid that trails or leads its reference by a frame
 is nearer one of them), then the hinges with the largest share of the mean squared error, each with its RMS error
 and its mean (bias), all in radians.
@@ -28,6 +29,9 @@ def main() -> None:
     ap.add_argument("--velocity-laws", action="store_true",
                     help="also the no-learning controller under PD with a target velocity: the target frame's onward "
                          "velocity (--velocity-target) and the step's own (--velocity-target-step)")
+    ap.add_argument("--pd-interpolate", action="store_true",
+                    help="also the no-learning controller under the step's velocity with its PD targets moved within "
+                         "the step (EnvConfig.pd_interpolate)")
     args = ap.parse_args()
     from egopose.humanoid.model import Humanoid
     from egopose.rl.checkpoint import load_policy
@@ -42,6 +46,10 @@ def main() -> None:
         controllers += [(f"no learning, PD with {what} as target velocity", controllers[0][1],
                          dataclasses.replace(TRACKING_ENV, velocity_target=True, velocity_target_step=step))
                         for what, step in (("the target frame's onward velocity", False), ("the step's velocity", True))]
+    if args.pd_interpolate:
+        controllers.append(("no learning, PD with the step's velocity, targets moved within the step",
+                            controllers[0][1], dataclasses.replace(TRACKING_ENV, velocity_target=True,
+                                                                   velocity_target_step=True, pd_interpolate=True)))
     for run in map(Path, args.run):
         tracker = load_policy(run)
         controllers.append((f"{run.name} (it {tracker.state['iteration']})", tracker.act, env_config_of(tracker.config)))

@@ -305,6 +305,26 @@ def test_warm_start_from_a_non_tracker_is_refused(embedded_dataset, tmp_path, on
         _trainer(embedded_dataset, tmp_path / "run", init_from="egopose/pretrained/estimator/policy")
 
 
+def test_warm_start_from_a_tracker_of_another_pd_law_is_refused(embedded_dataset, tmp_path, one_thread):
+    """The forecaster's velocity lead is the target frame's own and it holds its PD targets for the step: a tracker
+    that steered to the step's velocity, or moved its targets within the step, is refused, naming its config."""
+    import json
+    import shutil
+
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    lead = ForecastNetConfig(velocity_lead=True)
+    with pytest.raises(InputError, match="velocity-target-step"):
+        _trainer(embedded_dataset, tmp_path / "a", net=lead, init_from="checkpoints/tracker-paper-scale/velocity-step")
+    src = tmp_path / "moved"
+    shutil.copytree("checkpoints/tracker-paper-scale/velocity/checkpoint", src)
+    conf = json.loads((src / "config.json").read_text())
+    conf["env"]["pd_interpolate"] = True
+    (src / "config.json").write_text(json.dumps(conf))
+    with pytest.raises(InputError, match="pd-interpolate"):
+        _trainer(embedded_dataset, tmp_path / "b", net=lead, init_from=str(src))
+
+
 def test_model_folder_loads_and_forecasts_deterministically(embedded_dataset, tmp_path, one_thread):
     from egopose.infer.forecast import ForecastInput
     from egopose.models.forecaster import load_forecaster, write_model_meta

@@ -171,6 +171,11 @@ def test_train_tracker_passes_the_options_on(monkeypatch, tmp_path):
     seen = {}
     monkeypatch.setattr(pipelines, "train_tracker", lambda *a, **k: seen.update(k))
     out = str(tmp_path / "run")
-    for argv, want in (([], ("none", False)), (["--joint-ranges", "data", "--self-collision"], ("data", True))):
+    for argv, want in (([], ("none", False, False)),
+                       (["--joint-ranges", "data", "--self-collision", "--pd-interpolate"], ("data", True, True))):
         assert cli.main(["train", "tracker", "--out", out] + argv) == 0
-        assert (seen["joint_ranges"], seen["self_collision"]) == want
+        assert (seen["joint_ranges"], seen["self_collision"], seen["pd_interpolate"]) == want
+    monkeypatch.setattr(pipelines, "train_estimator", lambda *a, **k: seen.update(k))
+    for argv, want in (([], False), (["--pd-interpolate"], True)):
+        assert cli.main(["train", "estimator", "--out", out] + argv) == 0
+        assert seen["pd_interpolate"] == want

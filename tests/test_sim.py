@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -9,7 +11,7 @@ import pytest
 
 from egopose.geometry import quat_from_axis_angle, quat_mul, quat_rotate
 from egopose.sim import rewards as R
-from egopose.sim.env import EnvConfig, ImitationBatch
+from egopose.sim.env import EnvConfig, ImitationBatch, inference_env_config
 from egopose.sim.features import StateLayout, end_effector_vectors, state_vector
 from egopose.sim.reference import load_references
 
@@ -215,6 +217,43 @@ def test_the_steps_velocity_keeps_the_humanoid_on_the_target_frame(humanoid, ref
     step = errors(velocity_target=True, velocity_target_step=True)
     assert step[0] < 0.85 * onward[0] and onward[0] < plain[0], (plain, onward, step)
     assert step[0] < step[1], step
+
+
+def test_pd_interpolate_moves_the_target_linearly_within_the_step(humanoid, refs):
+    """With ``pd_interpolate`` the first step after a state is set holds its targets (as without it); later steps
+    move the ctrl from the last step's targets to this one's over the substeps: the same physics as stepping a copy
+    of the state substep by substep with those ctrls by hand, and not the held targets' physics."""
+    H = humanoid.num_hinges
+    cfg = EnvConfig(residual_action=True, velocity_target=True, velocity_target_step=True)
+    rng = np.random.default_rng(5)
+    a1, a2 = rng.normal(0, 0.05, (1, H)), rng.normal(0, 0.05, (1, H))
+    held = ImitationBatch(humanoid, refs, 1, cfg, seed=0)
+    moved = ImitationBatch(humanoid, refs, 1, dataclasses.replace(cfg, pd_interpolate=True), seed=0)
+    for env in (held, moved):
+        env.reset_env(0, take=0, start=40)
+    for env in (held, moved):
+        env.step(a1)
+    np.testing.assert_array_equal(moved.qpos, held.qpos)   # the first step: held
+    t1 = moved.last_targets[0].copy()
+    np.testing.assert_allclose(t1, held.data[0].ctrl)
+    d = mujoco.MjData(moved.m)                              # by hand, from the state after step 1
+    d.qpos[:], d.qvel[:] = moved.data[0].qpos, moved.data[0].qvel
+    mujoco.mj_forward(moved.m, d)
+    t2 = moved.pd_targets(a2)[0]
+    K = cfg.substeps
+    for k in range(1, K + 1):
+        d.ctrl[:] = t1 + k / K * (t2 - t1)
+        mujoco.mj_step(moved.m, d)
+    for env in (held, moved):
+        env.step(a2)
+    np.testing.assert_allclose(moved.qpos[0], d.qpos, atol=1e-12)
+    np.testing.assert_allclose(moved.data[0].ctrl, t2)      # the last substep's ctrl is the target itself
+    assert np.abs(moved.qpos[0] - held.qpos[0]).max() > 1e-4
+    moved.reset_env(0, take=0, start=40)                    # a state set: the next step holds again
+    assert np.isnan(moved.last_targets).all()
+    assert inference_env_config(moved.cfg).pd_interpolate and not inference_env_config(held.cfg).pd_interpolate
+    with pytest.raises(ValueError, match="pd_interpolate"):
+        EnvConfig(actuation="torque", pd_interpolate=True)
 
 
 def test_fall_terminates(humanoid, refs):

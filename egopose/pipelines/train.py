@@ -105,11 +105,11 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
                   residual_force: float = 0.0, joint_ranges: str = "none", self_collision: bool = False,
                   init_noise: float = 0.0, person_balance: float = 0.0, velocity_target: bool = False,
                   init_from: str | Path | None = None, velocity_target_step: bool = False,
-                  echo: Echo = print) -> list[dict]:
+                  pd_interpolate: bool = False, echo: Echo = print) -> list[dict]:
     """``egopose train tracker``: PPO tracking policy on the single-subject train takes of every subject
     but ``held_out``; resumes from ``out/checkpoint``. ``pose_half_angle``, ``gains``, ``residual_force``,
     ``joint_ranges``, ``self_collision``, ``init_noise``, ``velocity_target``, ``velocity_target_step`` (implies
-    ``velocity_target``): see :class:`~egopose.sim.env.EnvConfig`;
+    ``velocity_target``), ``pd_interpolate``: see :class:`~egopose.sim.env.EnvConfig`;
     ``person_balance``: episodes drawn to even out people (:func:`~egopose.data.protocols.person_balance_weights`;
     0: ∝ frames); ``init_from``: a tracker run or checkpoint folder to warm-start from
     (:func:`~egopose.rl.estimation.warm_start`; e.g. a paper-mode tracker into residual force control)."""
@@ -127,7 +127,7 @@ def train_tracker(out: str | Path, data: str | Path | None = None, run: PPORun =
     env = dataclasses.replace(TRACKING_ENV, pose_half_angle=pose_half_angle, gains=gains,
                               residual_force=residual_force, joint_ranges=joint_ranges, self_collision=self_collision,
                               init_noise=init_noise, velocity_target=velocity_target or velocity_target_step,
-                              velocity_target_step=velocity_target_step)
+                              velocity_target_step=velocity_target_step, pd_interpolate=pd_interpolate)
     weights = None
     if person_balance > 0:
         from egopose.data.protocols import person_balance_weights
@@ -305,10 +305,11 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
                     run: PPORun = PPORun(), progress: bool = True, pose_half_angle: bool = False,
                     velocity_target: bool = False, vgail: bool = False, reward: str = "paper",
                     action_filter: float = 0.0, residual_force: float = 0.0, velocity_target_step: bool = False,
-                    echo: Echo = print) -> list[dict]:
+                    pd_interpolate: bool = False, echo: Echo = print) -> list[dict]:
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``,
-    ``velocity_target_step`` (implies ``velocity_target``): see :class:`~egopose.sim.env.EnvConfig`. ``vgail``: the
+    ``velocity_target_step`` (implies ``velocity_target``), ``pd_interpolate``: see :class:`~egopose.sim.env.EnvConfig`.
+    ``vgail``: the
     VGAIL baseline instead — torque actions, the reward of a video-conditioned discriminator
     (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2 (:data:`~egopose.sim.rewards.REWARDS`;
     ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
@@ -333,7 +334,7 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     env = dataclasses.replace(ESTIMATION_ENV, init_from_guide=start_from_estimate, pose_half_angle=pose_half_angle,
                               velocity_target=velocity_target or velocity_target_step,
                               velocity_target_step=velocity_target_step, reward=reward, action_filter=action_filter,
-                              residual_force=residual_force)
+                              residual_force=residual_force, pd_interpolate=pd_interpolate)
     if init_from is not None:
         _check_residual_force_source(init_from, residual_force)
     gail = None
@@ -341,9 +342,10 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
         from egopose.rl.gail import GailConfig
 
         if init_from is not None or velocity_target or velocity_target_step or reward != "paper" or action_filter \
-                or residual_force:
+                or residual_force or pd_interpolate:
             raise InputError(None, "--vgail trains torques from scratch on its discriminator's reward: no --init-from, "
-                             "no --velocity-target, no --reward, no --action-filter, no --residual-force")
+                             "no --velocity-target, no --reward, no --action-filter, no --residual-force, "
+                             "no --pd-interpolate")
         env, gail = dataclasses.replace(env, actuation="torque", residual_action=False), GailConfig()
     cfg = PPOTrainConfig(dataset=meta["dataset"], takes=tuple(meta["training_takes"]), out=str(model / "policy"),
                          guides=str(model / "guides_train.npz"), env=env, gail=gail,

@@ -221,6 +221,9 @@ class ForecastTrainer:
                              + " PD towards a target velocity, this forecaster "
                              + ("has" if self.cfg.net.velocity_lead else "has no")
                              + " velocity lead (egopose train forecaster --velocity-target)")
+        if env.get("pd_interpolate", False):
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker moved its PD targets within the step "
+                             "(--pd-interpolate); the forecaster holds them")
         if env.get("velocity_target_step", False):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker steers to the velocity of the step into "
                              "its target (--velocity-target-step); the forecaster's velocity lead is the target "

@@ -126,6 +126,8 @@ class EnvConfig:
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
     action_filter: float = 0.0            # α of a low-pass on the policy's action (not in the paper; 0 = off):
                                           # a residual policy's correction, else the PD target itself
+    pd_interpolate: bool = False          # the PD target moves linearly over the step's substeps from the last
+                                          # step's to this one's (not in the paper; off: held for the whole step)
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -143,7 +145,7 @@ class EnvConfig:
             if getattr(self, name) > 1:
                 raise ValueError(f"{name} is a probability, got {getattr(self, name)!r}")
         for name in ("decay", "obs_reference", "residual_action", "lift_estimate", "pose_half_angle", "self_collision",
-                     "velocity_target", "velocity_target_step"):
+                     "velocity_target", "velocity_target_step", "pd_interpolate"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.reward not in R.REWARDS:
@@ -156,8 +158,9 @@ class EnvConfig:
             raise ValueError(f"weights must be RewardWeights, got {type(self.weights).__name__}")
         if self.actuation not in ACTUATIONS:
             raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, not {self.actuation!r}")
-        if self.actuation == "torque" and (self.residual_action or self.velocity_target):
-            raise ValueError("torque actuation takes the torques themselves: no residual_action, no velocity_target")
+        if self.actuation == "torque" and (self.residual_action or self.velocity_target or self.pd_interpolate):
+            raise ValueError("torque actuation takes the torques themselves: no residual_action, no velocity_target, "
+                             "no pd_interpolate")
         if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
                 or not 0 <= self.action_filter < 1:
             raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
@@ -194,13 +197,20 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
     episode, no reference in the observation; the trained residual, velocity-target, action-filter and
     residual-force settings (inference computes its PD targets itself, adds :meth:`ImitationBatch.velocity_lead`,
     passes the policy's correction through :meth:`ImitationBatch.filter_action` and, for a residual-force policy,
-    applies :meth:`ImitationBatch.residual_wrench` of its last 6 outputs)."""
+    applies :meth:`ImitationBatch.residual_wrench` of its last 6 outputs; with ``pd_interpolate``
+    :meth:`ImitationBatch.simulate` moves the targets within the step)."""
     t = trained or EnvConfig()
     return EnvConfig(horizon=1 << 30, obs_reference=False, substeps=t.substeps, fall_margin=t.fall_margin,
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
                      residual_action=t.residual_action, velocity_target=t.velocity_target,
                      velocity_target_step=t.velocity_target_step, actuation=t.actuation,
-                     action_filter=t.action_filter, residual_force=t.residual_force)
+                     action_filter=t.action_filter, residual_force=t.residual_force, pd_interpolate=t.pd_interpolate)
+
+
+def interpolated_target(prev: np.ndarray, target: np.ndarray, fraction: float) -> np.ndarray:
+    """The PD target a fraction (0, 1] of the way through a policy step that moves it linearly from the last step's
+    targets ``prev`` to this step's ``target`` (``EnvConfig.pd_interpolate``; 1: the target itself). Shapes: (H,)"""
+    return prev + fraction * (target - prev)
 
 
 def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
@@ -330,6 +340,8 @@ class ImitationBatch:
         self.prev_qpos = np.zeros_like(self.qpos)
         self.applied = np.zeros((num_envs, self.h.num_hinges))  # the action applied last (action_filter's state)
         self._fresh = np.ones(num_envs, dtype=bool)              # no action applied since the state was set
+        # the PD targets of the last step (pd_interpolate's start; NaN: none since the state was set)
+        self.last_targets = np.full((num_envs, self.m.nu), np.nan)
         self.xpos = np.zeros((num_envs, self.m.nbody, 3))
         self.xquat = np.zeros((num_envs, self.m.nbody, 4))
         self.xipos = np.zeros((num_envs, self.m.nbody, 3))  # bodies' centres of mass: read for DeepMimic's reward
@@ -385,6 +397,7 @@ class ImitationBatch:
         estimated states; a pose a few cm inside the floor meets a large contact impulse)."""
         d = self.data[i]
         self._fresh[i] = True
+        self.last_targets[i] = np.nan
         mujoco.mj_resetData(self.m, d)
         d.qpos[:] = qpos
         d.qvel[:] = qvel
@@ -540,14 +553,25 @@ class ImitationBatch:
 
     def simulate(self, targets: np.ndarray, wrench: np.ndarray | None = None) -> None:
         """Advance every env by one policy step with PD targets (N, H) and, optionally, an external
-        world-frame wrench (N, 6) on the root body (residual force control)."""
+        world-frame wrench (N, 6) on the root body (residual force control). The targets are held for the step's
+        substeps, or (``cfg.pd_interpolate``) moved there: at substep k of K the ctrl is :func:`interpolated_target`
+        of the last step's targets and these (an env whose state was just set holds its targets)."""
         self.prev_qpos[:] = self.qpos
         root = self.kc.root_id
+        K = self.cfg.substeps
         for i, d in enumerate(self.data):
-            d.ctrl[:] = targets[i]
             if wrench is not None:
                 d.xfrc_applied[root] = wrench[i]
-            mujoco.mj_step(self.m, d, nstep=self.cfg.substeps)
+            if self.cfg.pd_interpolate:
+                prev = self.last_targets[i]
+                prev = targets[i] if np.isnan(prev).any() else prev
+                for k in range(1, K + 1):
+                    d.ctrl[:] = interpolated_target(prev, targets[i], k / K)
+                    mujoco.mj_step(self.m, d)
+                self.last_targets[i] = targets[i]
+            else:
+                d.ctrl[:] = targets[i]
+                mujoco.mj_step(self.m, d, nstep=K)
             mujoco.mj_kinematics(self.m, d)
             self._read(i)
         self.t += 1
