@@ -73,17 +73,18 @@ def servo_errors(env, m: mujoco.MjModel, interpolate: bool, episodes: int, steps
             mujoco.mj_resetData(m, d)
             d.qpos[:], d.qvel[:] = ref.qpos[s], ref.qvel[s]
             mujoco.mj_forward(m, d)
-            prev = None  # the last step's targets (the first step holds its own, as the env does)
+            prev = None  # the last step's pose targets (the first step holds its own, as the env does)
             for _ in range(n):
                 f = int(env.frame()[0]) + 1
-                target = env.pd_targets(np.zeros((1, H)))[0]
-                prev = target if prev is None or not interpolate else prev
+                lead = env.target_lead()[0]
+                pose = env.pd_targets(np.zeros((1, H)))[0] - lead
+                prev = pose if prev is None or not interpolate else prev
                 for j in range(env.cfg.substeps):
                     a = (j + 1) / env.cfg.substeps
-                    d.ctrl[:] = interpolated_target(prev, target, a)
+                    d.ctrl[:] = interpolated_target(prev, pose, lead, a)
                     mujoco.mj_step(m, d)
                     hold_root(d, ref.qpos[f - 1], ref.qpos[f], ref.qvel[f - 1], a)
-                prev = target
+                prev = pose
                 env.t += 1
                 out.append(d.qpos[7:] - ref.qpos[f, 7:])
     return np.asarray(out)

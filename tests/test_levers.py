@@ -193,7 +193,7 @@ def test_estimation_with_a_velocity_target_policy_adds_fs_velocity_lead(humanoid
         policy.env = dataclasses.replace(model.policy.env or EnvConfig(), velocity_target=on)
         st = EstimationStepper(model, policy=policy)
         st.start(z, phi)
-        st.env.simulate = lambda targets, wrench=None, on=on: sent.__setitem__(on, targets[0].copy())
+        st.env.simulate = lambda targets, wrench=None, lead=None, on=on: sent.__setitem__(on, targets[0].copy())
         act = st.advance(z_next, phi)
         sent[on] = sent[on] - act
     np.testing.assert_allclose(sent[False], z_next[lay.hinge_pos], atol=1e-12)
@@ -207,7 +207,7 @@ def test_estimation_with_a_velocity_target_policy_adds_fs_velocity_lead(humanoid
     st = EstimationStepper(model, policy=policy)
     st.start(z_now, phi)
     real_simulate = st.env.simulate
-    st.env.simulate = lambda targets, wrench=None: sent.__setitem__("step", targets[0].copy())
+    st.env.simulate = lambda targets, wrench=None, lead=None: sent.__setitem__("step", targets[0].copy())
     act = st.advance(z_next, phi)
     np.testing.assert_allclose(sent["step"] - act, z_next[lay.hinge_pos] + 0.1 * z_now[lay.hinge_vel], atol=1e-12)
     real_simulate(np.zeros((1, humanoid.num_hinges)))
@@ -297,7 +297,7 @@ def test_estimation_with_a_residual_force_policy_pushes_the_root(humanoid):
         st.start(z, phi)
         q_root = st.env.qpos[0, 3:7].copy()
         sent = {}
-        st.env.simulate = lambda targets, wrench=None: sent.update(targets=targets[0].copy(), wrench=wrench)
+        st.env.simulate = lambda targets, wrench=None, lead=None: sent.update(targets=targets[0].copy(), wrench=wrench)
         corr = st.advance(z_next, phi)
         assert corr.shape == (H,)
         np.testing.assert_allclose(sent["targets"], z_next[lay.hinge_pos] + scale * a[:H], atol=1e-12)

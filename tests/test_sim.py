@@ -219,10 +219,11 @@ def test_the_steps_velocity_keeps_the_humanoid_on_the_target_frame(humanoid, ref
     assert step[0] < step[1], step
 
 
-def test_pd_interpolate_moves_the_target_linearly_within_the_step(humanoid, refs):
+def test_pd_interpolate_moves_the_pose_target_linearly_within_the_step(humanoid, refs):
     """With ``pd_interpolate`` the first step after a state is set holds its targets (as without it); later steps
-    move the ctrl from the last step's targets to this one's over the substeps: the same physics as stepping a copy
-    of the state substep by substep with those ctrls by hand, and not the held targets' physics."""
+    move the pose part of the ctrl from the last step's pose targets to this one's over the substeps and add this
+    step's velocity lead whole: the same physics as stepping a copy of the state substep by substep with those ctrls
+    by hand, and not the held targets' physics."""
     H = humanoid.num_hinges
     cfg = EnvConfig(residual_action=True, velocity_target=True, velocity_target_step=True)
     rng = np.random.default_rng(5)
@@ -231,26 +232,28 @@ def test_pd_interpolate_moves_the_target_linearly_within_the_step(humanoid, refs
     moved = ImitationBatch(humanoid, refs, 1, dataclasses.replace(cfg, pd_interpolate=True), seed=0)
     for env in (held, moved):
         env.reset_env(0, take=0, start=40)
+    lead1 = moved.target_lead()[0]
     for env in (held, moved):
         env.step(a1)
-    np.testing.assert_array_equal(moved.qpos, held.qpos)   # the first step: held
-    t1 = moved.last_targets[0].copy()
-    np.testing.assert_allclose(t1, held.data[0].ctrl)
+    np.testing.assert_allclose(moved.qpos, held.qpos, atol=1e-9)  # the first step: held (up to rounding)
+    p1 = moved.last_pose_targets[0].copy()
+    np.testing.assert_allclose(p1 + lead1, held.data[0].ctrl, atol=1e-12)
     d = mujoco.MjData(moved.m)                              # by hand, from the state after step 1
     d.qpos[:], d.qvel[:] = moved.data[0].qpos, moved.data[0].qvel
     mujoco.mj_forward(moved.m, d)
-    t2 = moved.pd_targets(a2)[0]
+    t2, lead2 = moved.pd_targets(a2)[0], moved.target_lead()[0]
+    assert np.abs(lead2).max() > 1e-3 and np.abs(lead2 - lead1).max() > 1e-4  # a lead that changes between steps
     K = cfg.substeps
     for k in range(1, K + 1):
-        d.ctrl[:] = t1 + k / K * (t2 - t1)
+        d.ctrl[:] = p1 + k / K * (t2 - lead2 - p1) + lead2
         mujoco.mj_step(moved.m, d)
     for env in (held, moved):
         env.step(a2)
     np.testing.assert_allclose(moved.qpos[0], d.qpos, atol=1e-12)
-    np.testing.assert_allclose(moved.data[0].ctrl, t2)      # the last substep's ctrl is the target itself
+    np.testing.assert_allclose(moved.data[0].ctrl, t2, atol=1e-12)  # the last substep's ctrl is the target itself
     assert np.abs(moved.qpos[0] - held.qpos[0]).max() > 1e-4
     moved.reset_env(0, take=0, start=40)                    # a state set: the next step holds again
-    assert np.isnan(moved.last_targets).all()
+    assert np.isnan(moved.last_pose_targets).all()
     assert inference_env_config(moved.cfg).pd_interpolate and not inference_env_config(held.cfg).pd_interpolate
     with pytest.raises(ValueError, match="pd_interpolate"):
         EnvConfig(actuation="torque", pd_interpolate=True)

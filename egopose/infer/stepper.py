@@ -145,8 +145,8 @@ class EstimationStepper:
             act = act[:, :self.h.num_hinges]
         act = self.env.filter_action(act)  # the trained action filter, if any (a reset restarts it)
         z_next = np.asarray(z_next, float)
-        base = z_next[self.layout.hinge_pos] + self.env.velocity_lead(self._target_velocity(z_next))
-        self.env.simulate(base[None] + act, wrench)
+        lead = self.env.velocity_lead(self._target_velocity(z_next))
+        self.env.simulate((z_next[self.layout.hinge_pos] + lead)[None] + act, wrench, lead[None])
         self.frame += 1
         return act[0]
 

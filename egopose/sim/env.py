@@ -126,8 +126,9 @@ class EnvConfig:
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
     action_filter: float = 0.0            # α of a low-pass on the policy's action (not in the paper; 0 = off):
                                           # a residual policy's correction, else the PD target itself
-    pd_interpolate: bool = False          # the PD target moves linearly over the step's substeps from the last
-                                          # step's to this one's (not in the paper; off: held for the whole step)
+    pd_interpolate: bool = False          # the PD pose target moves linearly over the step's substeps from the last
+                                          # step's to this one's, the velocity lead is this step's throughout (not
+                                          # in the paper; off: the target is held for the whole step)
 
     def __post_init__(self):
         for name in ("horizon", "substeps"):
@@ -207,10 +208,12 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
                      action_filter=t.action_filter, residual_force=t.residual_force, pd_interpolate=t.pd_interpolate)
 
 
-def interpolated_target(prev: np.ndarray, target: np.ndarray, fraction: float) -> np.ndarray:
-    """The PD target a fraction (0, 1] of the way through a policy step that moves it linearly from the last step's
-    targets ``prev`` to this step's ``target`` (``EnvConfig.pd_interpolate``; 1: the target itself). Shapes: (H,)"""
-    return prev + fraction * (target - prev)
+def interpolated_target(prev: np.ndarray, pose: np.ndarray, lead: np.ndarray, fraction: float) -> np.ndarray:
+    """The PD target (ctrl) a fraction (0, 1] of the way through a policy step that moves the pose target linearly
+    from the last step's ``prev`` to this step's ``pose`` and adds this step's velocity lead ``lead``
+    (``EnvConfig.pd_interpolate``; at 1: the step's target itself). Moving the lead too would steer to a velocity half
+    a step old. Shapes: (H,)"""
+    return prev + fraction * (pose - prev) + lead
 
 
 def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
@@ -340,8 +343,8 @@ class ImitationBatch:
         self.prev_qpos = np.zeros_like(self.qpos)
         self.applied = np.zeros((num_envs, self.h.num_hinges))  # the action applied last (action_filter's state)
         self._fresh = np.ones(num_envs, dtype=bool)              # no action applied since the state was set
-        # the PD targets of the last step (pd_interpolate's start; NaN: none since the state was set)
-        self.last_targets = np.full((num_envs, self.m.nu), np.nan)
+        # the PD pose targets of the last step, lead excluded (pd_interpolate's start; NaN: none since the state was set)
+        self.last_pose_targets = np.full((num_envs, self.m.nu), np.nan)
         self.xpos = np.zeros((num_envs, self.m.nbody, 3))
         self.xquat = np.zeros((num_envs, self.m.nbody, 4))
         self.xipos = np.zeros((num_envs, self.m.nbody, 3))  # bodies' centres of mass: read for DeepMimic's reward
@@ -397,7 +400,7 @@ class ImitationBatch:
         estimated states; a pose a few cm inside the floor meets a large contact impulse)."""
         d = self.data[i]
         self._fresh[i] = True
-        self.last_targets[i] = np.nan
+        self.last_pose_targets[i] = np.nan
         mujoco.mj_resetData(self.m, d)
         d.qpos[:] = qpos
         d.qvel[:] = qvel
@@ -538,24 +541,30 @@ class ImitationBatch:
 
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         """PD targets (N, H): the action, or (``residual_action``) the next reference frame's pose — the guide's
-        estimate when there are guides — plus the action, plus :meth:`velocity_lead` of that frame's hinge
-        velocities (``cfg.velocity_target_step``: of the current frame's, i.e. the step's own velocity: the
-        velocities are forward differences, so a frame's row holds the velocity onward from it)."""
+        estimate when there are guides — plus the action, plus :meth:`target_lead`."""
         if not self.cfg.residual_action:
             return actions
         rows = self._rows(self.frame() + 1)
         base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
-        if self.cfg.velocity_target:
-            vrows = self._rows(self.frame()) if self.cfg.velocity_target_step else rows
-            vel = self._ref["state"][vrows][:, self.layout.hinge_vel] if self.guides is None else self._guide_vel[vrows]
-            base = base + self.velocity_lead(vel)
-        return base + actions
+        return base + self.target_lead() + actions
 
-    def simulate(self, targets: np.ndarray, wrench: np.ndarray | None = None) -> None:
+    def target_lead(self) -> np.ndarray:
+        """The part of this step's PD targets that is the velocity lead (N, H): :meth:`velocity_lead` of the next
+        reference frame's hinge velocities (the guide's estimate when there are guides; ``cfg.velocity_target_step``:
+        of the current frame's, i.e. the step's own velocity: the velocities are forward differences, so a frame's
+        row holds the velocity onward from it); zeros without ``cfg.velocity_target`` or ``residual_action``."""
+        if not (self.cfg.velocity_target and self.cfg.residual_action):
+            return np.zeros((self.n, self.h.num_hinges))
+        vrows = self._rows(self.frame() if self.cfg.velocity_target_step else self.frame() + 1)
+        vel = self._ref["state"][vrows][:, self.layout.hinge_vel] if self.guides is None else self._guide_vel[vrows]
+        return self.velocity_lead(vel)
+
+    def simulate(self, targets: np.ndarray, wrench: np.ndarray | None = None, lead: np.ndarray | None = None) -> None:
         """Advance every env by one policy step with PD targets (N, H) and, optionally, an external
         world-frame wrench (N, 6) on the root body (residual force control). The targets are held for the step's
-        substeps, or (``cfg.pd_interpolate``) moved there: at substep k of K the ctrl is :func:`interpolated_target`
-        of the last step's targets and these (an env whose state was just set holds its targets)."""
+        substeps, or (``cfg.pd_interpolate``) their pose part (targets − ``lead``, the velocity lead among them (N,
+        H); none: zeros) is moved there: at substep k of K the ctrl is :func:`interpolated_target` of the last
+        step's pose targets, these and the lead (an env whose state was just set holds its targets)."""
         self.prev_qpos[:] = self.qpos
         root = self.kc.root_id
         K = self.cfg.substeps
@@ -563,12 +572,14 @@ class ImitationBatch:
             if wrench is not None:
                 d.xfrc_applied[root] = wrench[i]
             if self.cfg.pd_interpolate:
-                prev = self.last_targets[i]
-                prev = targets[i] if np.isnan(prev).any() else prev
+                li = np.zeros(self.m.nu) if lead is None else lead[i]
+                pose = targets[i] - li
+                prev = self.last_pose_targets[i]
+                prev = pose if np.isnan(prev).any() else prev
                 for k in range(1, K + 1):
-                    d.ctrl[:] = interpolated_target(prev, targets[i], k / K)
+                    d.ctrl[:] = interpolated_target(prev, pose, li, k / K)
                     mujoco.mj_step(self.m, d)
-                self.last_targets[i] = targets[i]
+                self.last_pose_targets[i] = pose
             else:
                 d.ctrl[:] = targets[i]
                 mujoco.mj_step(self.m, d, nstep=K)
@@ -583,7 +594,7 @@ class ImitationBatch:
         H = self.h.num_hinges
         rfc = self.cfg.residual_force > 0
         targets = self.pd_targets(self.filter_action(actions[:, :H]))
-        self.simulate(targets, self.residual_wrench(actions) if rfc else None)
+        self.simulate(targets, self.residual_wrench(actions) if rfc else None, self.target_lead())
         terms = self.reward_terms()
         reward = self.total_reward(terms)
         if rfc:
