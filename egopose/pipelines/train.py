@@ -309,8 +309,7 @@ def train_estimator(out: str | Path, init_from: str | Path | None = None, start_
     """``egopose train estimator``: PPO estimation policy of the estimation model folder ``out`` (written by
     :func:`train_regressor`); resumes from ``out/policy/checkpoint``. ``pose_half_angle``, ``velocity_target``,
     ``velocity_target_step`` (implies ``velocity_target``), ``pd_interpolate``: see :class:`~egopose.sim.env.EnvConfig`.
-    ``vgail``: the
-    VGAIL baseline instead — torque actions, the reward of a video-conditioned discriminator
+    ``vgail``: the VGAIL baseline instead — torque actions, the reward of a video-conditioned discriminator
     (:mod:`egopose.rl.gail`). ``reward``: a row of the paper's Table 2 (:data:`~egopose.sim.rewards.REWARDS`;
     ``EnvConfig.reward``). ``action_filter``: α of the low-pass on the
     policy's correction (``EnvConfig.action_filter``; inference applies the same filter). ``residual_force``:
