@@ -539,14 +539,15 @@ class ImitationBatch:
         self._fresh[:] = False
         return a
 
-    def pd_targets(self, actions: np.ndarray) -> np.ndarray:
+    def pd_targets(self, actions: np.ndarray, lead: np.ndarray | None = None) -> np.ndarray:
         """PD targets (N, H): the action, or (``residual_action``) the next reference frame's pose — the guide's
-        estimate when there are guides — plus the action, plus :meth:`target_lead`."""
+        estimate when there are guides — plus the action, plus :meth:`target_lead` (``lead``: that, already
+        looked up for this step)."""
         if not self.cfg.residual_action:
             return actions
         rows = self._rows(self.frame() + 1)
         base = self._ref["qpos"][rows, 7:] if self.guides is None else self._guide_base[rows]
-        return base + self.target_lead() + actions
+        return base + (self.target_lead() if lead is None else lead) + actions
 
     def target_lead(self) -> np.ndarray:
         """The part of this step's PD targets that is the velocity lead (N, H): :meth:`velocity_lead` of the next
@@ -593,8 +594,9 @@ class ImitationBatch:
         actions = np.asarray(actions, dtype=float)
         H = self.h.num_hinges
         rfc = self.cfg.residual_force > 0
-        targets = self.pd_targets(self.filter_action(actions[:, :H]))
-        self.simulate(targets, self.residual_wrench(actions) if rfc else None, self.target_lead())
+        lead = self.target_lead()
+        targets = self.pd_targets(self.filter_action(actions[:, :H]), lead)
+        self.simulate(targets, self.residual_wrench(actions) if rfc else None, lead)
         terms = self.reward_terms()
         reward = self.total_reward(terms)
         if rfc:

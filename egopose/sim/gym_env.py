@@ -58,7 +58,8 @@ class _HumanoidEnv(gym.Env):
 
     def step(self, action):
         b = self.batch
-        b.simulate(b.pd_targets(b.filter_action(np.asarray(action, dtype=float)[None])), lead=b.target_lead())
+        lead = b.target_lead()
+        b.simulate(b.pd_targets(b.filter_action(np.asarray(action, dtype=float)[None]), lead), lead=lead)
         terms = b.reward_terms()
         reward = b.total_reward(terms)
         if self.cfg.decay:
