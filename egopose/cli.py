@@ -204,7 +204,8 @@ def cmd_train_forecaster(args) -> None:
                       minutes=args.minutes, action_std=args.action_std, desired_kl=args.desired_kl, epochs=args.epochs,
                       minibatch=args.minibatch, policy_lr=args.policy_lr,
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
-                      velocity_target=args.velocity_target, pretrain_steps=args.pretrain_steps,
+                      velocity_target=args.velocity_target, velocity_target_step=args.velocity_target_step,
+                      residual_force=args.residual_force, head_from=args.head_from, pretrain_steps=args.pretrain_steps,
                       pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
                       action_filter=args.action_filter, init_noise=args.init_noise,
@@ -591,6 +592,18 @@ def _train_parser(sub) -> None:
                    help="PD towards the forecast's hinge velocities too, tau = kp(a - q) + kd(v* - v) (not in the "
                    "paper; needed to warm-start from a tracker trained with --velocity-target, e.g. "
                    "checkpoints/tracker-paper-scale/velocity)")
+    p.add_argument("--velocity-target-step", action="store_true",
+                   help="with --velocity-target: the target velocity is that of the forecast's own step, (q_target "
+                   "- q) times the policy rate (needed to warm-start from a tracker trained with "
+                   "--velocity-target-step, e.g. checkpoints/tracker-paper-scale/velocity-step; not in the paper)")
+    p.add_argument("--residual-force", type=_number(), default=0.0, metavar="S",
+                   help="the policy also outputs a root wrench, S body weights per unit (residual force control, not "
+                   "in the paper; S as the --init-from tracker's, e.g. 0.5 for checkpoints/tracker-paper-scale/"
+                   "rfc-step; default 0 = off)")
+    p.add_argument("--head-from", metavar="DIR",
+                   help="with --init-from TRACKER: take the forecast half (context and state LSTMs, the next-target "
+                   "head), the value and the z-filter from this forecasting model (e.g. egopose/pretrained/"
+                   "forecaster), T from the tracker folded into that z-filter (not in the paper)")
     p.add_argument("--pretrain-steps", type=int, default=0, metavar="N",
                    help="before PPO, fit the forecast half (the next-target head and its LSTMs) by regression on the "
                    "training takes for N steps (not in the paper; default 0; a fresh run only; log "

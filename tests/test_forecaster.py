@@ -300,6 +300,150 @@ def test_velocity_lead_is_the_velocity_trackers_pd_law(embedded_dataset, tmp_pat
                                rtol=1e-4, atol=1e-5)
 
 
+def _near_both_filters(tr, tracker, seed):
+    """States well inside both z-filters' ±5 clipping (where the fold is exact): near the reference half's mean."""
+    S = tr.norm.mean.size
+    m_ref, s_ref = tracker.params.obs_mean[S:], tracker.params.obs_std[S:]
+    z = m_ref + 0.2 * np.minimum(s_ref, tr.norm.std) * np.random.default_rng(seed).standard_normal((6, S))
+    assert np.abs((z - tr.norm.mean) / tr.norm.std).max() < 5 and np.abs((z - m_ref) / s_ref).max() < 5
+    return z
+
+
+STEP_TRACKER = "checkpoints/tracker-paper-scale/velocity-step"
+RFC_STEP_TRACKER = "checkpoints/tracker-paper-scale/rfc-step"
+
+
+def test_step_lead_is_the_step_trackers_pd_law(embedded_dataset, tmp_path, one_thread):
+    """Warm-started from a tracker trained with PD towards the velocity of the step into its target, the mean is
+    that tracker's ctrl with the forecast as its reference and the humanoid's pose as the step's start:
+    q̂_{t+1} + L·r·(q̂_{t+1} − q_t) + tracker([z_t, ẑ_{t+1}]). With Δ = 0 there is no lead (q_t + tracker([z_t,
+    z_t])); a Δ on the hinge rows moves the base by (1 + L·r)·σ_q·Δ. That tracker is refused without the flag, and
+    the flag with a tracker of the target frame's velocity."""
+    from egopose.rl.checkpoint import load_policy
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    step = ForecastNetConfig(step_lead=True)
+    with pytest.raises(InputError, match="velocity-target-step"):
+        _trainer(embedded_dataset, tmp_path / "lead", init_from=STEP_TRACKER, net=ForecastNetConfig(velocity_lead=True))
+    with pytest.raises(InputError, match="target frame"):
+        _trainer(embedded_dataset, tmp_path / "frame", init_from="checkpoints/tracker-paper-scale/velocity", net=step)
+    with pytest.raises(ValueError, match="choose one"):
+        ForecastNetConfig(step_lead=True, velocity_lead=True)
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=STEP_TRACKER, net=step)
+    tracker = load_policy(STEP_TRACKER)
+    L = tr.collector.env.kd_over_kp
+    assert np.allclose(tr.policy.lead.numpy(), L) and float(tr.policy.step_rate) == pytest.approx(30.0)
+    z = _near_both_filters(tr, tracker, 2)
+    x = torch.as_tensor(tr.norm.normalize(z), dtype=torch.float32)
+    raw = torch.as_tensor(tr.policy.raw_inputs(z), dtype=torch.float32)
+    assert raw.shape == (6, tr.policy.num_hinges)
+    phi = tr.policy.context(torch.zeros(len(z), CONTEXT, 128))
+    S = tr.norm.mean.size
+    with torch.no_grad():
+        mean, _ = tr.policy.step(x, raw, phi, tr.policy.initial_state(len(z)))
+        delta = torch.zeros(len(z), S)
+        delta[:, tr.policy.hinges] = 0.5
+        moved = tr.policy.mean_of_head(x, raw, delta) - tr.policy.mean_of_head(x, raw, torch.zeros(len(z), S))
+        t_moved = tr.policy.tracker(torch.cat([x, x + delta], -1)) - tr.policy.tracker(torch.cat([x, x], -1))
+    np.testing.assert_allclose(mean.numpy(), z[:, tr.policy.hinges] + tracker.act(np.concatenate([z, z], 1)),
+                               atol=2e-4)
+    np.testing.assert_allclose((moved - t_moved).numpy(),
+                               np.broadcast_to((1 + 30.0 * L) * 0.5 * tr.norm.std[tr.policy.hinges], raw.shape),
+                               rtol=1e-4, atol=1e-5)
+
+
+def test_a_residual_force_tracker_passes_its_wrench_on(embedded_dataset, tmp_path, one_thread):
+    """From a residual-force tracker the policy's last 6 outputs are the tracker's wrench for the forecast target;
+    the collection samples and the replay scores all 58 actions alike, the env applies and logs the wrench; a
+    residual force other than the tracker's is refused, and a wrench without the env's residual force."""
+    from egopose.rl.checkpoint import load_policy
+    from egopose.rl.forecast_nets import ForecastNetConfig
+    from egopose.rl.recurrent import recompute_log_probs
+
+    net = ForecastNetConfig(step_lead=True, wrench_dim=6)
+    env = dataclasses.replace(FORECAST_ENV, residual_force=0.5)
+    with pytest.raises(InputError, match="residual root force"):
+        _trainer(embedded_dataset, tmp_path / "none", init_from=RFC_STEP_TRACKER, net=ForecastNetConfig(step_lead=True))
+    with pytest.raises(ValueError, match="wrench"):
+        _trainer(embedded_dataset, tmp_path / "half", init_from=RFC_STEP_TRACKER, net=net)
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=RFC_STEP_TRACKER, net=net, env=env)
+    tracker = load_policy(RFC_STEP_TRACKER)
+    H = tr.policy.num_hinges
+    assert tr.policy.action_dim == H + 6 == tr.collector.env.action_dim
+    z = _near_both_filters(tr, tracker, 4)
+    x = torch.as_tensor(tr.norm.normalize(z), dtype=torch.float32)
+    phi = tr.policy.context(torch.zeros(len(z), CONTEXT, 128))
+    with torch.no_grad():
+        mean, _ = tr.policy.step(x, torch.as_tensor(tr.policy.raw_inputs(z), dtype=torch.float32), phi,
+                                 tr.policy.initial_state(len(z)))
+    own = tracker.act(np.concatenate([z, z], axis=1))
+    assert own.shape == (6, H + 6)
+    np.testing.assert_allclose(mean.numpy(), np.concatenate([z[:, tr.policy.hinges] + own[:, :H], own[:, H:]], 1),
+                               atol=2e-4)
+    with torch.no_grad():
+        torch.nn.init.normal_(tr.policy.head[-1].weight, std=0.05)
+    b = tr.collect()
+    assert b["act"].shape[-1] == b["mean"].shape[-1] == H + 6
+    noise = (b["act"] - b["mean"])[b["mask"]][:, H:]
+    assert np.sqrt((noise ** 2).mean()) == pytest.approx(0.1, rel=0.15)  # the wrench explores with σ too
+    np.testing.assert_allclose(recompute_log_probs(tr.policy, b), b["logp"] * b["mask"], rtol=1e-6, atol=1e-5)
+    row = tr.iterate()                                  # the wrench's size and its penalty term are logged
+    assert 0 < row["r_force_bw"] < 1 and 0 < row["r_residual_force"] <= 1 and row["ratio0"] <= 1e-4
+
+
+def test_head_from_takes_a_forecasters_forecast_half_onto_a_trackers_T(embedded_dataset, tmp_path, one_thread):
+    """--head-from: φ's and ν's LSTMs, the head, σ_q, the value and the z-filter are the forecaster's; T is the new
+    tracker folded into that z-filter (its correction for the forecast target, exactly, inside both filters)."""
+    from egopose.rl.checkpoint import load_policy, read_normalizer, read_state_dicts
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    src = "egopose/pretrained/forecaster/policy"
+    tr = _trainer(embedded_dataset, tmp_path / "run", init_from=STEP_TRACKER, head_from=src,
+                  net=ForecastNetConfig(step_lead=True))
+    pol, val = read_state_dicts(src)
+    nm = read_normalizer(src)
+    sd = tr.policy.state_dict()
+    for k in pol:
+        if k.split(".")[0] in ("ctx", "cell", "head", "target_scale"):
+            assert torch.equal(sd[k], pol[k]), k
+    assert not torch.equal(sd["tracker.0.weight"], pol["tracker.0.weight"])
+    for k, v in tr.value.state_dict().items():
+        assert torch.equal(v, val[k]), k
+    np.testing.assert_array_equal(tr.norm.mean, nm["mean"])
+    tracker = load_policy(STEP_TRACKER)
+    z = _near_both_filters(tr, tracker, 5)
+    x = torch.as_tensor(tr.norm.normalize(z), dtype=torch.float32)
+    with torch.no_grad():
+        got = tr.policy.tracker(torch.cat([x, x], -1)).numpy()
+    np.testing.assert_allclose(got, tracker.act(np.concatenate([z, z], axis=1)), atol=2e-4)
+    assert "forecast half" in tr.warm_started_from
+    with pytest.raises(ValueError, match="init_from"):
+        _trainer(embedded_dataset, tmp_path / "alone", head_from=src, net=ForecastNetConfig(step_lead=True))
+
+
+def test_a_residual_force_forecaster_applies_its_wrench(embedded_dataset, tmp_path, one_thread):
+    """The model folder's rollout of a residual-force policy is deterministic and pushes the root: the same policy
+    with the force scaled to nothing ends elsewhere."""
+    from egopose.infer.forecast import ForecastInput
+    from egopose.models.forecaster import load_forecaster, write_model_meta
+    from egopose.rl.forecast_nets import ForecastNetConfig
+
+    model = tmp_path / "model"
+    env = dataclasses.replace(FORECAST_ENV, residual_force=0.5)
+    _trainer(embedded_dataset, model / "policy", iterations=1, init_from=RFC_STEP_TRACKER, env=env,
+             net=ForecastNetConfig(step_lead=True, wrench_dim=6)).train()
+    write_model_meta(model, {"dataset": str(embedded_dataset.path), "held_out_subject": "x",
+                             "training_takes": list(_takes(embedded_dataset)), "context_frames": CONTEXT})
+    fc = load_forecaster(model)
+    assert fc.policy.action_dim == fc.policy.num_hinges + 6
+    t = embedded_dataset.take(_takes(embedded_dataset)[0])
+    inp = ForecastInput(_psi(embedded_dataset, _takes(embedded_dataset))[0][10:40], t.qpos[39], t.qvel[39], horizon=8)
+    a = fc.forecast(inp)
+    np.testing.assert_array_equal(a.qpos, fc.forecast(inp).qpos)
+    fc.env = dataclasses.replace(fc.env, residual_force=1e-9)
+    assert np.abs(fc.forecast(inp).qpos[-1, :3] - a.qpos[-1, :3]).max() > 1e-4
+
+
 def test_warm_start_from_a_non_tracker_is_refused(embedded_dataset, tmp_path, one_thread):
     with pytest.raises(InputError, match="config.json"):
         _trainer(embedded_dataset, tmp_path / "run", init_from="egopose/pretrained/estimator/policy")

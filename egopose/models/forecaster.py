@@ -113,7 +113,7 @@ class ControlForecaster:
             obs = env.observe()
             x = torch.as_tensor(normalize(np.nan_to_num(obs), self.obs_mean, self.obs_std, self.clip), dtype=torch.float32)
             mean, hc = pol.step(x, torch.as_tensor(pol.raw_inputs(obs), dtype=torch.float32), phi, hc)
-            env.simulate(env.pd_targets(env.filter_action(mean.numpy().astype(np.float64))))  # as env.step
+            env.apply(mean.numpy().astype(np.float64))  # as env.step
             out[j] = env.qpos[0]
             if fell_at is None and (bool(env.fallen()[0]) or not np.isfinite(env.qpos).all()):
                 fell_at = j

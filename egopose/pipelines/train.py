@@ -378,6 +378,9 @@ class ForecastRun:
     start_from_estimate: float = 0.0      # share of episodes that start in the estimator's state (test-time starts)
     estimator: str | None = None          # the estimation model of those starts (default: the shipped one)
     velocity_target: bool = False         # PD towards the forecast's velocities too (for a velocity-target tracker)
+    velocity_target_step: bool = False    # ... towards the forecast step's velocity (a --velocity-target-step tracker)
+    residual_force: float = 0.0           # root wrench per unit action, body weights (a residual-force tracker; 0: off)
+    head_from: str | None = None          # the forecast half, value and z-filter of this forecasting model
     pretrain_steps: int = 0               # supervised steps of the forecast half before PPO (a fresh run only)
     pretrain_self_frames: int = 0         # ... auto-conditioned on its own forecasts after every 5 true frames
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code)
@@ -459,7 +462,15 @@ def forecast_env(run: ForecastRun):
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
                                ee_sharpness=run.ee_sharpness, action_filter=run.action_filter,
-                               init_noise=run.init_noise)
+                               init_noise=run.init_noise, residual_force=run.residual_force)
+
+
+def head_policy_dir(folder: str | Path) -> Path:
+    """The policy folder of a forecasting model folder (``MODEL/policy``), or the folder itself."""
+    from egopose.models.forecaster import POLICY_SUBDIR
+
+    folder = Path(folder)
+    return folder / POLICY_SUBDIR if (folder / POLICY_SUBDIR).is_dir() else folder
 
 
 def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: str | None = None,
@@ -509,6 +520,12 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
         meta.update(left_out_takes=sorted(run.leave_out_takes))
     if not 0.0 <= run.start_from_estimate <= 1.0:
         raise InputError(None, f"--start-from-estimate is a probability, not {run.start_from_estimate}")
+    if run.velocity_target_step and not run.velocity_target:
+        raise InputError(None, "--velocity-target-step chooses the target velocity of --velocity-target, which is off")
+    if run.head_from is not None:
+        if init_from is None:
+            raise InputError(None, "--head-from completes a warm start from a tracker: give --init-from TRACKER")
+        meta.update(head_from=str(run.head_from))
     est_dir = None
     if run.start_from_estimate > 0:
         est_dir = Path(run.estimator) if run.estimator is not None else pretrained_dir("estimator")
@@ -549,7 +566,10 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                               time_limit_s=None if run.minutes is None else 60 * run.minutes,
                               init_from=None if init_from is None else str(init_from),
                               env=forecast_env(run),
-                              net=ForecastNetConfig(velocity_lead=run.velocity_target),
+                              head_from=None if run.head_from is None else str(head_policy_dir(run.head_from)),
+                              net=ForecastNetConfig(velocity_lead=run.velocity_target and not run.velocity_target_step,
+                                                    step_lead=run.velocity_target_step,
+                                                    wrench_dim=6 if run.residual_force > 0 else 0),
                               pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames,
                               take_weights=weights)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here

@@ -16,9 +16,18 @@
   ``velocity_lead`` (for a tracker trained with PD towards a target velocity, ``EnvConfig.velocity_target``) the mean
   also carries that law's ctrl offset for the forecast's own hinge velocities,
   μ_t += L ⊙ (q̇_t + σ_q̇ ⊙ Δ_q̇), L = kd/kp per hinge (:attr:`ForecastPolicy.lead`): the torque of
-  τ = kp(a − q) + kd(q̂̇_{t+1} − q̇) on a plain PD env. Δ's last layer
-  starts at zero, so the untrained policy asks the tracker to hold the current state; :func:`warm_start_from_tracker`
-  copies the tracker's weights into T, folding the z-filter of its reference half into T's first layer.
+  τ = kp(a − q) + kd(q̂̇_{t+1} − q̇) on a plain PD env. With ``step_lead`` (for a tracker trained with PD towards
+  the velocity of the step into its target, ``EnvConfig.velocity_target_step``) the offset is that law's for the
+  forecast's own step, μ_t += L ⊙ r (q̂_{t+1} − q_t), r the policy rate (1/s, :attr:`ForecastPolicy.step_rate`)
+  and q̂_{t+1} = q_t + σ_q ⊙ Δ_q the forecast target's joint angles: the tracker steered to its reference's step,
+  (q^ref_f − q^ref_{f−1}) r, and here the forecast is the reference and the humanoid stands where it starts.
+  Decision: the step starts at the humanoid's q_t, not at the last forecast target q̂_t — q̂_{t+1} − q̂_t holds the
+  humanoid's own motion q_t − q_{t−1} (the target is relative to the state), so that lead would cancel the PD's
+  damping of every moving joint; measured, a rollout with it flails within a second (docs/forecasting.md). With
+  ``wrench_dim`` = 6 (a tracker trained with residual force control, ``EnvConfig.residual_force``; not in the
+  paper) T's last 6 outputs are the root wrench's action, passed on as they are. Δ's last layer starts at zero, so
+  the untrained policy asks the tracker to hold the current state; :func:`warm_start_from_tracker` copies the
+  tracker's weights into T, folding the z-filter of its reference half into T's first layer.
 
 The value V(ν^V_t, φ^V, x_t, t/T) has its own two LSTMs (rsl_rl's recurrent actor-critic keeps separate memories
 too) and reads the forecast step t/T: the decayed reward of Eq. 7 depends on it. It is not part of the policy.
@@ -49,8 +58,14 @@ class ForecastNetConfig:
     tracker_hidden: tuple[int, ...] = (300, 200)  # T(x_t, x̂_{t+1}); the tracker's own sizes for a warm start
     value_hidden: tuple[int, ...] = (300, 200)
     velocity_lead: bool = False         # PD towards the forecast's hinge velocities too (a velocity-target tracker)
+    step_lead: bool = False             # PD towards the forecast's step velocity (a --velocity-target-step tracker)
+    wrench_dim: int = 0                 # root wrench actions after the hinges' (6: a residual-force tracker)
 
     def __post_init__(self):
+        if self.velocity_lead and self.step_lead:
+            raise ValueError("velocity_lead and step_lead are two target-velocity laws; choose one")
+        if not isinstance(self.wrench_dim, int) or isinstance(self.wrench_dim, bool) or self.wrench_dim not in (0, 6):
+            raise ValueError(f"wrench_dim is 0 or 6 (a root force and torque), got {self.wrench_dim!r}")
         for name in ("psi_dim", "context_dim", "state_hidden"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -106,19 +121,27 @@ class ForecastPolicy(nn.Module):
         self.head = mlp(cfg.state_hidden + cfg.context_dim, cfg.head_hidden, state_dim)
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)       # Δ = 0: the first target is the current state
-        self.tracker = mlp(2 * state_dim, cfg.tracker_hidden, num_hinges)
+        self.tracker = mlp(2 * state_dim, cfg.tracker_hidden, num_hinges + cfg.wrench_dim)
         nn.init.zeros_(self.tracker[-1].bias)
         self.tracker[-1].weight.data.mul_(0.1)   # like GaussianPolicy: start near the zero correction
-        self.register_buffer("log_std", torch.full((num_hinges,), math.log(action_std)))
+        self.register_buffer("log_std", torch.full((num_hinges + cfg.wrench_dim,), math.log(action_std)))
         self.register_buffer("target_scale", torch.ones(num_hinges))  # σ_q: raw radians per z-filtered unit
         layout = StateLayout(num_hinges)
         if layout.size != state_dim or layout.hinge_pos.start != hinge_start:
             raise ValueError(f"a state of {state_dim} numbers with hinges from {hinge_start} is not the humanoid's "
                              f"layout ({layout.size}, {layout.hinge_pos.start})")
         self.hinge_vel = layout.hinge_vel
-        if cfg.velocity_lead:
+        if cfg.velocity_lead or cfg.step_lead:
             self.register_buffer("lead", torch.zeros(num_hinges))              # L = kd/kp (s); set by the trainer
+        if cfg.velocity_lead:
             self.register_buffer("target_vel_scale", torch.ones(num_hinges))   # σ_q̇: rad/s per z-filtered unit
+        if cfg.step_lead:
+            self.register_buffer("step_rate", torch.tensor(30.0))              # r: policy steps per second
+
+    @property
+    def action_dim(self) -> int:
+        """PD targets of every hinge, then the root wrench's ``cfg.wrench_dim`` numbers."""
+        return self.num_hinges + self.cfg.wrench_dim
 
     @property
     def hinges(self) -> slice:
@@ -147,25 +170,32 @@ class ForecastPolicy(nn.Module):
 
         x (B, S): z-filtered z_t; q: :meth:`raw_inputs` of z_t ((B, H) raw hinge angles, or (B, 2H) angles and
         velocities); phi (B, C); hc: the LSTM state after
-        z_{1:t−1}. Returns (μ_t (B, H), the LSTM state after z_t)."""
+        z_{1:t−1}. Returns (μ_t (B, A), the LSTM state after z_t); A = :attr:`action_dim`."""
         h, c = self.cell(x, hc)
         return self.mean_of_head(x, q, self.head(torch.cat([h, phi], dim=-1))), (h, c)
 
+    def target_angles(self, q: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        """q̂_{t+1} = q_t + σ_q ⊙ Δ_q: the joint angles the forecast target asks for. q (B, H or 2H), Δ (B, S) -> (B, H)"""
+        return q[:, :self.num_hinges] + self.target_scale * delta[:, self.hinges]
+
     def mean_of_head(self, x: torch.Tensor, q: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-        """μ_t of the head's output Δ (B, S) at x (B, S), q = :meth:`raw_inputs` (B, H or 2H) -> (B, H)."""
+        """μ_t of the head's output Δ (B, S) at x (B, S), q = :meth:`raw_inputs` (B, H or 2H) -> (B, A)."""
         H = self.num_hinges
-        target = x + delta
-        mean = q[:, :H] + self.target_scale * delta[:, self.hinges] + self.tracker(torch.cat([x, target], dim=-1))
+        target = self.target_angles(q, delta)
+        out = self.tracker(torch.cat([x, x + delta], dim=-1))
+        mean = target + out[:, :H]
         if self.cfg.velocity_lead:
             mean = mean + self.lead * (q[:, H:] + self.target_vel_scale * delta[:, self.hinge_vel])
-        return mean
+        elif self.cfg.step_lead:
+            mean = mean + self.lead * self.step_rate * (target - q[:, :H])
+        return torch.cat([mean, out[:, H:]], dim=-1) if self.cfg.wrench_dim else mean
 
     def head_output_per_raw(self, jac: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         """A Jacobian w.r.t. the head's output (H, S) as one w.r.t. the raw target state ẑ (Δ = (ẑ − z)/s)."""
         return jac / std[None, :]
 
     def log_prob_of_mean(self, mean: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """log π(act) under N(mean, diag σ²). mean, act (..., H) -> (...)"""
+        """log π(act) under N(mean, diag σ²). mean, act (..., A) -> (...)"""
         z = (act - mean) / self.log_std.exp()
         return (-0.5 * z.pow(2) - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
 

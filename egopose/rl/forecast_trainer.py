@@ -18,7 +18,13 @@ starts fresh (the tracker's value is of the undecayed tracking reward, with the 
 *forecasting* run or model folder instead, policy, value and z-filter are copied as they are (the optimiser moments,
 RNG states and log start fresh): a forecaster continued on other inputs, e.g. ψ of a retrained flow encoder. A
 tracker trained with PD towards a target velocity (``EnvConfig.velocity_target``) needs ``net.velocity_lead``, which
-gives the policy that law's ctrl offset for the forecast's hinge velocities (kd/kp of the env's actuators).
+gives the policy that law's ctrl offset for the forecast's hinge velocities (kd/kp of the env's actuators); one
+trained towards the velocity of the step into its target (``velocity_target_step``) needs ``net.step_lead``, the
+same law on the forecast's own step; one with a residual root force (``residual_force``) needs the same
+``env.residual_force`` and ``net.wrench_dim`` = 6. ``head_from`` (a forecasting run, with ``init_from`` a tracker)
+takes the *forecast half* — φ's and ν's LSTMs, the head Δ and σ_q (:data:`FORECAST_HALF`) — the value and the
+z-filter from that run, and folds the tracker into T through that z-filter: a trained forecaster's targets on
+another tracker.
 ``pretrain_steps`` > 0 fits the forecast half by regression on the training takes before the first PPO iteration
 (:mod:`egopose.rl.forecast_pretrain`; log ``OUT/pretrain_log.csv``, then a checkpoint at iteration 0).
 """
@@ -57,6 +63,9 @@ HORIZON = 90
 FORECAST_ENV = EnvConfig(horizon=HORIZON, decay=True, obs_reference=False, residual_action=False,
                          weights=RewardWeights(pose=0.3, end_effector=0.5, root_pose=0.1, root_velocity=0.1),
                          min_start=CONTEXT - 1)
+#: the parts of a :class:`ForecastPolicy` that forecast (``head_from`` copies them): φ's LSTM, ν's cell, the head Δ
+#: and its per-hinge scale σ_q; the rest (T, σ, the lead's buffers) comes from the tracker and the env
+FORECAST_HALF = ("ctx", "cell", "head", "target_scale")
 #: PPO for forecasting: the paper's γ, clip and learning rates; σ = 0.1 (the tracker's); an adaptive policy rate,
 #: adapted once per update (per-minibatch adaptation climbed and collapsed within every update: docs/forecasting.md).
 FORECAST_PPO = PPOConfig(action_std=0.1, epochs=5, minibatch=1024, desired_kl=0.01, kl_adapt="iteration")
@@ -82,6 +91,7 @@ class ForecastTrainConfig:
     ppo: PPOConfig = FORECAST_PPO
     net: ForecastNetConfig = field(default_factory=ForecastNetConfig)
     init_from: str | None = None           # warm start from a tracking policy (see the module docstring)
+    head_from: str | None = None           # ... with the forecast half, value and z-filter of a forecasting run
     pretrain_steps: int = 0                # supervised steps of the forecast half before PPO (forecast_pretrain)
     pretrain_self_frames: int = 0          # ... auto-conditioned: own forecasts after every 5 ground-truth inputs
     take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
@@ -155,11 +165,18 @@ class ForecastTrainer:
         self.collector = ForecastCollector(env, psi, cfg.context_frames, cfg.seed)
         S, H = self.layout.size, h.num_hinges
         self.policy = ForecastPolicy(S, H, self.layout.hinge_pos.start, cfg.net, cfg.ppo.action_std)
-        if cfg.net.velocity_lead:
+        if cfg.net.velocity_lead or cfg.net.step_lead:
             if cfg.env.velocity_target or cfg.env.residual_action:
-                raise ValueError("velocity_lead is the policy's own target-velocity law on a plain PD env "
-                                 "(env.velocity_target and env.residual_action off)")
+                raise ValueError("velocity_lead and step_lead are the policy's own target-velocity laws on a plain "
+                                 "PD env (env.velocity_target and env.residual_action off)")
             self.policy.lead.copy_(torch.as_tensor(env.kd_over_kp, dtype=torch.float32))
+        if cfg.net.step_lead:
+            self.policy.step_rate.fill_(1.0 / env.dt)
+        if (cfg.net.wrench_dim > 0) != (cfg.env.residual_force > 0):
+            raise ValueError("a root wrench in the policy's actions (net.wrench_dim) needs env.residual_force, and "
+                             "the reverse")
+        if cfg.head_from is not None and cfg.init_from is None:
+            raise ValueError("head_from completes a warm start from a tracker (init_from)")
         self.value = ForecastValue(S, cfg.net)
         self.opt_pi = torch.optim.Adam(self.policy.parameters(), lr=cfg.ppo.policy_lr)
         self.opt_v = torch.optim.Adam(self.value.parameters(), lr=cfg.ppo.value_lr)
@@ -215,27 +232,43 @@ class ForecastTrainer:
         if not (env.get("obs_reference", True) and env.get("residual_action", False)):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: not a tracking policy (needs obs_reference and "
                              "residual_action)")
-        if bool(env.get("velocity_target", False)) != self.cfg.net.velocity_lead:
+        net = self.cfg.net
+        vt, vstep = bool(env.get("velocity_target", False)), bool(env.get("velocity_target_step", False))
+        if vt != (net.velocity_lead or net.step_lead):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker was trained "
-                             + ("with" if env.get("velocity_target", False) else "without")
-                             + " PD towards a target velocity, this forecaster "
-                             + ("has" if self.cfg.net.velocity_lead else "has no")
-                             + " velocity lead (egopose train forecaster --velocity-target)")
+                             + ("with" if vt else "without") + " PD towards a target velocity, this forecaster "
+                             + ("has" if net.velocity_lead or net.step_lead else "has no")
+                             + " velocity lead (egopose train forecaster --velocity-target [--velocity-target-step])")
         if env.get("pd_interpolate", False):
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker moved its PD targets within the step "
                              "(--pd-interpolate); the forecaster holds them")
-        if env.get("velocity_target_step", False):
-            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker steers to the velocity of the step into "
-                             "its target (--velocity-target-step); the forecaster's velocity lead is the target "
-                             "frame's own")
+        if vt and vstep != net.step_lead:
+            raise InputError(ck / CONFIG_FILE, "cannot warm-start: the tracker steers to the velocity of "
+                             + ("the step into its target (--velocity-target-step)" if vstep else "its target frame")
+                             + ", this forecaster's lead is "
+                             + ("its step's" if net.step_lead else "its target's own velocity")
+                             + " (egopose train forecaster --velocity-target"
+                             + (" --velocity-target-step)" if vstep else ", without --velocity-target-step)"))
+        rf = float(env.get("residual_force", 0.0))
+        if rf != self.cfg.env.residual_force:
+            raise InputError(ck / CONFIG_FILE, f"cannot warm-start: the tracker was trained with a residual root force "
+                             f"of {rf} body weights per unit (0: none), this forecaster has "
+                             f"{self.cfg.env.residual_force} (egopose train forecaster --residual-force)")
         pol, _ = read_state_dicts(ck)
         nm = read_normalizer(ck)
         S = self.layout.size
         if nm["mean"].size != 2 * S:
             raise InputError(ck / NORMALIZER_FILE, f"cannot warm-start: a z-filter of {nm['mean'].size} inputs, a "
                              f"tracker of this humanoid reads {2 * S}")
-        self.norm.mean, self.norm.var = nm["mean"][:S].copy(), nm["var"][:S].copy()
-        self.norm.count = float(min(float(nm["count"].ravel()[0]), 2e5))
+        head = None
+        if self.cfg.head_from is not None:  # the forecast half's z-filter is the one T is folded into
+            hck = checkpoint_dir(self.cfg.head_from)
+            head = self._forecaster_weights(hck, read_config(hck), shapes_only=True)
+            self.norm.mean, self.norm.var = head[2]["mean"].copy(), head[2]["var"].copy()
+            self.norm.count = float(head[2]["count"].ravel()[0])
+        else:
+            self.norm.mean, self.norm.var = nm["mean"][:S].copy(), nm["var"][:S].copy()
+            self.norm.count = float(min(float(nm["count"].ravel()[0]), 2e5))
         from egopose.rl.normalizer import std_from_var
 
         tstd = torch.as_tensor(std_from_var(nm["var"]))
@@ -243,10 +276,26 @@ class ForecastTrainer:
             warm_start_from_tracker(self.policy, pol, torch.as_tensor(self.norm.mean), torch.as_tensor(self.norm.std),
                                     torch.as_tensor(nm["mean"]), tstd)
         self.warm_started_from = str(ck)
+        if head is not None:
+            hpol, hval, _ = head
+            keep = {k: v for k, v in hpol.items() if k.split(".")[0] in FORECAST_HALF}
+            with reading(hck / "policy.safetensors", "cannot take the forecast half"):
+                missing = self.policy.load_state_dict(keep, strict=False).missing_keys
+                if any(k.split(".")[0] in FORECAST_HALF for k in missing):
+                    raise ValueError(f"missing {', '.join(k for k in missing if k.split('.')[0] in FORECAST_HALF)}")
+                self.value.load_state_dict(hval)
+            self.warm_started_from = f"{ck} + the forecast half of {hck}"
 
-    def _warm_start_from_forecaster(self, ck: Path, conf: dict) -> None:
-        """Policy, value and z-filter ← a forecasting checkpoint's, which must have this run's network config."""
-        if ForecastNetConfig.from_dict(conf["net"]) != self.cfg.net:
+    def _forecaster_weights(self, ck: Path, conf: dict, shapes_only: bool = False):
+        """(policy, value, z-filter) of a forecasting checkpoint, checked: its network config must be this run's
+        (``shapes_only``: its sizes — the lead laws and the wrench may differ)."""
+        if "context_frames" not in conf or "state_hidden" not in conf.get("net", {}):
+            raise InputError(ck / CONFIG_FILE, "not a forecasting policy")
+        theirs = ForecastNetConfig.from_dict(conf["net"])
+        if shapes_only:
+            keep = ("velocity_lead", "step_lead", "wrench_dim")
+            theirs = dataclasses.replace(theirs, **{k: getattr(self.cfg.net, k) for k in keep})
+        if theirs != self.cfg.net:
             raise InputError(ck / CONFIG_FILE, "cannot warm-start: the forecasting policy's network config differs "
                              "from this run's")
         pol, val = read_state_dicts(ck)
@@ -254,6 +303,11 @@ class ForecastTrainer:
         if nm["mean"].size != self.layout.size:
             raise InputError(ck / NORMALIZER_FILE, f"cannot warm-start: a z-filter of {nm['mean'].size} inputs, "
                              f"this humanoid's state has {self.layout.size}")
+        return pol, val, nm
+
+    def _warm_start_from_forecaster(self, ck: Path, conf: dict) -> None:
+        """Policy, value and z-filter ← a forecasting checkpoint's, which must have this run's network config."""
+        pol, val, nm = self._forecaster_weights(ck, conf)
         with reading(ck / "policy.safetensors", "cannot warm-start: weights do not fit the forecasting policy"):
             self.policy.load_state_dict(pol)
             self.value.load_state_dict(val)

@@ -85,7 +85,7 @@ class ForecastCollector:
             for key, v in (("hp", hp[0]), ("cp", hp[1]), ("hv", hv[0]), ("cv", hv[1])):
                 buf[key].append(v.numpy().copy())
             mean, hp = policy.step(x, q, phi_p, hp)
-            noise = torch.as_tensor(self.rng.standard_normal((n, H)), dtype=_F32)
+            noise = torch.as_tensor(self.rng.standard_normal((n, policy.action_dim)), dtype=_F32)
             act = mean + std * noise
             logp = policy.log_prob_of_mean(mean, act)
             val, hv = value.step(x, tau, phi_v, hv)
@@ -179,7 +179,7 @@ def unroll_policy(policy: ForecastPolicy, x: torch.Tensor, q: torch.Tensor, psi:
                   ) -> torch.Tensor:
     """Action means of sequences from their stored LSTM states: :meth:`ForecastPolicy.step` at every step, with ν's
     cell run as one fused LSTM over the sequence (:func:`unroll_cell`) and the rest batched over all steps.
-    x (B, L, S), q (B, L, H or 2H: the policy's ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, H)"""
+    x (B, L, S), q (B, L, H or 2H: the policy's ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, A)"""
     B, L, S = x.shape
     phi = policy.context(psi)
     h = unroll_cell(policy.cell, x, hc)

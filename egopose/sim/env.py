@@ -588,15 +588,22 @@ class ImitationBatch:
             self._read(i)
         self.t += 1
 
+    def apply(self, actions: np.ndarray) -> None:
+        """Advance every env by one policy step of actions (N, A) — :meth:`filter_action`, :meth:`pd_targets` with
+        this step's :meth:`target_lead`, and the root wrench of residual force control — without rewards, fall
+        checks or resets (:meth:`step` adds those; a forecast rolls out with this alone)."""
+        actions = np.asarray(actions, dtype=float)
+        lead = self.target_lead()
+        targets = self.pd_targets(self.filter_action(actions[:, :self.h.num_hinges]), lead)
+        self.simulate(targets, self.residual_wrench(actions) if self.cfg.residual_force > 0 else None, lead)
+
     def step(self, actions: np.ndarray):
         """Returns ``(obs, reward, terminated, truncated, info)``; finished envs are reset, and
         ``info["final_obs"]`` holds their last observation (for bootstrapping truncated episodes)."""
         actions = np.asarray(actions, dtype=float)
         H = self.h.num_hinges
         rfc = self.cfg.residual_force > 0
-        lead = self.target_lead()
-        targets = self.pd_targets(self.filter_action(actions[:, :H]), lead)
-        self.simulate(targets, self.residual_wrench(actions) if rfc else None, lead)
+        self.apply(actions)
         terms = self.reward_terms()
         reward = self.total_reward(terms)
         if rfc:
