@@ -70,6 +70,18 @@ class Kinematic(Hold):
     kinematic = True
 
 
+class Pushed(Hold):
+    """Holds the start pose with a root force of 0.03 body weights over the first half, 0.06 over the second."""
+
+    def __init__(self):
+        super().__init__("pushed")
+
+    def forecast(self, inp):
+        half = inp.horizon // 2
+        force = np.r_[np.full(half, 0.03), np.full(inp.horizon - half, 0.06)]
+        return ForecastOutput(np.repeat(inp.qpos0[None], inp.horizon, 0), None, force)
+
+
 @pytest.fixture
 def setup(humanoid, tmp_path, monkeypatch):
     import egopose.models.estimator
@@ -110,6 +122,9 @@ def test_the_truth_scores_zero_and_holding_still_scores_by_hand(setup):
     assert h["E_vel"] == pytest.approx(SLOPE * 30)  # the truth moves 0.3 rad/s, the forecast not at all
     assert h["A_accl"] == 0 and np.isnan(h["E_key"])
     assert table["falls"]["stayed up"] == 0.0 and np.isnan(table["kin"]["stayed up"])
+    assert table["still"]["root force"] == 0.0 and np.isnan(table["kin"]["root force"])
+    pushed = F.combine(F.evaluate_take([Pushed()], ds, "a", "lab", est, cfg))["pushed"]
+    assert pushed["root force"] == pytest.approx(0.045)  # the mean over the frames, then over the windows
 
 
 def test_each_forecaster_reads_the_psi_of_its_own_encoder(setup, monkeypatch):
@@ -179,7 +194,7 @@ def test_the_tables_have_the_estimation_writers_outputs(setup, tmp_path, humanoi
     assert names == sorted(["forecast.md", "forecast.csv", "forecast_per_window.csv", "forecast_horizons.md",
                             "forecast_horizons.csv", "forecast_horizons.png", "per_joint_forecast_cross-subject.png"])
     rows = (tmp_path / "out" / "forecast.csv").read_text().splitlines()
-    assert rows[0] == "protocol,method,E_pose,E_pose(3s),E_vel,A_accl,E_key,stayed up" and len(rows) == 3
+    assert rows[0] == "protocol,method,E_pose,E_pose(3s),E_vel,A_accl,E_key,stayed up,root force" and len(rows) == 3
     assert rows[2].startswith("cross-subject,still,0.155,0.455,0.3,0,")
     per = (tmp_path / "out" / "forecast_per_window.csv").read_text().splitlines()
     assert per[0].startswith("protocol,window,frames,method") and len(per) == 1 + 3 * 2

@@ -440,6 +440,7 @@ def test_a_residual_force_forecaster_applies_its_wrench(embedded_dataset, tmp_pa
     inp = ForecastInput(_psi(embedded_dataset, _takes(embedded_dataset))[0][10:40], t.qpos[39], t.qvel[39], horizon=8)
     a = fc.forecast(inp)
     np.testing.assert_array_equal(a.qpos, fc.forecast(inp).qpos)
+    assert a.force_bw.shape == (8,) and (a.force_bw > 0).all() and (a.force_bw < 2).all()  # body weights per frame
     fc.env = dataclasses.replace(fc.env, residual_force=1e-9)
     assert np.abs(fc.forecast(inp).qpos[-1, :3] - a.qpos[-1, :3]).max() > 1e-4
 
@@ -482,7 +483,7 @@ def test_model_folder_loads_and_forecasts_deterministically(embedded_dataset, tm
     t = embedded_dataset.take(_takes(embedded_dataset)[0])
     inp = ForecastInput(_psi(embedded_dataset, _takes(embedded_dataset))[0][10:40], t.qpos[39], t.qvel[39], horizon=12)
     a, b = fc.forecast(inp), fc.forecast(inp)
-    assert a.qpos.shape == (12, t.qpos.shape[1]) and np.isfinite(a.qpos).all()
+    assert a.qpos.shape == (12, t.qpos.shape[1]) and np.isfinite(a.qpos).all() and a.force_bw is None
     np.testing.assert_array_equal(a.qpos, b.qpos)
     assert a.fell_at == b.fell_at and (a.fell_at is None or 0 <= a.fell_at < 12)
     assert not np.allclose(a.qpos[-1], t.qpos[39])  # the humanoid moved under physics

@@ -39,14 +39,16 @@ from egopose.geometry import heading_angle
 from egopose.infer.forecast import CONTEXT_FRAMES, HORIZON_FRAMES, WINDOW_STRIDE, ForecastInput
 from egopose.io import read_npy
 
-METRICS = ("E_pose", "E_pose(3s)", "E_vel", "A_accl", "E_key", "stayed up")
+METRICS = ("E_pose", "E_pose(3s)", "E_vel", "A_accl", "E_key", "stayed up", "root force")
 #: Table 3's horizons: label -> frames (30 fps)
 HORIZONS = {"1/3 s": 10, "2/3 s": 20, "1 s": 30, "2 s": 60, "3 s": 90}
 SHORT = 30  # "the first 1s window"
 HIP, SHOULDER = 8, 1
 UNITS = ("E_pose, E_vel in radians (per s), A_accl radians / s² over the first 1 s of each 3 s forecast; E_pose(3s) "
          "over all 3 s; E_key unitless (side-view keypoints, first 1 s); stayed up: share of windows in which the "
-         "simulated humanoid did not fall (– for kinematic methods).")
+         "simulated humanoid did not fall (– for kinematic methods); root force: the mean size of the external "
+         "root force over the 3 s, body weights (residual force control, not in the paper; 0: the paper's "
+         "physics, – for kinematic methods).")
 STARTS = ("estimate", "truth")
 
 
@@ -145,6 +147,9 @@ def evaluate_take(forecasters: Sequence, dataset, take: str, family: str, est_mo
                   if kp_gt is not None else None)
             m = score_window(q, g, dataset.fps, kp, kp_gt)
             m["stayed up"] = float("nan") if kinematic(f) else float(out.fell_at is None or out.fell_at >= cfg.horizon)
+            force = getattr(out, "force_bw", None)
+            m["root force"] = (float("nan") if kinematic(f) else 0.0 if force is None
+                               else float(np.mean(force)))
             res.metrics[label(f)] = m
             res.per_joint[label(f)] = np.abs(M.pose_angles(q[:SHORT]) - M.pose_angles(g[:SHORT])).mean(0)
             if keep_qpos:

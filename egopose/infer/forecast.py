@@ -49,10 +49,12 @@ class ForecastInput:
 class ForecastOutput:
     """``qpos`` (horizon, nq): the forecast poses of frames 1 … horizon after the start state. ``fell_at``: for
     the control method, the first forecast frame (0-based) at which the simulated humanoid fell, ``None`` if
-    it stayed up for the whole horizon (kinematic methods: always ``None``)."""
+    it stayed up for the whole horizon (kinematic methods: always ``None``). ``force_bw`` (horizon,): the size of
+    the external root force a residual-force policy applied at each frame, in body weights (``None``: none)."""
 
     qpos: np.ndarray
     fell_at: int | None = None
+    force_bw: np.ndarray | None = None
 
     @property
     def stayed_up(self) -> bool:

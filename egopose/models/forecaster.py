@@ -87,7 +87,8 @@ class ControlForecaster:
 
     @torch.no_grad()
     def forecast(self, inp: ForecastInput) -> ForecastOutput:
-        """The next ``inp.horizon`` poses (world frame) and the first frame the humanoid fell at. qpos (horizon, nq)"""
+        """The next ``inp.horizon`` poses (world frame), the first frame the humanoid fell at, and (a residual-force
+        policy) the root force of each frame. qpos (horizon, nq)"""
         from egopose.sim.env import ImitationBatch, inference_env_config
         from egopose.sim.reference import reference_features
 
@@ -108,16 +109,21 @@ class ControlForecaster:
         phi = pol.context(torch.as_tensor(psi)[None])
         hc = pol.initial_state(1)
         out = np.empty((inp.horizon, h.model.nq))
+        rfc = env.cfg.residual_force > 0
+        force = np.zeros(inp.horizon) if rfc else None
         fell_at = None
         for j in range(inp.horizon):
             obs = env.observe()
             x = torch.as_tensor(normalize(np.nan_to_num(obs), self.obs_mean, self.obs_std, self.clip), dtype=torch.float32)
             mean, hc = pol.step(x, torch.as_tensor(pol.raw_inputs(obs), dtype=torch.float32), phi, hc)
-            env.apply(mean.numpy().astype(np.float64))  # as env.step
+            act = mean.numpy().astype(np.float64)
+            env.apply(act)  # as env.step
+            if rfc:
+                force[j] = env.residual_force_bw(act)[0]
             out[j] = env.qpos[0]
             if fell_at is None and (bool(env.fallen()[0]) or not np.isfinite(env.qpos).all()):
                 fell_at = j
-        return ForecastOutput(out, fell_at)
+        return ForecastOutput(out, fell_at, force)
 
 
 def load_forecaster(folder: str | Path) -> ControlForecaster:
