@@ -118,3 +118,26 @@ def test_estimation_env_from_video_with_the_shipped_model(embedded_dataset):
 def test_the_registry_is_the_package_list():
     assert tuple(egopose.GYM_ENVS) == IDS
     assert all(gym.spec(i).entry_point == egopose.GYM_ENVS[i] for i in IDS)
+
+
+def test_a_residual_force_gym_env_steps_as_the_batch(embedded_dataset):
+    """With residual force control the action space carries the root wrench, and a step of the Gymnasium env is
+    the batch env's step: the same next state, reward (the wrench's penalty included) and terms."""
+    import dataclasses
+
+    from egopose.sim.env import EnvConfig, ImitationBatch
+
+    cfg = dataclasses.replace(EnvConfig(), residual_force=0.5)
+    env = gym.make(IDS[0], dataset=str(embedded_dataset.path), takes=embedded_dataset.take_names[:1], config=cfg)
+    env.reset(seed=3, options={"take": 0, "start": 5})
+    b = env.unwrapped.batch
+    assert env.action_space.shape == (b.h.num_hinges + 6,)
+    twin = ImitationBatch(b.h, b.refs, 1, cfg, seed=0)
+    twin.reset_env(0, take=0, start=5)
+    np.testing.assert_array_equal(twin.qpos, b.qpos)
+    act = np.random.default_rng(0).uniform(-0.2, 0.2, env.action_space.shape)
+    obs, reward, *_ , info = env.step(act.astype(np.float32))
+    tobs, trew, *_ , tinfo = twin.step(act.astype(np.float32)[None].astype(float))
+    np.testing.assert_allclose(b.qpos, twin.qpos, atol=1e-12)
+    assert reward == pytest.approx(float(trew[0]), abs=1e-12)
+    assert info["terms"]["force_bw"] == pytest.approx(float(tinfo["terms"]["force_bw"][0])) and info["terms"]["force_bw"] > 0

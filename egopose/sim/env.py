@@ -597,21 +597,27 @@ class ImitationBatch:
         targets = self.pd_targets(self.filter_action(actions[:, :self.h.num_hinges]), lead)
         self.simulate(targets, self.residual_wrench(actions) if self.cfg.residual_force > 0 else None, lead)
 
-    def step(self, actions: np.ndarray):
-        """Returns ``(obs, reward, terminated, truncated, info)``; finished envs are reset, and
-        ``info["final_obs"]`` holds their last observation (for bootstrapping truncated episodes)."""
-        actions = np.asarray(actions, dtype=float)
-        H = self.h.num_hinges
-        rfc = self.cfg.residual_force > 0
-        self.apply(actions)
-        terms = self.reward_terms()
+    def step_reward(self, terms: dict, actions: np.ndarray) -> np.ndarray:
+        """The reward of the step just simulated (N,): :meth:`total_reward` of its ``terms``, plus (residual force
+        control) the weighted penalty on the wrench of ``actions`` (N, A) — its term and size are added to ``terms``
+        — times Eq. 7's decay when ``cfg.decay``."""
         reward = self.total_reward(terms)
-        if rfc:
-            terms["residual_force"] = R.residual_force_reward(actions[:, H:])
+        if self.cfg.residual_force > 0:
+            actions = np.asarray(actions, dtype=float)
+            terms["residual_force"] = R.residual_force_reward(actions[:, self.h.num_hinges:])
             terms["force_bw"] = self.residual_force_bw(actions)
             reward = reward + self.cfg.residual_force_weight * terms["residual_force"]
         if self.cfg.decay:
             reward = reward * R.decay_factor(self.t - 1, self.cfg.horizon)
+        return reward
+
+    def step(self, actions: np.ndarray):
+        """Returns ``(obs, reward, terminated, truncated, info)``; finished envs are reset, and
+        ``info["final_obs"]`` holds their last observation (for bootstrapping truncated episodes)."""
+        actions = np.asarray(actions, dtype=float)
+        self.apply(actions)
+        terms = self.reward_terms()
+        reward = self.step_reward(terms, actions)
         unstable = ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
         terminated = self.fallen() | unstable
         reward = np.where(unstable, 0.0, reward)

@@ -14,7 +14,6 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from egopose.sim import rewards as R
 from egopose.sim.env import EnvConfig, Guide, ImitationBatch
 
 #: Size (width, height) of an ``rgb_array`` frame unless ``render_size`` says otherwise.
@@ -58,12 +57,10 @@ class _HumanoidEnv(gym.Env):
 
     def step(self, action):
         b = self.batch
-        lead = b.target_lead()
-        b.simulate(b.pd_targets(b.filter_action(np.asarray(action, dtype=float)[None]), lead), lead=lead)
+        act = np.asarray(action, dtype=float)[None]
+        b.apply(act)
         terms = b.reward_terms()
-        reward = b.total_reward(terms)
-        if self.cfg.decay:
-            reward = reward * R.decay_factor(b.t - 1, self.cfg.horizon)
+        reward = b.step_reward(terms, act)
         terminated = bool(b.fallen()[0] or not np.isfinite(b.qpos).all())
         truncated = bool(b.t[0] >= b.limit[0]) and not terminated
         obs = np.nan_to_num(b.observe()[0]).astype(np.float32)
