@@ -134,6 +134,11 @@ def load_training_psi(dataset, takes: list[str], encoder: str | Path, family: st
     return out
 
 
+def is_forecasting_config(conf: dict) -> bool:
+    """Whether a checkpoint's ``config.json`` is a :class:`ForecastTrainConfig` (not a tracker's)."""
+    return "context_frames" in conf and "state_hidden" in conf.get("net", {})
+
+
 class ForecastTrainer:
     """Recurrent PPO of the forecasting policy. ``psi``: ψ per take (default: computed with ``cfg.encoder``);
     ``start_states``: per take, the states episodes may start in (``cfg.env.init_from_start``: how often; see
@@ -226,7 +231,7 @@ class ForecastTrainer:
         forecasting policy, everything but the optimisers (:meth:`_warm_start_from_forecaster`)."""
         ck = checkpoint_dir(source)
         conf = read_config(ck)
-        if "context_frames" in conf and "state_hidden" in conf.get("net", {}):  # a ForecastTrainConfig
+        if is_forecasting_config(conf):
             return self._warm_start_from_forecaster(ck, conf)
         env = conf.get("env", {})
         if not (env.get("obs_reference", True) and env.get("residual_action", False)):
@@ -289,7 +294,7 @@ class ForecastTrainer:
     def _forecaster_weights(self, ck: Path, conf: dict, shapes_only: bool = False):
         """(policy, value, z-filter) of a forecasting checkpoint, checked: its network config must be this run's
         (``shapes_only``: its sizes — the lead laws and the wrench may differ)."""
-        if "context_frames" not in conf or "state_hidden" not in conf.get("net", {}):
+        if not is_forecasting_config(conf):
             raise InputError(ck / CONFIG_FILE, "not a forecasting policy")
         theirs = ForecastNetConfig.from_dict(conf["net"])
         if shapes_only:
