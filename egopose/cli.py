@@ -206,7 +206,8 @@ def cmd_train_forecaster(args) -> None:
                       start_from_estimate=args.start_from_estimate, estimator=args.estimator,
                       velocity_target=args.velocity_target, velocity_target_step=args.velocity_target_step,
                       residual_force=args.residual_force, head_from=args.head_from, pretrain_steps=args.pretrain_steps,
-                      pretrain_self_frames=args.pretrain_self_frames, pose_half_angle=args.pose_half_angle,
+                      pretrain_self_frames=args.pretrain_self_frames, head_loss=args.head_loss,
+                      pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
                       action_filter=args.action_filter, init_noise=args.init_noise,
                       estimated_start_subjects=None if args.estimated_start_subjects is None
@@ -611,6 +612,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--pretrain-self-frames", type=int, default=0, metavar="K",
                    help="auto-condition that fit as acLSTM: after every 5 ground-truth inputs, K of its own forecasts "
                    "(default 0: teacher-forced)")
+    p.add_argument("--head-loss", type=_number(), default=0.0, metavar="W",
+                   help="keep that regression on during PPO: W times the mean squared error of the forecast target "
+                   "against the reference's next state, on the states the rollouts visit (not in the paper; "
+                   "default 0 = off; logged as head_mse either way)")
     _add_pose_half_angle(p, velocity_target=False)
     p.add_argument("--pose-sharpness", type=_number(positive=True), default=2.0, metavar="K",
                    help="k of Eq. 3's pose reward exp(-k sum ||q - q_ref||^2) (default 2, the paper's; smaller is a "

@@ -933,6 +933,75 @@ def test_a_pretrained_run_checkpoints_before_ppo_and_resumes_without_refitting(e
     assert resumed.iteration == 1
 
 
+def test_head_regression_loss_by_hand():
+    from egopose.rl.forecast_nets import head_regression_loss
+
+    x = torch.tensor([[[0.0, 1.0], [2.0, 2.0]]])        # (1, 2, 2)
+    x_next = torch.tensor([[[1.0, 1.0], [2.0, 5.0]]])
+    delta = torch.tensor([[[1.0, 2.0], [0.0, 0.0]]])
+    # step 1: Δ − (x* − x) = (0, 2); step 2: (0, −3)
+    assert float(head_regression_loss(delta, x, x_next)) == pytest.approx((0 + 4 + 0 + 9) / 4)
+    assert float(head_regression_loss(delta, x, x_next, torch.tensor([[True, False]]))) == pytest.approx(2.0)
+
+
+def test_collected_regression_targets_are_the_references_next_frames(embedded_dataset, tmp_path, one_thread):
+    from egopose.rl.normalizer import normalize
+
+    tr = _trainer(embedded_dataset, tmp_path / "run")
+    env, seen = tr.collector.env, {}
+    reset = env.reset
+
+    def spy():
+        obs = reset()
+        seen.update(take=env.take.copy(), start=env.start.copy())
+        return obs
+
+    env.reset = spy
+    b = tr.collect()
+    for i in range(env.n):  # each env's first sequence starts at its episode's first step
+        m = int(np.flatnonzero(b["ep"] == i)[0])
+        L = int(b["mask"][m].sum())
+        k, s0 = seen["take"][i], seen["start"][i]
+        want = normalize(tr.references[k].state[s0 + 1:s0 + 1 + L], tr.norm.mean, tr.norm.std, tr.norm.clip)
+        np.testing.assert_allclose(b["x_next"][m, :L], want, atol=1e-5)
+
+
+def test_head_loss_pulls_the_forecast_targets_to_the_next_states(embedded_dataset, tmp_path, one_thread):
+    """With every advantage zero PPO's surrogate has no gradient: the policy moves only by the head's regression
+    (head_loss > 0), and that regression's error on the batch falls; with head_loss = 0 nothing moves."""
+    import copy
+
+    from egopose.rl.forecast_nets import head_regression_loss
+    from egopose.rl.recurrent import _tensors, recurrent_ppo_update, unroll_policy
+
+    tr = _trainer(embedded_dataset, tmp_path / "run")
+    b = tr.collect()
+    b["adv"] = np.zeros_like(b["adv"])
+    ppo = dataclasses.replace(tr.cfg.ppo, desired_kl=0.0, epochs=20)
+
+    def regression_error(pol):
+        t = _tensors(b)
+        with torch.no_grad():
+            _, delta = unroll_policy(pol, t["x"], t["q"], t["psi"][t["ep"]], (t["hp"], t["cp"]), with_head=True)
+            return float(head_regression_loss(delta, t["x"], t["x_next"], t["mask"]))
+
+    out = {}
+    for w in (0.0, 10.0):
+        pol, val = copy.deepcopy(tr.policy), copy.deepcopy(tr.value)
+        before = {k: v.clone() for k, v in pol.state_dict().items()}
+        opt_pi = torch.optim.Adam(pol.parameters(), lr=1e-3)
+        opt_v = torch.optim.Adam(val.parameters(), lr=1e-3)
+        stats = recurrent_ppo_update(pol, val, opt_pi, opt_v, b, ppo, np.random.default_rng(0), head_loss=w)
+        assert np.isfinite(stats["head_mse"]) and stats["head_mse"] > 0
+        moved = max(float((pol.state_dict()[k] - before[k]).abs().max()) for k in before)
+        out[w] = (moved, regression_error(pol))
+    start = regression_error(tr.policy)
+    assert out[0.0][0] == 0.0 and out[0.0][1] == pytest.approx(start)
+    assert out[10.0][0] > 0 and out[10.0][1] < 0.9 * start
+    with pytest.raises(ValueError, match="head_loss"):
+        _trainer(embedded_dataset, tmp_path / "bad", head_loss=-1.0)
+
+
 def test_estimated_starts_only_for_the_chosen_takes(embedded_dataset, tmp_path, monkeypatch, one_thread):
     """``estimate`` leaves the unflagged takes without start states (every row NaN, the estimator not run on them),
     keeps the flagged take's states those of an unmasked call, and keys the cache by the mask."""

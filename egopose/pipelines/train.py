@@ -383,6 +383,7 @@ class ForecastRun:
     head_from: str | None = None          # the forecast half, value and z-filter of this forecasting model
     pretrain_steps: int = 0               # supervised steps of the forecast half before PPO (a fresh run only)
     pretrain_self_frames: int = 0         # ... auto-conditioned on its own forecasts after every 5 true frames
+    head_loss: float = 0.0                # weight of the head's regression on the visited states during PPO (0: off)
     pose_half_angle: bool = False         # Eq. 3 on half the rotation angle (the authors' code)
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ‖q ⊖ q̂‖²) (the paper: 2)
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
@@ -571,6 +572,7 @@ def train_forecaster(out: str | Path, data: str | Path | None = None, held_out: 
                                                     step_lead=run.velocity_target_step,
                                                     wrench_dim=6 if run.residual_force > 0 else 0),
                               pretrain_steps=run.pretrain_steps, pretrain_self_frames=run.pretrain_self_frames,
+                              head_loss=run.head_loss,
                               take_weights=weights)
     psi = load_training_psi(ds, list(takes), enc)  # every take's ψ first: bad input stops here
     starts = None

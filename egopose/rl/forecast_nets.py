@@ -200,6 +200,20 @@ class ForecastPolicy(nn.Module):
         return (-0.5 * z.pow(2) - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 
+def head_regression_loss(delta: torch.Tensor, x: torch.Tensor, x_next: torch.Tensor,
+                         mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The forecast half's regression objective (not in the paper): mean ‖Δ_t − (x*_{t+1} − x_t)‖² per state
+    number, over the real steps — the head asked for the true next state from wherever the input stands.
+
+    delta, x, x_next (..., S): the head's output, its input state and the true next state, all z-filtered; mask
+    (...) of real steps (None: all). -> scalar. Used by the supervised pretraining (teacher-forced inputs) and,
+    with ``ForecastTrainConfig.head_loss``, beside PPO on the states the rollouts visited."""
+    err = (delta - (x_next - x)).pow(2)
+    if mask is None:
+        return err.mean()
+    return err[mask].mean()
+
+
 class ForecastValue(nn.Module):
     """V(ν^V_t, φ^V, x_t, t/T): own context and state LSTMs, an MLP (300, 200). Shapes like :class:`ForecastPolicy`."""
 

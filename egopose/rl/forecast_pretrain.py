@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from egopose.rl.forecast_nets import ForecastPolicy, unroll_cell
+from egopose.rl.forecast_nets import ForecastPolicy, head_regression_loss, unroll_cell
 from egopose.rl.normalizer import normalize
 from egopose.rl.recurrent import context_window
 
@@ -104,7 +104,7 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
         x_t = x_t + cfg.input_noise * torch.randn(x_t.shape, generator=gen)
         phi = policy.context(torch.as_tensor(ctx))
         if cfg.self_frames == 0:
-            target = torch.as_tensor(seq[:, 1:]) - x_t
+            inputs = x_t
             h = unroll_cell(policy.cell, x_t)  # ν_1..ν_L: the cell over the window, fused
             delta = policy.head(torch.cat([h, phi[:, None].expand(-1, L, -1)], dim=-1))
         else:  # auto-conditioned: every cycle's last self_frames inputs are the previous forecast x_t + Δ_t
@@ -117,13 +117,13 @@ def pretrain_forecast_head(policy: ForecastPolicy, states: Sequence[np.ndarray],
                 hc = policy.cell(inp, hc)
                 deltas.append(policy.head(torch.cat([hc[0], phi], dim=-1)))
                 inputs.append(inp)
-            delta = torch.stack(deltas, dim=1)
-            target = torch.as_tensor(seq[:, 1:]) - torch.stack(inputs, dim=1)
-        loss = (delta - target).pow(2).mean()
+            delta, inputs = torch.stack(deltas, dim=1), torch.stack(inputs, dim=1)
+        x_next = torch.as_tensor(seq[:, 1:])
+        loss = head_regression_loss(delta, inputs, x_next)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        rows.append({"step": step, "loss": loss.item(), "hold_loss": target.pow(2).mean().item()})
+        rows.append({"step": step, "loss": loss.item(), "hold_loss": (x_next - inputs).pow(2).mean().item()})
     policy.eval()
     return rows

@@ -27,6 +27,8 @@ z-filter from that run, and folds the tracker into T through that z-filter: a tr
 another tracker.
 ``pretrain_steps`` > 0 fits the forecast half by regression on the training takes before the first PPO iteration
 (:mod:`egopose.rl.forecast_pretrain`; log ``OUT/pretrain_log.csv``, then a checkpoint at iteration 0).
+``head_loss`` > 0 keeps that regression on during PPO, on the states the rollouts visit (the reference's next state
+as the target; :func:`~egopose.rl.recurrent.recurrent_ppo_update`); not in the paper.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ class ForecastTrainConfig:
     head_from: str | None = None           # ... with the forecast half, value and z-filter of a forecasting run
     pretrain_steps: int = 0                # supervised steps of the forecast half before PPO (forecast_pretrain)
     pretrain_self_frames: int = 0          # ... auto-conditioned: own forecasts after every 5 ground-truth inputs
+    head_loss: float = 0.0                 # weight of the head's regression on the visited states beside PPO (0: off)
     take_weights: tuple[float, ...] | None = None   # per-take episode-start factors (None: ∝ frames)
 
 
@@ -180,6 +183,8 @@ class ForecastTrainer:
         if (cfg.net.wrench_dim > 0) != (cfg.env.residual_force > 0):
             raise ValueError("a root wrench in the policy's actions (net.wrench_dim) needs env.residual_force, and "
                              "the reverse")
+        if not cfg.head_loss >= 0:
+            raise ValueError(f"head_loss must be >= 0, got {cfg.head_loss!r}")
         if cfg.head_from is not None and cfg.init_from is None:
             raise ValueError("head_from completes a warm start from a tracker (init_from)")
         self.value = ForecastValue(S, cfg.net)
@@ -363,7 +368,8 @@ class ForecastTrainer:
         t0 = time.time()
         batch = self.collect()
         t1 = time.time()
-        stats = recurrent_ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, self.cfg.ppo, self.rng)
+        stats = recurrent_ppo_update(self.policy, self.value, self.opt_pi, self.opt_v, batch, self.cfg.ppo, self.rng,
+                                     self.cfg.head_loss)
         t2 = time.time()
         self.norm.update(batch["obs_raw"])  # z-filter: the states seen this iteration, used from the next one on
         n = batch["samples"]

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from egopose.rl.forecast_nets import ForecastPolicy, ForecastValue, Hidden, unroll_cell
+from egopose.rl.forecast_nets import ForecastPolicy, ForecastValue, Hidden, head_regression_loss, unroll_cell
 from egopose.rl.normalizer import normalize
 from egopose.rl.ppo import PPOConfig, adapt_learning_rate, gae, gaussian_kl
 
@@ -72,13 +72,14 @@ class ForecastCollector:
         phi_p, phi_v = policy.context(ctx), value.context(ctx)
         hp, hv = policy.initial_state(n), value.initial_state(n)
         k = np.zeros(n, dtype=int)                        # step of each env's episode
-        keys = ("z", "x", "q", "act", "mean", "logp", "val", "rew", "term", "end", "next_val", "tau", "ep",
-                "hp", "cp", "hv", "cv")
+        keys = ("z", "x", "x_next", "q", "act", "mean", "logp", "val", "rew", "term", "end", "next_val", "tau",
+                "ep", "hp", "cp", "hv", "cv")
         buf = {key: [] for key in keys}
         terms: dict[str, list] = {}
         ep_len, stayed_up = [], []
         for t in range(T):
             buf["z"].append(obs.copy())
+            buf["x_next"].append(normalize(env.next_reference_state(), obs_mean, obs_std, clip).astype(np.float32))
             x = torch.as_tensor(normalize(obs, obs_mean, obs_std, clip), dtype=_F32)
             q = torch.as_tensor(policy.raw_inputs(obs), dtype=_F32)
             tau = torch.as_tensor(k / env.cfg.horizon, dtype=_F32)
@@ -139,8 +140,9 @@ class ForecastCollector:
         return batch
 
 
-#: per-step arrays a segment carries (padded to the chunk length)
-SEQ_KEYS = ("x", "q", "act", "mean", "logp", "adv", "ret", "tau")
+#: per-step arrays a segment carries (padded to the chunk length); ``x_next``: the reference's next state, z-filtered
+#: as x (the target of the head's regression, :func:`~egopose.rl.forecast_nets.head_regression_loss`)
+SEQ_KEYS = ("x", "x_next", "q", "act", "mean", "logp", "adv", "ret", "tau")
 #: LSTM states at a segment's first step
 STATE_KEYS = ("hp", "cp", "hv", "cv")
 
@@ -175,17 +177,18 @@ def segments(arr: dict[str, np.ndarray], chunk: int) -> dict[str, np.ndarray]:
     return out
 
 
-def unroll_policy(policy: ForecastPolicy, x: torch.Tensor, q: torch.Tensor, psi: torch.Tensor, hc: Hidden
-                  ) -> torch.Tensor:
+def unroll_policy(policy: ForecastPolicy, x: torch.Tensor, q: torch.Tensor, psi: torch.Tensor, hc: Hidden,
+                  with_head: bool = False):
     """Action means of sequences from their stored LSTM states: :meth:`ForecastPolicy.step` at every step, with ν's
     cell run as one fused LSTM over the sequence (:func:`unroll_cell`) and the rest batched over all steps.
-    x (B, L, S), q (B, L, H or 2H: the policy's ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, A)"""
+    x (B, L, S), q (B, L, H or 2H: the policy's ``raw_inputs``), psi (B, f, D), hc: (B, 128) twice -> (B, L, A);
+    ``with_head``: (means, the head's Δ (B, L, S))"""
     B, L, S = x.shape
     phi = policy.context(psi)
     h = unroll_cell(policy.cell, x, hc)
     delta = policy.head(torch.cat([h, phi[:, None].expand(-1, L, -1)], dim=-1))
     mean = policy.mean_of_head(x.reshape(B * L, S), q.reshape(B * L, -1), delta.reshape(B * L, S))
-    return mean.reshape(B, L, -1)
+    return (mean.reshape(B, L, -1), delta) if with_head else mean.reshape(B, L, -1)
 
 
 def unroll_value(value: ForecastValue, x: torch.Tensor, tau: torch.Tensor, psi: torch.Tensor, hc: Hidden
@@ -214,8 +217,8 @@ def recompute_log_probs(policy: ForecastPolicy, batch: dict) -> np.ndarray:
 
 
 def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: torch.optim.Optimizer,
-                         opt_v: torch.optim.Optimizer, batch: dict, cfg: PPOConfig, rng: np.random.Generator
-                         ) -> dict[str, float]:
+                         opt_v: torch.optim.Optimizer, batch: dict, cfg: PPOConfig, rng: np.random.Generator,
+                         head_loss: float = 0.0) -> dict[str, float]:
     """Clipped-surrogate epochs over sequence minibatches of ``cfg.minibatch`` samples (⌈minibatch / chunk⌉
     sequences); advantages standardised over the real steps; the KL to the collecting policy
     (:func:`~egopose.rl.ppo.gaussian_kl` on the stored means) adapts the policy's rate when ``cfg.desired_kl``:
@@ -226,7 +229,13 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
     * ``kl_adapt="iteration"``: one rate for the whole update; the policy's steps stop (the value's go on) at the
       first minibatch whose KL exceeds twice the target; afterwards the rate adapts once from ``kl_final``.
 
-    Returns means over the minibatches and: ``kl_final`` (the KL of the updated policy on the whole batch),
+    ``head_loss`` > 0 (not in the paper) adds that multiple of the head's regression on the visited states to every
+    policy step's loss, :func:`~egopose.rl.forecast_nets.head_regression_loss` of Δ_t against the reference's next
+    state (a DAgger-like supervision of the forecast half: the rollouts' own states, undecayed, where Eq. 7's β
+    fades the reward's signal towards the horizon).
+
+    Returns means over the minibatches (``head_mse``: that regression's mean error, logged also when 0) and:
+    ``kl_final`` (the KL of the updated policy on the whole batch),
     ``policy_lr`` (the mean rate of the policy steps taken), ``policy_lr_max``, ``policy_steps`` (how many),
     ``policy_lr_next`` (the rate the next update starts with), and ``ratio0``: max |ratio − 1| on the first
     minibatch (0 up to rounding: the replay is the collection)."""
@@ -239,7 +248,7 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
     per = max(1, -(-cfg.minibatch // L))
     per_minibatch = cfg.desired_kl > 0 and cfg.kl_adapt == "minibatch"
     per_iteration = cfg.desired_kl > 0 and cfg.kl_adapt == "iteration"
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "kl": 0.0}
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "clip_frac": 0.0, "approx_kl": 0.0, "kl": 0.0, "head_mse": 0.0}
     count, ratio0, pi_active, rates = 0, float("nan"), True, []
     for _ in range(cfg.epochs):
         perm = rng.permutation(M)
@@ -248,7 +257,8 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
             m = mask[idx]
             psi = t["psi"][t["ep"][idx]]
             if pi_active:
-                mean = unroll_policy(policy, t["x"][idx], t["q"][idx], psi, (t["hp"][idx], t["cp"][idx]))
+                mean, delta = unroll_policy(policy, t["x"][idx], t["q"][idx], psi, (t["hp"][idx], t["cp"][idx]),
+                                            with_head=True)
                 with torch.no_grad():
                     kl = float(gaussian_kl(t["mean"][idx][m], mean[m], policy.log_std))
                 if per_minibatch:
@@ -264,6 +274,9 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
                     ratio0 = float((ratio.detach() - 1).abs().max())
                 a = adv[idx][m]
                 loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                mse = head_regression_loss(delta, t["x"][idx], t["x_next"][idx], m)
+                if head_loss > 0:
+                    loss_pi = loss_pi + head_loss * mse
                 opt_pi.zero_grad()
                 loss_pi.backward()
                 torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
@@ -274,6 +287,7 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
                     stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
                     stats["approx_kl"] += float((ratio - 1 - torch.log(ratio)).mean())
                     stats["kl"] += kl
+                    stats["head_mse"] += float(mse)
                 count += 1
             v = unroll_value(value, t["x"][idx], t["tau"][idx], psi, (t["hv"][idx], t["cv"][idx]))
             loss_v = (v[m] - t["ret"][idx][m]).pow(2).mean()

@@ -473,10 +473,15 @@ class ImitationBatch:
         parts = [state_vector(self.qpos, self.qvel)]
         rows = self._rows(self.frame() + 1)
         if self.cfg.obs_reference:
-            parts.append(self._ref["state"][rows])
+            parts.append(self.next_reference_state())
         if self.guides is not None:
             parts.append(self._guide_obs[rows])
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+
+    def next_reference_state(self) -> np.ndarray:
+        """z of each env's reference at the frame this step's action aims at (the current frame + 1; the
+        observation's reference half when ``obs_reference``). Shape: (N, S)"""
+        return self._ref["state"][self._rows(self.frame() + 1)]
 
     def reward_terms(self) -> dict[str, np.ndarray]:
         """Every term of the config's reward for each env at its current frame: Eq. 2's four (also for its
