@@ -275,10 +275,8 @@ def recurrent_ppo_update(policy: ForecastPolicy, value: ForecastValue, opt_pi: t
                 a = adv[idx][m]
                 loss_pi = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
                 mse = head_regression_loss(delta, t["x"][idx], t["x_next"][idx], m)
-                if head_loss > 0:
-                    loss_pi = loss_pi + head_loss * mse
                 opt_pi.zero_grad()
-                loss_pi.backward()
+                (loss_pi + head_loss * mse if head_loss > 0 else loss_pi).backward()
                 torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
                 opt_pi.step()
                 rates.append(float(opt_pi.param_groups[0]["lr"]))
