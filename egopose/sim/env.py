@@ -471,11 +471,10 @@ class ImitationBatch:
 
     def observe(self) -> np.ndarray:
         parts = [state_vector(self.qpos, self.qvel)]
-        rows = self._rows(self.frame() + 1)
         if self.cfg.obs_reference:
             parts.append(self.next_reference_state())
         if self.guides is not None:
-            parts.append(self._guide_obs[rows])
+            parts.append(self._guide_obs[self._rows(self.frame() + 1)])
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
 
     def next_reference_state(self) -> np.ndarray:
