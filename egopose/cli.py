@@ -209,7 +209,7 @@ def cmd_train_forecaster(args) -> None:
                       pretrain_self_frames=args.pretrain_self_frames, head_loss=args.head_loss,
                       pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
-                      action_filter=args.action_filter, init_noise=args.init_noise,
+                      action_filter=args.action_filter, init_noise=args.init_noise, decay=not args.no_decay,
                       estimated_start_subjects=None if args.estimated_start_subjects is None
                       else tuple(args.estimated_start_subjects), person_balance=args.balance_people,
                       leave_out_takes=tuple(args.leave_out_takes or ()))
@@ -630,6 +630,9 @@ def _train_parser(sub) -> None:
                    help="std of Gaussian noise on every hinge angle of the episodes that start in the ground-truth "
                    "state (default 0: the paper's start; the estimated starts of --start-from-estimate are used as "
                    "they are; not in the paper)")
+    p.add_argument("--no-decay", action="store_true",
+                   help="train without Eq. 7's decay: every forecast frame's reward weighs 1, not (T - t)/T, so the "
+                   "late frames (2-3 s) count as much as the first (not in the paper; docs/forecasting.md)")
     _add_step_control(p, kl="adaptive policy learning rate target (default 0.01)", kl_default=None, epochs=5,
                       minibatch=1024)
     p.set_defaults(func=cmd_train_forecaster)

@@ -73,13 +73,15 @@ def test_forecast_episodes_start_after_the_context_and_last_the_horizon(embedded
         dataclasses.replace(FORECAST_ENV, min_start=-1)
 
 
-def test_decayed_reward_by_hand(embedded_dataset, humanoid):
-    """Eq. 7: r̃_t = (T − t)/T · Eq. 2 with the forecasting weights, t = 0, 1, 2 … steps since the start."""
+@pytest.mark.parametrize("decay", [True, False])
+def test_decayed_reward_by_hand(embedded_dataset, humanoid, decay):
+    """Eq. 7: r̃_t = (T − t)/T · Eq. 2 with the forecasting weights, t = 0, 1, 2 … steps since the start; with
+    ``decay`` off (``--no-decay``) Eq. 2 alone."""
     from egopose.sim.env import ImitationBatch
     from egopose.sim.reference import load_references
 
     refs = load_references(embedded_dataset, _takes(embedded_dataset), humanoid)
-    env = ImitationBatch(humanoid, refs, 2, FORECAST_ENV, seed=0)
+    env = ImitationBatch(humanoid, refs, 2, dataclasses.replace(FORECAST_ENV, decay=decay), seed=0)
     env.reset()
     for t in range(4):
         rows = env._rows(env.frame() + 1)
@@ -87,7 +89,7 @@ def test_decayed_reward_by_hand(embedded_dataset, humanoid):
         assert not term.any() and not trunc.any()
         e = info["terms"]
         r2 = 0.3 * e["pose"] + 0.5 * e["end_effector"] + 0.1 * e["root_pose"] + 0.1 * e["root_velocity"]
-        np.testing.assert_allclose(rew, r2 * (90 - t) / 90, rtol=1e-12)
+        np.testing.assert_allclose(rew, r2 * ((90 - t) / 90 if decay else 1.0), rtol=1e-12)
 
 
 def test_segments_cut_at_episode_ends_and_chunks_with_their_first_states():
@@ -568,10 +570,10 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
 
 
 def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
-    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A --init-noise S``
-    set Eq. 3's half-angle variant, its k, Eq. 4's k, the PD targets' low-pass and the start noise in the env it
-    trains on, and only those; without the flags the env is the paper's (full angle, k = 2, k_e = 20, no filter,
-    no noise)."""
+    """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A --init-noise S
+    --no-decay`` set Eq. 3's half-angle variant, its k, Eq. 4's k, the PD targets' low-pass, the start noise and
+    Eq. 7's decay in the env it trains on, and only those; without the flags the env is the paper's (full angle,
+    k = 2, k_e = 20, no filter, no noise, decayed)."""
     import egopose.pipelines as P
     from egopose.cli import main
     from egopose.pipelines.train import ForecastRun, forecast_env
@@ -581,10 +583,10 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
     assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5",
                  "--pose-sharpness", "0.5", "--ee-sharpness", "5", "--action-filter", "0.4",
-                 "--init-noise", "0.05"]) in (0, None)
+                 "--init-noise", "0.05", "--no-decay"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
-    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter, r.init_noise) for r in seen] == [
-        (True, 0.5, 5.0, 0.4, 0.05), (False, 2.0, 20.0, 0.0, 0.0)]
+    assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter, r.init_noise, r.decay)
+            for r in seen] == [(True, 0.5, 5.0, 0.4, 0.05, False), (False, 2.0, 20.0, 0.0, 0.0, True)]
     half, full = forecast_env(seen[0]), forecast_env(seen[1])
     assert half.pose_half_angle and not full.pose_half_angle and not FORECAST_ENV.pose_half_angle
     assert half.init_from_start == 0.5 and full.init_from_start == 0.0
@@ -592,8 +594,9 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     assert half.ee_sharpness == 5.0 and full.ee_sharpness == FORECAST_ENV.ee_sharpness == 20.0
     assert half.action_filter == 0.4 and full.action_filter == FORECAST_ENV.action_filter == 0.0
     assert half.init_noise == 0.05 and full.init_noise == FORECAST_ENV.init_noise == 0.0
+    assert not half.decay and full.decay and FORECAST_ENV.decay
     assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0,
-                               ee_sharpness=20.0, action_filter=0.0, init_noise=0.0) == full \
+                               ee_sharpness=20.0, action_filter=0.0, init_noise=0.0, decay=True) == full \
         == FORECAST_ENV
     assert forecast_env(ForecastRun()) == FORECAST_ENV
 

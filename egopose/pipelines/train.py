@@ -389,6 +389,7 @@ class ForecastRun:
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
     action_filter: float = 0.0            # α of a low-pass on the PD targets, also in every forecast (0: off)
     init_noise: float = 0.0               # std (rad) of noise on the hinge angles of the ground-truth starts (0: off)
+    decay: bool = True                    # Eq. 7's β = (T − t)/T on the reward (False: every frame weighs 1)
     estimated_start_subjects: tuple[str, ...] | None = None  # whose takes get estimated starts (None: every one)
     person_balance: float = 0.0           # episodes drawn to even out people (0: ∝ frames; person_balance_weights)
     leave_out_takes: tuple[str, ...] = ()  # training takes left out by name (e.g. a pool's copies of test frames)
@@ -454,8 +455,9 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
-    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter and
-    the noise on its ground-truth starts' hinge angles (the estimated starts are used as they are)."""
+    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter,
+    the noise on its ground-truth starts' hinge angles (the estimated starts are used as they are) and whether
+    Eq. 7's decay weighs the reward."""
     import dataclasses
 
     from egopose.rl.forecast_trainer import FORECAST_ENV
@@ -463,7 +465,7 @@ def forecast_env(run: ForecastRun):
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
                                ee_sharpness=run.ee_sharpness, action_filter=run.action_filter,
-                               init_noise=run.init_noise, residual_force=run.residual_force)
+                               init_noise=run.init_noise, residual_force=run.residual_force, decay=run.decay)
 
 
 def head_policy_dir(folder: str | Path) -> Path:
