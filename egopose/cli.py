@@ -209,7 +209,8 @@ def cmd_train_forecaster(args) -> None:
                       pretrain_self_frames=args.pretrain_self_frames, head_loss=args.head_loss,
                       pose_half_angle=args.pose_half_angle,
                       pose_sharpness=args.pose_sharpness, ee_sharpness=args.ee_sharpness,
-                      action_filter=args.action_filter, init_noise=args.init_noise, decay=not args.no_decay,
+                      action_filter=args.action_filter, action_filter_upper=args.action_filter_upper,
+                      init_noise=args.init_noise, decay=not args.no_decay,
                       estimated_start_subjects=None if args.estimated_start_subjects is None
                       else tuple(args.estimated_start_subjects), person_balance=args.balance_people,
                       leave_out_takes=tuple(args.leave_out_takes or ()))
@@ -626,6 +627,9 @@ def _train_parser(sub) -> None:
     p.add_argument("--action-filter", type=_number(0.0, 0.99), default=0.0, metavar="ALPHA",
                    help="low-pass the policy's PD targets, applied_t = ALPHA applied_(t-1) + (1 - ALPHA) a_t, in "
                    "training and in every forecast (not in the paper; default 0 = off; docs/forecasting.md)")
+    p.add_argument("--action-filter-upper", type=_number(0.0, 0.99), default=None, metavar="ALPHA",
+                   help="that low-pass's ALPHA on the trunk, neck, head and arm hinges alone, the legs keeping "
+                   "--action-filter's (default: the same; not in the paper; docs/forecasting.md)")
     p.add_argument("--init-noise", type=_number(), default=0.0, metavar="RAD",
                    help="std of Gaussian noise on every hinge angle of the episodes that start in the ground-truth "
                    "state (default 0: the paper's start; the estimated starts of --start-from-estimate are used as "

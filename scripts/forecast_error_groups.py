@@ -8,7 +8,11 @@ estimator's start states; :func:`egopose.eval.forecasting.evaluate_take`) and pr
   forecast frame; the metrics' E_pose at a horizon is the mean of these up to it), and
 * the mean over windows of Σ (p_t − p̂_t)² over the angles of each body part — root tilt (roll, pitch), legs (thigh,
   shin, foot), trunk and head (spine, neck, head), arms (clavicle, upper arm, forearm, hand) — at frames 1, 10, 30
-  and 90. The parts add up to the square of the per-frame error's mean only approximately (a mean of squares).
+  and 90. The parts add up to the square of the per-frame error's mean only approximately (a mean of squares);
+* where A_accl comes from: the mean over windows and hinges of |v̇| (the second finite difference of the hinge
+  angles, rad/s², centred on forecast frame t) at frames 2, 3, 4, 6, 10, 20 and 29 of the first 1 s, and its mean
+  over that second per body part (hinges only, as A_accl); the ground truth's own ("truth") beside them. A_accl of
+  the first 1 s is the mean over those 28 frames and all hinges.
 
     .venv/bin/python scripts/forecast_error_groups.py [--protocol cross-subject] [--forecaster-model DIR ...]
 """
@@ -21,6 +25,7 @@ import numpy as np
 
 FRAMES = (1, 2, 3, 5, 10, 20, 30, 60, 90)
 PART_FRAMES = (1, 10, 30, 90)
+ACCEL_FRAMES = (2, 3, 4, 6, 10, 20, 29)
 PARTS = {"root tilt": ("root",), "legs": ("thigh", "shin", "foot"), "trunk+head": ("spine", "neck", "head"),
          "arms": ("clavicle", "upperarm", "forearm", "hand")}
 
@@ -57,16 +62,21 @@ def main() -> None:
     ds = open_dataset(None, progress=False)
     es = eval_set(ds, args.protocol, est.meta.get("held_out_subject"))
     parts = np.array(part_of_angles(est.humanoid))
-    err, sq, n = {}, {}, 0
+    from egopose.eval.forecasting import SHORT  # the first 1 s (30 frames), as the metrics
+
+    hinge_parts = parts[2:]
+    err, sq, acc, n = {}, {}, {}, 0
     for take in es.takes:
         gt = ds.take(take).qpos
         for r in evaluate_take(forecasters, ds, take, es.family, est, ForecastEvalConfig(), keep_qpos=True):
             s = int(r.take.rsplit("@", 1)[1])
             g = gt[s:s + r.frames]
             n += 1
+            acc["truth"] = acc.get("truth", 0) + np.abs(M.hinge_acceleration(g[:SHORT], ds.fps))
             for name, q in r.qpos.items():
                 if name == "start":
                     continue
+                acc[name] = acc.get(name, 0) + np.abs(M.hinge_acceleration(q[:SHORT], ds.fps))
                 d = M.pose_angles(q) - M.pose_angles(g)
                 err[name] = err.get(name, 0) + np.linalg.norm(d, axis=1)
                 sq[name] = sq.get(name, 0) + d ** 2
@@ -80,6 +90,13 @@ def main() -> None:
             cells.append(" / ".join(f"{s2[f - 1, parts == p].sum() / n:.3f}" for p in PARTS))
         print(f"| {name} | " + " | ".join(cells) + " |")
     print("(each cell: " + " / ".join(PARTS) + ")")
+    print("\n|v̇| (rad/s², mean over hinges) at forecast frames " + ", ".join(map(str, ACCEL_FRAMES))
+          + "; A_accl (first 1 s); its mean per body part (" + " / ".join(p for p in PARTS if p != "root tilt") + ")")
+    for name, a in acc.items():
+        a = a / n  # (SHORT - 2, H), row i centred on forecast frame i + 2
+        by_part = " / ".join(f"{a[:, hinge_parts == p].mean():.2f}" for p in PARTS if p != "root tilt")
+        print(f"| {name} | " + " | ".join(f"{a[f - 2].mean():.2f}" for f in ACCEL_FRAMES)
+              + f" | {a.mean():.3f} | {by_part} |")
 
 
 if __name__ == "__main__":

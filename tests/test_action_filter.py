@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from egopose.sim.env import EnvConfig, ImitationBatch, inference_env_config, low_pass_action
+from egopose.sim.env import EnvConfig, ImitationBatch, action_filter_alpha, inference_env_config, low_pass_action
 from egopose.sim.reference import load_references
 
 
@@ -33,6 +33,48 @@ def test_the_config_is_checked():
     assert EnvConfig(action_filter=0.5).action_filter == 0.5  # an absolute policy: the PD target is low-passed
     assert inference_env_config(EnvConfig(residual_action=True, action_filter=0.5)).action_filter == 0.5
     assert inference_env_config(EnvConfig()).action_filter == 0.0
+
+
+def test_the_legs_and_the_upper_body(humanoid):
+    """``Humanoid.leg_hinges`` marks the hinges of thighs, shins and feet (14 of the default humanoid's 52: 3 + 1 + 3
+    per side); ``action_filter_upper`` sets the α of every other hinge, the legs keeping ``action_filter``'s;
+    unset, every hinge has ``action_filter``'s; inference keeps it; a bad value is refused."""
+    legs = humanoid.leg_hinges
+    assert legs.shape == (humanoid.num_hinges,) and legs.sum() == 14 and humanoid.num_hinges == 52
+    roles = [humanoid.role(h.body) for h in humanoid.hinges]
+    assert {r for r, leg in zip(roles, legs) if leg} == {"thigh_l", "thigh_r", "shin_l", "shin_r", "foot_l", "foot_r"}
+    assert not any(r.startswith(("thigh", "shin", "foot")) for r, leg in zip(roles, legs) if not leg)
+    np.testing.assert_array_equal(action_filter_alpha(humanoid, EnvConfig(action_filter=0.5)), np.full(52, 0.5))
+    both = action_filter_alpha(humanoid, EnvConfig(action_filter=0.5, action_filter_upper=0.9))
+    np.testing.assert_array_equal(both, np.where(legs, 0.5, 0.9))
+    upper_only = action_filter_alpha(humanoid, EnvConfig(action_filter_upper=0.8))
+    np.testing.assert_array_equal(upper_only, np.where(legs, 0.0, 0.8))
+    assert inference_env_config(EnvConfig(action_filter=0.5, action_filter_upper=0.9)).action_filter_upper == 0.9
+    assert inference_env_config(EnvConfig()).action_filter_upper is None
+    for bad in (1.0, -0.1, float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="action_filter_upper"):
+            EnvConfig(action_filter_upper=bad)
+
+
+def test_the_upper_body_low_pass_by_hand(humanoid, refs):
+    """α = 0.3 on the legs and 0.8 elsewhere: after two steps every hinge's applied action is its own α's mix of
+    the two actions (by hand), and the state is the plain env's given those targets."""
+    rng = np.random.default_rng(2)
+    acts = rng.normal(0, 0.2, (2, 1, humanoid.num_hinges))
+    cfg = EnvConfig(obs_reference=False, residual_action=True, action_filter=0.3, action_filter_upper=0.8)
+    f = ImitationBatch(humanoid, refs, 1, cfg, seed=0)
+    f.reset_env(0, take=0, start=40)
+    plain = _pair(humanoid, refs, 0.0)
+    alpha = np.where(humanoid.leg_hinges, 0.3, 0.8)
+    second = alpha * acts[0] + (1 - alpha) * acts[1]
+    legs = humanoid.leg_hinges
+    np.testing.assert_allclose(second[0, legs], 0.3 * acts[0, 0, legs] + 0.7 * acts[1, 0, legs])
+    np.testing.assert_allclose(second[0, ~legs], 0.8 * acts[0, 0, ~legs] + 0.2 * acts[1, 0, ~legs])
+    for a, b in zip(acts, [acts[0], second]):
+        f.step(a)
+        plain.step(b)
+        np.testing.assert_allclose(f.applied, b, atol=1e-12)
+    np.testing.assert_array_equal(f.qpos, plain.qpos)
 
 
 def _pair(humanoid, refs, alpha, residual=True):

@@ -539,6 +539,14 @@ def test_a_forecaster_with_an_action_filter_rolls_out_the_filtered_targets(embed
     (model / "model.json").write_text(json.dumps({**meta, "action_filter": 1.5}))
     with pytest.raises(InputError, match="model.json"):
         load_forecaster(model)
+    # the upper body's own α, recorded the same way: it reaches the env and changes the forecast
+    (model / "model.json").write_text(json.dumps({**meta, "action_filter": 0.5, "action_filter_upper": 0.9}))
+    upper = load_forecaster(model)
+    assert upper.env.action_filter == 0.5 and upper.env.action_filter_upper == 0.9
+    assert not np.allclose(upper.forecast(inp).qpos, out.qpos)
+    (model / "model.json").write_text(json.dumps({**meta, "action_filter_upper": -0.2}))
+    with pytest.raises(InputError, match="action_filter_upper"):
+        load_forecaster(model)
 
 
 def test_damaged_model_files_name_the_file(embedded_dataset, tmp_path, one_thread):
@@ -571,8 +579,8 @@ def test_train_forecaster_without_rendered_video_is_one_clear_error(embedded_dat
 
 def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     """``train forecaster --pose-half-angle --pose-sharpness K --ee-sharpness K --action-filter A --init-noise S
-    --no-decay`` set Eq. 3's half-angle variant, its k, Eq. 4's k, the PD targets' low-pass, the start noise and
-    Eq. 7's decay in the env it trains on, and only those; without the flags the env is the paper's (full angle,
+    --no-decay --action-filter-upper U`` set Eq. 3's half-angle variant, its k, Eq. 4's k, the PD targets' low-pass
+    (and the upper body's), the start noise and Eq. 7's decay in the env it trains on, and only those; without the flags the env is the paper's (full angle,
     k = 2, k_e = 20, no filter, no noise, decayed)."""
     import egopose.pipelines as P
     from egopose.cli import main
@@ -583,7 +591,7 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     monkeypatch.setattr(P, "train_forecaster", lambda out, data, held, init, enc, run, progress: seen.append(run))
     assert main(["train", "forecaster", "--out", "x", "--pose-half-angle", "--start-from-estimate", "0.5",
                  "--pose-sharpness", "0.5", "--ee-sharpness", "5", "--action-filter", "0.4",
-                 "--init-noise", "0.05", "--no-decay"]) in (0, None)
+                 "--init-noise", "0.05", "--no-decay", "--action-filter-upper", "0.8"]) in (0, None)
     assert main(["train", "forecaster", "--out", "x"]) in (0, None)
     assert [(r.pose_half_angle, r.pose_sharpness, r.ee_sharpness, r.action_filter, r.init_noise, r.decay)
             for r in seen] == [(True, 0.5, 5.0, 0.4, 0.05, False), (False, 2.0, 20.0, 0.0, 0.0, True)]
@@ -593,10 +601,12 @@ def test_pose_half_angle_reaches_the_forecasting_env(monkeypatch):
     assert half.pose_sharpness == 0.5 and full.pose_sharpness == FORECAST_ENV.pose_sharpness == 2.0
     assert half.ee_sharpness == 5.0 and full.ee_sharpness == FORECAST_ENV.ee_sharpness == 20.0
     assert half.action_filter == 0.4 and full.action_filter == FORECAST_ENV.action_filter == 0.0
+    assert half.action_filter_upper == 0.8 and full.action_filter_upper is FORECAST_ENV.action_filter_upper is None
     assert half.init_noise == 0.05 and full.init_noise == FORECAST_ENV.init_noise == 0.0
     assert not half.decay and full.decay and FORECAST_ENV.decay
     assert dataclasses.replace(half, pose_half_angle=False, init_from_start=0.0, pose_sharpness=2.0,
-                               ee_sharpness=20.0, action_filter=0.0, init_noise=0.0, decay=True) == full \
+                               ee_sharpness=20.0, action_filter=0.0, action_filter_upper=None, init_noise=0.0,
+                               decay=True) == full \
         == FORECAST_ENV
     assert forecast_env(ForecastRun()) == FORECAST_ENV
 

@@ -220,6 +220,13 @@ class Humanoid:
 
         return read_ranges(self.path, [h.name for h in self.hinges])
 
+    @cached_property
+    def leg_hinges(self) -> np.ndarray:
+        """Which hinges move a leg (their body's role is a thigh, shin or foot); the rest move the trunk, neck,
+        head and arms. Shape: (H,) bool"""
+        legs = ("thigh", "shin", "foot")
+        return np.array([self.role(h.body).split(":")[0].rsplit("_", 1)[0] in legs for h in self.hinges])
+
     def hinges_of(self, body: str) -> list[Hinge]:
         """The hinges of one body (3, or 1 at knees and elbows; none for the root)."""
         return [h for h in self.hinges if h.body == body]

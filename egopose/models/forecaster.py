@@ -3,8 +3,9 @@
 Layout (``MODEL/``)::
 
     model.json    dataset, held-out subject, training takes, the ψ encoder (path and weights sha256), f, horizon;
-                  optionally ``action_filter``: α of a test-time low-pass of the PD targets (overrides the trained
-                  env's; not in the paper)
+                  optionally ``action_filter``: α of a test-time low-pass of the PD targets, and
+                  ``action_filter_upper``: its α on the trunk, neck, head and arm hinges alone (each overrides the
+                  trained env's; not in the paper)
     encoder/      the flow encoder whose ψ it reads (or the folder ``model.json``'s ``encoder`` names, relative to
                   this one: the shipped models share ``egopose/pretrained/forecast_encoder/``)
     policy/       the recurrent PPO run (``policy/checkpoint/`` while training; an exported model may hold the
@@ -155,10 +156,11 @@ def load_forecaster(folder: str | Path) -> ControlForecaster:
     encoder = (recorded_encoder(folder, meta.get("encoder"), meta.get("encoder_sha256"), folder / MODEL_FILE)
                if meta else None)
     env = cfg.env
-    if "action_filter" in meta:  # a test-time low-pass of the PD targets, recorded in the model folder
-        af = meta["action_filter"]
-        if not isinstance(af, (int, float)) or isinstance(af, bool) or not 0 <= af < 1:
-            raise InputError(folder / MODEL_FILE, f"action_filter is α of a low-pass in [0, 1), got {af!r}")
-        env = dataclasses.replace(env, action_filter=float(af))
+    for key in ("action_filter", "action_filter_upper"):  # a test-time low-pass of the PD targets, recorded
+        if key in meta:                                     # in the model folder (all hinges, or the upper body)
+            af = meta[key]
+            if not isinstance(af, (int, float)) or isinstance(af, bool) or not 0 <= af < 1:
+                raise InputError(folder / MODEL_FILE, f"{key} is α of a low-pass in [0, 1), got {af!r}")
+            env = dataclasses.replace(env, **{key: float(af)})
     return ControlForecaster(policy, np.asarray(norm["mean"], float), std_from_var(np.asarray(norm["var"], float)),
                              5.0, env, ck, meta, encoder=encoder)

@@ -388,6 +388,7 @@ class ForecastRun:
     pose_sharpness: float = 2.0           # k of Eq. 3's exp(−k Σ‖q ⊖ q̂‖²) (the paper: 2)
     ee_sharpness: float = 20.0            # k of Eq. 4's exp(−k Σ‖e − ê‖²) (the paper: 20)
     action_filter: float = 0.0            # α of a low-pass on the PD targets, also in every forecast (0: off)
+    action_filter_upper: float | None = None  # ... its α on the trunk, neck, head and arms (None: action_filter's)
     init_noise: float = 0.0               # std (rad) of noise on the hinge angles of the ground-truth starts (0: off)
     decay: bool = True                    # Eq. 7's β = (T − t)/T on the reward (False: every frame weighs 1)
     estimated_start_subjects: tuple[str, ...] | None = None  # whose takes get estimated starts (None: every one)
@@ -455,7 +456,8 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
-    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter,
+    share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter
+    (and the upper body's),
     the noise on its ground-truth starts' hinge angles (the estimated starts are used as they are) and whether
     Eq. 7's decay weighs the reward."""
     import dataclasses
@@ -465,7 +467,7 @@ def forecast_env(run: ForecastRun):
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
                                ee_sharpness=run.ee_sharpness, action_filter=run.action_filter,
-                               init_noise=run.init_noise, residual_force=run.residual_force, decay=run.decay)
+                               action_filter_upper=run.action_filter_upper, init_noise=run.init_noise, residual_force=run.residual_force, decay=run.decay)
 
 
 def head_policy_dir(folder: str | Path) -> Path:

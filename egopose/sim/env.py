@@ -126,6 +126,8 @@ class EnvConfig:
     reward: str = "paper"                 # Table 2's rows: Eq. 2 ("paper"), r_q + r_e, r_q alone, DeepMimic's
     action_filter: float = 0.0            # α of a low-pass on the policy's action (not in the paper; 0 = off):
                                           # a residual policy's correction, else the PD target itself
+    action_filter_upper: float | None = None  # α of that low-pass on the trunk, neck, head and arm hinges instead
+                                          # (None: action_filter's); the legs keep action_filter (not in the paper)
     pd_interpolate: bool = False          # the PD pose target moves linearly over the step's substeps from the last
                                           # step's to this one's, the velocity lead is this step's throughout (not
                                           # in the paper; off: the target is held for the whole step)
@@ -165,6 +167,9 @@ class EnvConfig:
         if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
                 or not 0 <= self.action_filter < 1:
             raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
+        u = self.action_filter_upper
+        if u is not None and (not isinstance(u, (int, float)) or isinstance(u, bool) or not 0 <= u < 1):
+            raise ValueError(f"action_filter_upper is α of a low-pass in [0, 1) or None, got {u!r}")
         if self.velocity_target_step and not self.velocity_target:
             raise ValueError("velocity_target_step chooses the target velocity of velocity_target, which is off")
         if self.velocity_target and not self.residual_action:
@@ -205,7 +210,8 @@ def inference_env_config(trained: EnvConfig | None = None) -> EnvConfig:
                      gains=t.gains, joint_ranges=t.joint_ranges, self_collision=t.self_collision,
                      residual_action=t.residual_action, velocity_target=t.velocity_target,
                      velocity_target_step=t.velocity_target_step, actuation=t.actuation,
-                     action_filter=t.action_filter, residual_force=t.residual_force, pd_interpolate=t.pd_interpolate)
+                     action_filter=t.action_filter, action_filter_upper=t.action_filter_upper,
+                     residual_force=t.residual_force, pd_interpolate=t.pd_interpolate)
 
 
 def interpolated_target(prev: np.ndarray, pose: np.ndarray, lead: np.ndarray, fraction: float) -> np.ndarray:
@@ -216,14 +222,21 @@ def interpolated_target(prev: np.ndarray, pose: np.ndarray, lead: np.ndarray, fr
     return prev + fraction * (pose - prev) + lead
 
 
-def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float, fresh: np.ndarray) -> np.ndarray:
+def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float | np.ndarray, fresh: np.ndarray) -> np.ndarray:
     """A first-order low-pass on the policy's action — a residual policy's correction, or the PD target of an
     absolute one such as the forecaster (not in the paper; action filters of this kind are common in learned
     legged control): applied_t = α applied_{t−1} + (1 − α) a_t, and applied_t = a_t where
     ``fresh`` (the env's state was just set: an episode start or a fail-safe reset). Shapes: prev, action (N, H),
-    fresh (N,) -> (N, H)"""
+    alpha () or (H,) (one per hinge), fresh (N,) -> (N, H)"""
     out = alpha * np.asarray(prev, float) + (1.0 - alpha) * np.asarray(action, float)
     return np.where(np.asarray(fresh, bool)[:, None], action, out)
+
+
+def action_filter_alpha(humanoid, cfg: EnvConfig) -> np.ndarray:
+    """α of :func:`low_pass_action` per hinge: ``cfg.action_filter`` on the legs (:attr:`Humanoid.leg_hinges`),
+    ``cfg.action_filter_upper`` (when set, else the same) on the trunk, neck, head and arms. Shape: (H,)"""
+    upper = cfg.action_filter if cfg.action_filter_upper is None else cfg.action_filter_upper
+    return np.where(humanoid.leg_hinges, float(cfg.action_filter), float(upper))
 
 
 @dataclass
@@ -293,6 +306,7 @@ class ImitationBatch:
         # kd / kp per actuator (= per hinge, in order): the position offset that adds kd·q̇* to the PD torque
         self.kd_over_kp = -self.m.actuator_biasprm[:, 2] / self.m.actuator_gainprm[:, 0]  # 0 for torque motors
         self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
+        self.filter_alpha = action_filter_alpha(humanoid, cfg)  # (H,) α of the action filter per hinge
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = take_probabilities(lengths, take_weights)
         # every take's reference tables end to end, so a batch looks its frames up with one index
@@ -533,12 +547,13 @@ class ImitationBatch:
 
     def filter_action(self, actions: np.ndarray) -> np.ndarray:
         """The action each env applies (N, H) — a residual policy's correction, else its PD target — for the policy's
-        actions (N, H): with ``cfg.action_filter`` = α > 0, :func:`low_pass_action` of the last applied one (an env
-        whose state was just set applies the action itself), and :attr:`applied` is updated; without a filter, the
-        actions themselves."""
-        if self.cfg.action_filter == 0:
+        actions (N, H): with a filter (:attr:`filter_alpha` not all 0), :func:`low_pass_action` of the last applied
+        one (an env whose state was just set applies the action itself), and :attr:`applied` is updated; without
+        one, the actions themselves."""
+        alpha = self.filter_alpha
+        if not alpha.any():
             return actions
-        a = low_pass_action(self.applied, actions, self.cfg.action_filter, self._fresh)
+        a = low_pass_action(self.applied, actions, alpha, self._fresh)
         self.applied[:] = a
         self._fresh[:] = False
         return a
