@@ -15,6 +15,11 @@ estimator's start states; :func:`egopose.eval.forecasting.evaluate_take`) and pr
   the first 1 s is the mean over those 28 frames and all hinges.
 
     .venv/bin/python scripts/forecast_error_groups.py [--protocol cross-subject] [--forecaster-model DIR ...]
+
+or on validation people instead of a protocol (their lab video rendered; as ``scripts/forecast_validation.py``):
+
+    .venv/bin/python scripts/forecast_error_groups.py --data runs/data/fvalB --subjects bandai --all-parts \
+        --start truth --every 4 --methods ours hold --forecaster-model DIR
 """
 
 from __future__ import annotations
@@ -48,7 +53,15 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", help="ours erd aclstm hold (default: the shipped ones)")
     ap.add_argument("--forecaster-model", nargs="+", default=[], metavar="DIR",
                     help="trained model folders instead of the shipped ones of their method")
+    ap.add_argument("--data", help="a dataset of validation people instead of the protocol's (with --subjects)")
+    ap.add_argument("--subjects", nargs="+", help="with --data: whose single-subject test parts (or --all-parts)")
+    ap.add_argument("--all-parts", action="store_true", help="with --data: every take of --subjects")
+    ap.add_argument("--every", type=int, default=1, help="with --data: every K-th take only (default 1: all)")
+    ap.add_argument("--start", choices=["estimate", "truth"], default="estimate",
+                    help="start state: the estimator's (the protocols') or the ground truth")
     args = ap.parse_args()
+    if (args.data is None) != (args.subjects is None):
+        ap.error("--data and --subjects go together")
 
     from egopose.data.protocols import eval_set
     from egopose.eval import metrics as M
@@ -59,16 +72,26 @@ def main() -> None:
 
     forecasters = load_forecasters(args.methods, forecaster_dirs(args.forecaster_model))
     est = EstimationModel.load(default_model_dir())
-    ds = open_dataset(None, progress=False)
-    es = eval_set(ds, args.protocol, est.meta.get("held_out_subject"))
+    if args.data is None:
+        ds = open_dataset(None, progress=False)
+        es = eval_set(ds, args.protocol, est.meta.get("held_out_subject"))
+        takes, family, where = es.takes, es.family, args.protocol
+    else:
+        from egopose.data.dataset import Dataset
+        from forecast_validation import validation_takes
+
+        ds = Dataset(args.data)
+        takes, family = validation_takes(ds, args.subjects, args.all_parts)[::args.every], "lab"
+        where = f"{ds.path}, subjects {' '.join(args.subjects)}, {len(takes)} takes"
     parts = np.array(part_of_angles(est.humanoid))
     from egopose.eval.forecasting import SHORT  # the first 1 s (30 frames), as the metrics
 
     hinge_parts = parts[2:]
     err, sq, acc, n = {}, {}, {}, 0
-    for take in es.takes:
+    for take in takes:
         gt = ds.take(take).qpos
-        for r in evaluate_take(forecasters, ds, take, es.family, est, ForecastEvalConfig(), keep_qpos=True):
+        for r in evaluate_take(forecasters, ds, take, family, est, ForecastEvalConfig(start=args.start),
+                               keep_qpos=True):
             s = int(r.take.rsplit("@", 1)[1])
             g = gt[s:s + r.frames]
             n += 1
@@ -80,7 +103,7 @@ def main() -> None:
                 d = M.pose_angles(q) - M.pose_angles(g)
                 err[name] = err.get(name, 0) + np.linalg.norm(d, axis=1)
                 sq[name] = sq.get(name, 0) + d ** 2
-    print(f"{args.protocol}: {n} windows; E_pose at forecast frame " + ", ".join(map(str, FRAMES)))
+    print(f"{where} (start: {args.start}): {n} windows; E_pose at forecast frame " + ", ".join(map(str, FRAMES)))
     for name, e in err.items():
         print(f"| {name} | " + " | ".join(f"{e[f - 1] / n:.3f}" for f in FRAMES) + " |")
     print("\nsquared error by body part (rad², summed over the part's angles), at frames " + ", ".join(map(str, PART_FRAMES)))
