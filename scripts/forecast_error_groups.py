@@ -65,7 +65,7 @@ def main() -> None:
 
     from egopose.data.protocols import eval_set
     from egopose.eval import metrics as M
-    from egopose.eval.forecasting import ForecastEvalConfig, evaluate_take
+    from egopose.eval.forecasting import SHORT, ForecastEvalConfig, evaluate_take  # SHORT: the first 1 s
     from egopose.infer.estimate import EstimationModel
     from egopose.pipelines.common import default_model_dir, open_dataset
     from egopose.pipelines.forecast import forecaster_dirs, load_forecasters
@@ -84,8 +84,6 @@ def main() -> None:
         takes, family = validation_takes(ds, args.subjects, args.all_parts)[::args.every], "lab"
         where = f"{ds.path}, subjects {' '.join(args.subjects)}, {len(takes)} takes"
     parts = np.array(part_of_angles(est.humanoid))
-    from egopose.eval.forecasting import SHORT  # the first 1 s (30 frames), as the metrics
-
     hinge_parts = parts[2:]
     err, sq, acc, n = {}, {}, {}, 0
     for take in takes:

@@ -141,6 +141,7 @@ def load_forecaster(folder: str | Path) -> ControlForecaster:
     pol_sd, _ = read_state_dicts(ck)
     norm = read_normalizer(ck)
     from egopose.humanoid.model import Humanoid
+    from egopose.sim.env import is_low_pass_alpha
     from egopose.sim.features import StateLayout
 
     layout = StateLayout(Humanoid.load().num_hinges)
@@ -159,7 +160,7 @@ def load_forecaster(folder: str | Path) -> ControlForecaster:
     for key in ("action_filter", "action_filter_upper"):  # a test-time low-pass of the PD targets, recorded
         if key in meta:                                     # in the model folder (all hinges, or the upper body)
             af = meta[key]
-            if not isinstance(af, (int, float)) or isinstance(af, bool) or not 0 <= af < 1:
+            if not is_low_pass_alpha(af):
                 raise InputError(folder / MODEL_FILE, f"{key} is α of a low-pass in [0, 1), got {af!r}")
             env = dataclasses.replace(env, **{key: float(af)})
     return ControlForecaster(policy, np.asarray(norm["mean"], float), std_from_var(np.asarray(norm["var"], float)),

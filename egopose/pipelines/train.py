@@ -457,9 +457,8 @@ def forecaster_start_states(model: Path, ds, takes: Sequence[str], psi: list, es
 def forecast_env(run: ForecastRun):
     """The forecasting env's config for a run: :data:`~egopose.rl.forecast_trainer.FORECAST_ENV` with the run's
     share of estimated starts, its Eq. 3 variant (half angle, sharpness), Eq. 4's sharpness, its action filter
-    (and the upper body's),
-    the noise on its ground-truth starts' hinge angles (the estimated starts are used as they are) and whether
-    Eq. 7's decay weighs the reward."""
+    (and the upper body's), the noise on its ground-truth starts' hinge angles (the estimated starts are used as
+    they are) and whether Eq. 7's decay weighs the reward."""
     import dataclasses
 
     from egopose.rl.forecast_trainer import FORECAST_ENV
@@ -467,7 +466,8 @@ def forecast_env(run: ForecastRun):
     return dataclasses.replace(FORECAST_ENV, init_from_start=run.start_from_estimate,
                                pose_half_angle=run.pose_half_angle, pose_sharpness=run.pose_sharpness,
                                ee_sharpness=run.ee_sharpness, action_filter=run.action_filter,
-                               action_filter_upper=run.action_filter_upper, init_noise=run.init_noise, residual_force=run.residual_force, decay=run.decay)
+                               action_filter_upper=run.action_filter_upper, init_noise=run.init_noise,
+                               residual_force=run.residual_force, decay=run.decay)
 
 
 def head_policy_dir(folder: str | Path) -> Path:

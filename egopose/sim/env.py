@@ -164,12 +164,11 @@ class EnvConfig:
         if self.actuation == "torque" and (self.residual_action or self.velocity_target or self.pd_interpolate):
             raise ValueError("torque actuation takes the torques themselves: no residual_action, no velocity_target, "
                              "no pd_interpolate")
-        if not isinstance(self.action_filter, (int, float)) or isinstance(self.action_filter, bool) \
-                or not 0 <= self.action_filter < 1:
+        if not is_low_pass_alpha(self.action_filter):
             raise ValueError(f"action_filter is α of a low-pass in [0, 1), got {self.action_filter!r}")
-        u = self.action_filter_upper
-        if u is not None and (not isinstance(u, (int, float)) or isinstance(u, bool) or not 0 <= u < 1):
-            raise ValueError(f"action_filter_upper is α of a low-pass in [0, 1) or None, got {u!r}")
+        if self.action_filter_upper is not None and not is_low_pass_alpha(self.action_filter_upper):
+            raise ValueError(f"action_filter_upper is α of a low-pass in [0, 1) or None, got "
+                             f"{self.action_filter_upper!r}")
         if self.velocity_target_step and not self.velocity_target:
             raise ValueError("velocity_target_step chooses the target velocity of velocity_target, which is off")
         if self.velocity_target and not self.residual_action:
@@ -220,6 +219,11 @@ def interpolated_target(prev: np.ndarray, pose: np.ndarray, lead: np.ndarray, fr
     (``EnvConfig.pd_interpolate``; at 1: the step's target itself). Moving the lead too would steer to a velocity half
     a step old. Shapes: (H,)"""
     return prev + fraction * (pose - prev) + lead
+
+
+def is_low_pass_alpha(value) -> bool:
+    """Whether ``value`` is a valid α of :func:`low_pass_action`: a real number (not a bool) in [0, 1)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value < 1
 
 
 def low_pass_action(prev: np.ndarray, action: np.ndarray, alpha: float | np.ndarray, fresh: np.ndarray) -> np.ndarray:
@@ -307,6 +311,7 @@ class ImitationBatch:
         self.kd_over_kp = -self.m.actuator_biasprm[:, 2] / self.m.actuator_gainprm[:, 0]  # 0 for torque motors
         self._weight = float(np.sum(self.m.body_mass) * -self.m.opt.gravity[2])  # body weight (N)
         self.filter_alpha = action_filter_alpha(humanoid, cfg)  # (H,) α of the action filter per hinge
+        self._filtering = bool(self.filter_alpha.any())
         lengths = np.array([r.num_frames for r in refs], dtype=float)
         self._take_p = take_probabilities(lengths, take_weights)
         # every take's reference tables end to end, so a batch looks its frames up with one index
@@ -550,10 +555,9 @@ class ImitationBatch:
         actions (N, H): with a filter (:attr:`filter_alpha` not all 0), :func:`low_pass_action` of the last applied
         one (an env whose state was just set applies the action itself), and :attr:`applied` is updated; without
         one, the actions themselves."""
-        alpha = self.filter_alpha
-        if not alpha.any():
+        if not self._filtering:
             return actions
-        a = low_pass_action(self.applied, actions, alpha, self._fresh)
+        a = low_pass_action(self.applied, actions, self.filter_alpha, self._fresh)
         self.applied[:] = a
         self._fresh[:] = False
         return a
