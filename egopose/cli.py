@@ -707,7 +707,8 @@ def _eval_parser(sub) -> None:
                        "(the held-out subject), wild (both, rendered in outdoor scenes with camera effects). --task "
                        "forecast: every 1 s window of each test take (start s = 30, 60, ...), each method forecasts 3 s "
                        "from the 30 past frames' psi and the start state at s - 1; writes OUT/forecast.md, "
-                       "OUT/forecast.csv, OUT/forecast_per_window.csv, OUT/forecast_horizons.md/.csv/.png (Table 3) "
+                       "OUT/forecast.csv, OUT/forecast_per_window.csv, OUT/forecast_horizons.md/.csv/.png (Table 3), "
+                       "OUT/forecast_horizons_per_window.csv "
                        "and per-joint plots (docs/forecasting.md).")
     p.add_argument("--task", choices=["estimate", "forecast"], default="estimate")
     p.add_argument("--protocol", nargs="+", choices=["single-subject", "cross-subject", "wild"],

@@ -192,7 +192,8 @@ def test_the_tables_have_the_estimation_writers_outputs(setup, tmp_path, humanoi
     paths = F.write_forecast_tables(tmp_path / "out", tables, {"cross-subject": res}, {"command": "test"}, humanoid)
     names = sorted(p.name for p in paths)
     assert names == sorted(["forecast.md", "forecast.csv", "forecast_per_window.csv", "forecast_horizons.md",
-                            "forecast_horizons.csv", "forecast_horizons.png", "per_joint_forecast_cross-subject.png"])
+                            "forecast_horizons.csv", "forecast_horizons.png", "forecast_horizons_per_window.csv",
+                            "per_joint_forecast_cross-subject.png"])
     rows = (tmp_path / "out" / "forecast.csv").read_text().splitlines()
     assert rows[0] == "protocol,method,E_pose,E_pose(3s),E_vel,A_accl,E_key,stayed up,root force" and len(rows) == 3
     assert rows[2].startswith("cross-subject,still,0.155,0.455,0.3,0,")
@@ -202,6 +203,44 @@ def test_the_tables_have_the_estimation_writers_outputs(setup, tmp_path, humanoi
     assert hz[0] == "protocol,method,1/3 s,2/3 s,1 s,2 s,3 s" and hz[2].startswith("cross-subject,still,0.055,0.105,0.155")
     md = (tmp_path / "out" / "forecast_horizons.md").read_text()
     assert "| still | 0.055 | 0.105 | 0.155 | 0.305 | 0.455 |" in md
+    # every window's horizon columns, read back: their mean over windows is Table 3's row
+    per_h = F.read_horizons_per_window(tmp_path / "out" / F.HORIZONS_PER_WINDOW)
+    assert set(per_h) == {("cross-subject", "truth"), ("cross-subject", "still")}
+    still = per_h[("cross-subject", "still")]
+    assert sorted(still) == [r.take for r in res] and all(v.shape == (len(F.HORIZONS),) for v in still.values())
+    np.testing.assert_allclose(np.mean(list(still.values()), axis=0), [0.055, 0.105, 0.155, 0.305, 0.455], atol=1e-6)
+    np.testing.assert_allclose(np.mean(list(per_h[("cross-subject", "truth")].values()), axis=0), 0, atol=1e-9)
+
+
+def test_per_window_horizons_bad_files_name_the_file_and_line(tmp_path):
+    from egopose.errors import InputError
+
+    with pytest.raises(InputError, match="missing"):
+        F.read_horizons_per_window(tmp_path / "none.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("protocol,window,method,1 s\n")
+    with pytest.raises(InputError, match="line 1"):
+        F.read_horizons_per_window(bad)
+    bad.write_text("protocol,window,method,1/3 s,2/3 s,1 s,2 s,3 s\ncross-subject,a@30,Ours,0.1,0.2,x,0.4,0.5\n")
+    with pytest.raises(InputError, match=r"bad\.csv.*line 2"):
+        F.read_horizons_per_window(bad)
+    bad.write_text("protocol,window,method,1/3 s,2/3 s,1 s,2 s,3 s\ncross-subject,a@30,Ours,0.1\n")
+    with pytest.raises(InputError, match="line 2"):
+        F.read_horizons_per_window(bad)
+
+
+def test_paired_difference_arithmetic_and_determinism():
+    a = np.array([1.0, 2.0, 3.0, 4.0])
+    b = np.array([1.5, 2.5, 2.0, 4.5])  # differences -0.5, -0.5, +1, -0.5: mean -0.125, a lower in 3 of 4
+    r = F.paired_difference(a, b, resamples=2000, seed=3)
+    assert r["mean"] == pytest.approx(-0.125) and r["a_better"] == 0.75 and r["windows"] == 4
+    assert -0.5 <= r["low"] <= r["mean"] <= r["high"] <= 1.0  # the resampled means lie between min and max
+    assert r == F.paired_difference(a, b, resamples=2000, seed=3)  # seeded: the same interval every run
+    c = F.paired_difference(a + 0.2, a)  # a constant difference has a zero-width interval
+    assert c["low"] == pytest.approx(0.2) and c["high"] == pytest.approx(0.2) and c["a_better"] == 0
+    assert F.paired_difference(b, a)["mean"] == pytest.approx(0.125)  # antisymmetric
+    with pytest.raises(ValueError):
+        F.paired_difference(a, b[:3])
 
 
 def test_ours_is_loaded_only_when_its_code_and_model_exist(monkeypatch, tmp_path):

@@ -203,9 +203,13 @@ def horizons_markdown(tables: dict[str, dict], per_window: dict[str, list[TakeRe
     return "\n".join(md)
 
 
+HORIZONS_PER_WINDOW = "forecast_horizons_per_window.csv"
+
+
 def write_horizons(out_dir: str | Path, tables: dict[str, dict], per_window: dict[str, list[TakeResult]]) -> list[Path]:
-    """``forecast_horizons.md``, ``forecast_horizons.csv`` and ``forecast_horizons.png`` (E_pose vs horizon, one
-    curve per method and protocol)."""
+    """``forecast_horizons.md``, ``forecast_horizons.csv``, ``forecast_horizons.png`` (E_pose vs horizon, one
+    curve per method and protocol) and ``forecast_horizons_per_window.csv`` (every window's horizon columns, the
+    input of :func:`paired_difference`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,6 +226,14 @@ def write_horizons(out_dir: str | Path, tables: dict[str, dict], per_window: dic
             for proto, table in tables.items():
                 for name, row in table.items():
                     w.writerow([proto, name, *[f"{row[c]:.6g}" for c in HORIZONS]])
+    with atomic_path(out_dir / HORIZONS_PER_WINDOW) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["protocol", "window", "method", *HORIZONS])
+            for proto, res in per_window.items():
+                for r in res:
+                    for name, m in r.metrics.items():
+                        w.writerow([proto, r.take, name, *[f"{m[c]:.6g}" for c in HORIZONS]])
     fig, ax = plt.subplots(figsize=(6, 3.8))
     secs = np.array(list(HORIZONS.values())) / 30.0
     for proto, table in tables.items():
@@ -235,7 +247,50 @@ def write_horizons(out_dir: str | Path, tables: dict[str, dict], per_window: dic
     with atomic_path(out_dir / "forecast_horizons.png") as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
-    return [out_dir / "forecast_horizons.md", out_dir / "forecast_horizons.csv", out_dir / "forecast_horizons.png"]
+    return [out_dir / "forecast_horizons.md", out_dir / "forecast_horizons.csv", out_dir / "forecast_horizons.png",
+            out_dir / HORIZONS_PER_WINDOW]
+
+
+def read_horizons_per_window(path: str | Path) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """``forecast_horizons_per_window.csv`` of :func:`write_horizons` as ``{(protocol, method): {window: E_pose at
+    each of HORIZONS (5,)}}``. A missing file, a header that is not this writer's, a short row or a value that is
+    not a number is an :class:`InputError` naming the file and line."""
+    from egopose.errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "missing: written by egopose eval --task forecast (this version or later)")
+    out: dict = {}
+    with open(path, newline="") as f:
+        rows = csv.reader(f)
+        header = next(rows, None)
+        if header != ["protocol", "window", "method", *HORIZONS]:
+            raise InputError(path, f"not a per-window horizon table (header {header!r})", line=1)
+        for i, row in enumerate(rows, start=2):
+            try:
+                if len(row) != 3 + len(HORIZONS):
+                    raise ValueError(f"{len(row)} fields, expected {3 + len(HORIZONS)}")
+                vals = np.array([float(v) for v in row[3:]])
+            except ValueError as e:
+                raise InputError(path, str(e), line=i) from None
+            out.setdefault((row[0], row[2]), {})[row[1]] = vals
+    return out
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, resamples: int = 10000, seed: int = 0,
+                      level: float = 0.95) -> dict[str, float]:
+    """Paired comparison of two methods' per-window errors a, b (W,) on the same windows: the mean difference
+    a − b, its percentile bootstrap interval at ``level`` (windows resampled with replacement, ``resamples``
+    times, seeded: deterministic), and the share of windows where a is lower. Negative: a is better."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1 or a.size == 0:
+        raise ValueError(f"paired errors need two equal non-empty vectors, got {a.shape} and {b.shape}")
+    d = a - b
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return {"mean": float(d.mean()), "low": float(lo), "high": float(hi), "a_better": float((d < 0).mean()),
+            "windows": int(d.size)}
 
 
 def write_forecast_tables(out_dir: str | Path, tables: dict[str, dict], per_window: dict[str, list[TakeResult]],

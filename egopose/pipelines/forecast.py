@@ -166,7 +166,8 @@ def evaluate_forecast(out: str | Path, protocols: Sequence[str] = ("single-subje
                       model_dirs: dict | None = None, command: str | None = None, progress: bool = True,
                       echo: Echo = print) -> list[Path]:
     """``egopose eval --task forecast``: Table 1 (forecasting) and Table 3 on each protocol — ``forecast.md``,
-    ``.csv``, ``forecast_per_window.csv``, ``forecast_horizons.md``/``.csv``/``.png`` and a per-joint plot per
+    ``.csv``, ``forecast_per_window.csv``, ``forecast_horizons.md``/``.csv``/``.png``,
+    ``forecast_horizons_per_window.csv`` and a per-joint plot per
     protocol in ``out``. ``methods``: ``ours``, ``erd``, ``aclstm`` (default: the shipped ones); ``model``: the
     estimation model (start states, ψ); ``model_dirs``: method -> model folder overrides."""
     from egopose.eval.forecasting import STARTS, ForecastEvalConfig, forecast_markdown, run_protocol, write_forecast_tables
